@@ -1,0 +1,778 @@
+"""Gough-Stewart hexapod model: presets, kinematics and dynamics (SPEC §2.1).
+
+This module owns the *nominal* model of the MISTRAL and FOEHN hexapods that both sides
+share: the controllers use it for feedforward and computed torque, the drive emulator's
+true plant (``drive_emulator.plants.hexapod``) builds on its geometry and adds the
+effects the controllers do not know.
+
+Conventions (SPEC §2.1):
+
+* pose ``X = [x, y, z, φ, θ, ψ]`` of the platform frame in the base frame, with
+  ``R = Rz(ψ)·Ry(θ)·Rx(φ)``; the home pose is ``[0, 0, h, 0, 0, 0]``;
+* twist ``ẋ = [v; ω]`` in the base frame, ``v = Ṗ`` (velocity of the platform frame's
+  origin), ``ω = E(η)·η̇``;
+* joint coordinates ``q`` are leg lengths (m); ``q̇ = J·ẋ`` with row i of J equal to
+  ``[S_iᵀ, ((R·B_i) × S_i)ᵀ]``;
+* platform dynamics ``F_p = M_p ẍ + C_p ẋ + G_p`` with ``ẍ = d(ẋ)/dt`` in the same
+  mixed base-frame coordinates; joint-space model (corrected) in motor torque (N·m):
+  ``M q̈ + C q̇ + G + Γ_f = Γ``.
+
+The platform terms are computed with Pinocchio (a free-flyer carrying the platform and
+payload bodies); ``platform_terms_closed_form`` is the SPEC's closed form, used to check
+Pinocchio in tests and available as a faster backend.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+logger = logging.getLogger(__name__)
+
+PRESET_DIR = Path(__file__).resolve().parent.parent / "presets"
+PRESET_NAMES = ("mistral", "foehn")
+
+
+class SingularPoseError(RuntimeError):
+    """The Jacobian is (near) singular at the pose, or forward kinematics diverged."""
+
+
+class PresetError(ValueError):
+    """A preset file is missing a field or has a value outside what is allowed."""
+
+
+# ---------------------------------------------------------------------------------------
+# Parameters and presets
+
+
+@dataclass(frozen=True)
+class Body:
+    """A rigid body fixed to the platform (payload, lumped leg mass).
+
+    Attributes:
+        mass: kg, >= 0.
+        com: centre of mass in the platform frame, m, shape (3,).
+        inertia: inertia about the body's own centre of mass, expressed in the platform
+            frame axes, kg·m², symmetric positive semi-definite (3, 3).
+    """
+
+    mass: float
+    com: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    inertia: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+
+    def __post_init__(self) -> None:
+        com = np.asarray(self.com, dtype=float).reshape(-1)
+        inertia = np.asarray(self.inertia, dtype=float)
+        if not math.isfinite(self.mass) or self.mass < 0.0:
+            raise ValueError(f"Body.mass={self.mass!r}: must be a finite number >= 0 kg")
+        if com.shape != (3,) or not np.all(np.isfinite(com)):
+            raise ValueError(f"Body.com={self.com!r}: must be 3 finite numbers (m)")
+        if inertia.shape == (3,):
+            inertia = np.diag(inertia)
+        if inertia.shape != (3, 3) or not np.allclose(inertia, inertia.T, atol=1e-12):
+            raise ValueError(f"Body.inertia={self.inertia!r}: must be a symmetric 3x3 (kg·m²)")
+        if np.linalg.eigvalsh(inertia).min() < -1e-12:
+            raise ValueError(f"Body.inertia={self.inertia!r}: must be positive semi-definite")
+        object.__setattr__(self, "mass", float(self.mass))
+        object.__setattr__(self, "com", com)
+        object.__setattr__(self, "inertia", inertia)
+
+    @staticmethod
+    def point(mass: float, com: Sequence[float] = (0.0, 0.0, 0.0)) -> Body:
+        """A point mass at ``com`` (platform frame)."""
+        return Body(mass, np.asarray(com, dtype=float), np.zeros((3, 3)))
+
+
+def composite_body(bodies: Sequence[Body]) -> Body:
+    """One rigid body equivalent to ``bodies`` rigidly joined (parallel-axis theorem)."""
+    m = sum(b.mass for b in bodies)
+    if m <= 0.0:
+        raise ValueError("composite_body: total mass must be > 0")
+    c = sum((b.mass * b.com for b in bodies), np.zeros(3)) / m
+    inertia = np.zeros((3, 3))
+    for b in bodies:
+        r = b.com - c
+        inertia += b.inertia + b.mass * (float(r @ r) * np.eye(3) - np.outer(r, r))
+    return Body(m, c, inertia)
+
+
+@dataclass(frozen=True)
+class TruePlantDefaults:
+    """Defaults of the true-plant effects (all assumed; documented in the preset files).
+
+    Every effect can be switched off: a zero amplitude / error / mass disables it.
+    """
+
+    substeps: int
+    leg_mass: float
+    leg_mass_platform_fraction: float
+    friction_error: float
+    stribeck: bool
+    stiction_ratio: float
+    stribeck_velocity: float
+    regularisation_velocity: float
+    screw_disturbance: float
+    noise_q: float
+    noise_qdot: float
+    brake_stiffness: float
+    brake_damping: float
+    reuse_mass_matrix: bool
+
+
+@dataclass(frozen=True)
+class HexapodParams:
+    """Every number of one hexapod (SPEC §2.1 table and geometry). SI units."""
+
+    name: str
+    gravity: float
+    # platform
+    platform_mass: float
+    platform_inertia: tuple[float, float, float]
+    platform_com: tuple[float, float, float]
+    payload_capacity: float
+    # actuators
+    motor_inertia: float
+    viscous_friction: float
+    dry_friction: float
+    k_f: float
+    k_alpha: float
+    max_torque: float
+    rated_torque: float
+    max_speed_rpm: float
+    encoder_counts_per_rev: int
+    friction_smoothing_velocity: float
+    servo_rate_hz: float
+    # geometry
+    base_radius: float
+    platform_radius: float
+    home_height: float
+    base_half_angle_deg: float
+    platform_half_angle_deg: float
+    cond_limit: float
+    plant: TruePlantDefaults
+
+    @property
+    def base_joints(self) -> np.ndarray:
+        """A_i in the base frame, (6, 3): azimuths 120k ∓ base_half_angle."""
+        return _joint_ring(self.base_radius, self.base_half_angle_deg)
+
+    @property
+    def platform_joints(self) -> np.ndarray:
+        """B_i in the platform frame, (6, 3): azimuths 120k ∓ platform_half_angle.
+
+        Leg 2k joins A at 120k − 8° to B at 120k − 48°, leg 2k+1 joins 120k + 8° to
+        120k + 48°: each base joint goes to its nearest platform joint, and the two legs
+        of a base pair splay to two different platform pairs.
+        """
+        return _joint_ring(self.platform_radius, self.platform_half_angle_deg)
+
+    @property
+    def platform_body(self) -> Body:
+        """The bare platform as a rigid body."""
+        return Body(self.platform_mass, np.array(self.platform_com), np.diag(self.platform_inertia))
+
+    @property
+    def max_speed(self) -> float:
+        """Motor speed limit, rad/s."""
+        return self.max_speed_rpm * 2.0 * math.pi / 60.0
+
+    @property
+    def max_leg_speed(self) -> float:
+        """Leg speed at the motor speed limit, m/s."""
+        return self.max_speed / self.k_alpha
+
+
+def _joint_ring(radius: float, half_angle_deg: float) -> np.ndarray:
+    pts = np.zeros((6, 3))
+    for k in range(3):
+        for j, sgn in enumerate((-1.0, 1.0)):
+            a = math.radians(120.0 * k + sgn * half_angle_deg)
+            pts[2 * k + j] = (radius * math.cos(a), radius * math.sin(a), 0.0)
+    return pts
+
+
+# Preset schema: key -> (kind, constraint). Kinds: "pos" (> 0), "nonneg" (>= 0),
+# "frac" ([0, 1]), "vec3pos", "vec3", "int_pos", "bool", "str", "angle" (0 < a < 60).
+_SCHEMA: dict[str, dict[str, str]] = {
+    "": {"name": "str", "gravity": "pos"},
+    "platform": {
+        "mass": "pos",
+        "inertia": "vec3pos",
+        "com_offset": "vec3",
+        "payload_capacity": "pos",
+    },
+    "actuator": {
+        "motor_inertia": "pos",
+        "viscous_friction": "nonneg",
+        "dry_friction": "nonneg",
+        "k_f": "pos",
+        "k_alpha": "pos",
+        "max_torque": "pos",
+        "rated_torque": "pos",
+        "max_speed_rpm": "pos",
+        "encoder_counts_per_rev": "int_pos",
+        "friction_smoothing_velocity": "pos",
+        "servo_rate_hz": "pos",
+    },
+    "geometry": {
+        "base_radius": "pos",
+        "platform_radius": "pos",
+        "home_height": "pos",
+        "base_half_angle_deg": "angle",
+        "platform_half_angle_deg": "angle",
+        "cond_limit": "pos",
+    },
+    "plant": {
+        "substeps": "int_pos",
+        "leg_mass": "nonneg",
+        "leg_mass_platform_fraction": "frac",
+        "friction_error": "frac",
+        "stribeck": "bool",
+        "stiction_ratio": "pos",
+        "stribeck_velocity": "pos",
+        "regularisation_velocity": "pos",
+        "screw_disturbance": "nonneg",
+        "noise_q": "nonneg",
+        "noise_qdot": "nonneg",
+        "brake_stiffness": "pos",
+        "brake_damping": "nonneg",
+        "reuse_mass_matrix": "bool",
+    },
+}
+
+_KIND_TEXT = {
+    "pos": "a finite number > 0",
+    "nonneg": "a finite number >= 0",
+    "frac": "a number in [0, 1]",
+    "vec3pos": "a list of 3 numbers > 0",
+    "vec3": "a list of 3 finite numbers",
+    "int_pos": "an integer >= 1",
+    "bool": "true or false",
+    "str": "a string",
+    "angle": "an angle in degrees, 0 < a < 60",
+}
+
+
+def _check(path: str, value: Any, kind: str) -> Any:
+    def bad() -> PresetError:
+        return PresetError(f"preset field {path} = {value!r}: must be {_KIND_TEXT[kind]}")
+
+    def num(v: Any) -> bool:
+        return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+    if kind == "str":
+        if not isinstance(value, str):
+            raise bad()
+        return value
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise bad()
+        return value
+    if kind == "int_pos":
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            raise bad()
+        return value
+    if kind in ("vec3", "vec3pos"):
+        if not isinstance(value, list) or len(value) != 3 or not all(num(v) for v in value):
+            raise bad()
+        if kind == "vec3pos" and min(value) <= 0:
+            raise bad()
+        return tuple(float(v) for v in value)
+    if not num(value):
+        raise bad()
+    v = float(value)
+    ok = {
+        "pos": v > 0,
+        "nonneg": v >= 0,
+        "frac": 0 <= v <= 1,
+        "angle": 0 < v < 60,
+    }[kind]
+    if not ok:
+        raise bad()
+    return v
+
+
+def _parse(raw: Mapping[str, Any], source: str) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
+    for section, keys in _SCHEMA.items():
+        table = raw if section == "" else raw.get(section)
+        if not isinstance(table, Mapping):
+            raise PresetError(f"{source}: missing table [{section}]")
+        allowed = set(keys) | ({s for s in _SCHEMA if s} if section == "" else set())
+        unknown = sorted(set(table) - allowed)
+        if unknown:
+            raise PresetError(
+                f"{source}: unknown field(s) {unknown} in [{section or 'top level'}]; "
+                f"allowed: {sorted(allowed)}"
+            )
+        out[section] = {}
+        for key, kind in keys.items():
+            path = key if section == "" else f"{section}.{key}"
+            if key not in table:
+                raise PresetError(f"{source}: missing field {path} ({_KIND_TEXT[kind]})")
+            out[section][key] = _check(path, table[key], kind)
+    return out
+
+
+def load_hexapod_preset(name_or_path: str | Path) -> HexapodParams:
+    """Load a hexapod preset by name ("mistral", "foehn") or from a TOML file path.
+
+    Raises:
+        PresetError: unknown name, missing or unknown field, or a value out of range;
+            the message names the field, the value and what is allowed.
+    """
+    p = Path(name_or_path)
+    if p.suffix != ".toml":
+        name = str(name_or_path).lower()
+        if name not in PRESET_NAMES:
+            raise PresetError(
+                f"unknown hexapod preset {name_or_path!r}: allowed names are "
+                f"{list(PRESET_NAMES)} or a path to a .toml file"
+            )
+        p = PRESET_DIR / f"{name}.toml"
+    if not p.is_file():
+        raise PresetError(f"hexapod preset file {p} does not exist")
+    with p.open("rb") as f:
+        try:
+            raw = tomllib.load(f)
+        except tomllib.TOMLDecodeError as exc:
+            raise PresetError(f"{p}: not valid TOML: {exc}") from exc
+    d = _parse(raw, str(p))
+    top, pl, ac, ge, tp = d[""], d["platform"], d["actuator"], d["geometry"], d["plant"]
+    if ac["rated_torque"] > ac["max_torque"]:
+        raise PresetError(
+            f"{p}: actuator.rated_torque = {ac['rated_torque']} must not exceed "
+            f"actuator.max_torque = {ac['max_torque']}"
+        )
+    return HexapodParams(
+        name=top["name"],
+        gravity=top["gravity"],
+        platform_mass=pl["mass"],
+        platform_inertia=pl["inertia"],
+        platform_com=pl["com_offset"],
+        payload_capacity=pl["payload_capacity"],
+        motor_inertia=ac["motor_inertia"],
+        viscous_friction=ac["viscous_friction"],
+        dry_friction=ac["dry_friction"],
+        k_f=ac["k_f"],
+        k_alpha=ac["k_alpha"],
+        max_torque=ac["max_torque"],
+        rated_torque=ac["rated_torque"],
+        max_speed_rpm=ac["max_speed_rpm"],
+        encoder_counts_per_rev=ac["encoder_counts_per_rev"],
+        friction_smoothing_velocity=ac["friction_smoothing_velocity"],
+        servo_rate_hz=ac["servo_rate_hz"],
+        base_radius=ge["base_radius"],
+        platform_radius=ge["platform_radius"],
+        home_height=ge["home_height"],
+        base_half_angle_deg=ge["base_half_angle_deg"],
+        platform_half_angle_deg=ge["platform_half_angle_deg"],
+        cond_limit=ge["cond_limit"],
+        plant=TruePlantDefaults(**tp),
+    )
+
+
+# ---------------------------------------------------------------------------------------
+# Small helpers (scalar math where numpy call overhead would dominate)
+
+
+def rotation(phi: float, theta: float, psi: float) -> np.ndarray:
+    """R = Rz(ψ)·Ry(θ)·Rx(φ)."""
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    return np.array(
+        (
+            (cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf),
+            (sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf),
+            (-st, ct * sf, ct * cf),
+        )
+    )
+
+
+def euler_from_rotation(R: np.ndarray) -> tuple[float, float, float]:
+    """(φ, θ, ψ) with R = Rz(ψ)Ry(θ)Rx(φ), θ in [−π/2, π/2]."""
+    theta = -math.asin(max(-1.0, min(1.0, float(R[2, 0]))))
+    phi = math.atan2(float(R[2, 1]), float(R[2, 2]))
+    psi = math.atan2(float(R[1, 0]), float(R[0, 0]))
+    return phi, theta, psi
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Matrix of the cross product: skew(a) @ b == a × b."""
+    return np.array(((0.0, -v[2], v[1]), (v[2], 0.0, -v[0]), (-v[1], v[0], 0.0)))
+
+
+def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of two (n, 3) arrays (faster than np.cross for small n)."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    out = np.empty_like(a)
+    out[:, 0] = a1 * b2 - a2 * b1
+    out[:, 1] = a2 * b0 - a0 * b2
+    out[:, 2] = a0 * b1 - a1 * b0
+    return out
+
+
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.array(
+        (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+    )
+
+
+# ---------------------------------------------------------------------------------------
+# The model
+
+
+class HexapodModel:
+    """Nominal kinematics and dynamics of one hexapod with known payload bodies.
+
+    Args:
+        params: the preset (see :func:`load_hexapod_preset`).
+        payloads: rigid bodies fixed to the platform that the model knows about.
+        backend: "pinocchio" (default, SPEC) or "closed_form" for the platform terms
+            used by :meth:`joint_dynamics`; both agree to round-off (tested).
+
+    All methods are pure (no state changes) and allocate only their small results.
+    """
+
+    def __init__(
+        self,
+        params: HexapodParams,
+        payloads: Sequence[Body] = (),
+        backend: str = "pinocchio",
+    ) -> None:
+        if backend not in ("pinocchio", "closed_form"):
+            raise ValueError(f"backend={backend!r}: allowed 'pinocchio' or 'closed_form'")
+        self.params = params
+        self.payloads: tuple[Body, ...] = tuple(payloads)
+        self.backend = backend
+        self.A = params.base_joints
+        self.B = params.platform_joints
+        self.k_f = params.k_f
+        self.k_alpha = params.k_alpha
+        self.rotor = params.k_alpha * params.motor_inertia  # N·m per (m/s²) of leg accel
+        self.g = params.gravity
+        self.cond_limit = params.cond_limit
+        self._fv = params.k_f * params.viscous_friction
+        self._fs = params.k_f * params.dry_friction
+        self._veps = params.friction_smoothing_velocity
+        self.body = composite_body((params.platform_body, *self.payloads))
+        self._I6 = np.eye(6)
+        self._build_pinocchio()
+
+    # -- construction --------------------------------------------------------------------
+    def _build_pinocchio(self) -> None:
+        model = pin.Model()
+        model.gravity = pin.Motion(np.array([0.0, 0.0, -self.g, 0.0, 0.0, 0.0]))
+        jid = model.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "platform")
+        for b in (self.params.platform_body, *self.payloads):
+            if b.mass > 0.0:
+                model.appendBodyToJoint(
+                    jid, pin.Inertia(b.mass, b.com, b.inertia), pin.SE3.Identity()
+                )
+        self._pin_model = model
+        self._pin_data = model.createData()
+        self._pin_q = np.zeros(7)
+
+    def with_payloads(self, payloads: Sequence[Body]) -> HexapodModel:
+        """A copy of this model carrying other payload bodies."""
+        return HexapodModel(self.params, payloads, self.backend)
+
+    # -- kinematics ----------------------------------------------------------------------
+    def home_pose(self) -> np.ndarray:
+        """[0, 0, h, 0, 0, 0]."""
+        return np.array([0.0, 0.0, self.params.home_height, 0.0, 0.0, 0.0])
+
+    def _legs(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(R, b = R·B_i (6,3), S (6,3), q (6,))."""
+        R = rotation(X[3], X[4], X[5])
+        b = self.B @ R.T
+        L = b + (X[:3] - self.A)
+        q = np.sqrt((L * L).sum(axis=1))
+        return R, b, L / q[:, None], q
+
+    def ik(self, X: np.ndarray) -> np.ndarray:
+        """Leg lengths q_i = ‖P + R·B_i − A_i‖ (m), (6,)."""
+        R = rotation(X[3], X[4], X[5])
+        L = self.B @ R.T + (X[:3] - self.A)
+        return np.sqrt((L * L).sum(axis=1))
+
+    def leg_vectors(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(S (6,3) unit leg vectors from A_i to B_i, q (6,))."""
+        _, _, S, q = self._legs(X)
+        return S, q
+
+    def jacobian(self, X: np.ndarray) -> np.ndarray:
+        """J (6,6) with q̇ = J·[v; ω]; row i = [S_iᵀ, ((R B_i) × S_i)ᵀ]."""
+        _, b, S, _ = self._legs(X)
+        J = np.empty((6, 6))
+        J[:, :3] = S
+        J[:, 3:] = cross_rows(b, S)
+        return J
+
+    def _jacobian_parts(
+        self, X: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(R, b, S, q, J) at pose X."""
+        R, b, S, q = self._legs(X)
+        J = np.empty((6, 6))
+        J[:, :3] = S
+        J[:, 3:] = cross_rows(b, S)
+        return R, b, S, q, J
+
+    def jacobian_dot(self, X: np.ndarray, twist: np.ndarray) -> np.ndarray:
+        """J̇ (6,6) along the twist: row i = [Ṡ_iᵀ, ((ω×b_i)×S_i + b_i×Ṡ_i)ᵀ]."""
+        _, b, S, q, J = self._jacobian_parts(X)
+        w = twist[3:]
+        qd = J @ twist
+        wb = cross_rows(np.broadcast_to(w, b.shape), b)  # ω × b_i
+        u = twist[:3] + wb  # velocity of platform joint i
+        Sd = (u - qd[:, None] * S) / q[:, None]
+        Jd = np.empty((6, 6))
+        Jd[:, :3] = Sd
+        Jd[:, 3:] = cross_rows(wb, S) + cross_rows(b, Sd)
+        return Jd
+
+    def jdot_xdot(self, X: np.ndarray, twist: np.ndarray) -> np.ndarray:
+        """J̇·ẋ (6,) without forming J̇: (‖u_i‖² − q̇_i²)/q_i + S_i·(ω×(ω×b_i))."""
+        _, b, S, q, J = self._jacobian_parts(X)
+        return self._jdot_xdot(b, S, q, J, twist)
+
+    @staticmethod
+    def _jdot_xdot(
+        b: np.ndarray, S: np.ndarray, q: np.ndarray, J: np.ndarray, twist: np.ndarray
+    ) -> np.ndarray:
+        w = twist[3:]
+        wb = cross_rows(np.broadcast_to(w, b.shape), b)
+        u = twist[:3] + wb
+        qd = J @ twist
+        wwb = cross_rows(np.broadcast_to(w, b.shape), wb)
+        return ((u * u).sum(axis=1) - qd * qd) / q + (S * wwb).sum(axis=1)
+
+    @staticmethod
+    def euler_rate_matrix(X: np.ndarray) -> np.ndarray:
+        """E(η) (3,3) with ω = E·[φ̇, θ̇, ψ̇] for R = Rz(ψ)Ry(θ)Rx(φ)."""
+        ct, st = math.cos(X[4]), math.sin(X[4])
+        cp, sp = math.cos(X[5]), math.sin(X[5])
+        return np.array(((cp * ct, -sp, 0.0), (sp * ct, cp, 0.0), (-st, 0.0, 1.0)))
+
+    @staticmethod
+    def euler_rate_matrix_dot(X: np.ndarray, eta_dot: np.ndarray) -> np.ndarray:
+        """Ė (3,3): time derivative of E(η) along η̇."""
+        ct, st = math.cos(X[4]), math.sin(X[4])
+        cp, sp = math.cos(X[5]), math.sin(X[5])
+        td, pd = eta_dot[1], eta_dot[2]
+        return np.array(
+            (
+                (-sp * pd * ct - cp * st * td, -cp * pd, 0.0),
+                (cp * pd * ct - sp * st * td, -sp * pd, 0.0),
+                (-ct * td, 0.0, 0.0),
+            )
+        )
+
+    def pose_rates_to_twist(self, X: np.ndarray, Xdot: np.ndarray) -> np.ndarray:
+        """[Ṗ; E(η) η̇]."""
+        out = np.empty(6)
+        out[:3] = Xdot[:3]
+        out[3:] = self.euler_rate_matrix(X) @ Xdot[3:]
+        return out
+
+    def pose_acc_to_twist_dot(
+        self, X: np.ndarray, Xdot: np.ndarray, Xddot: np.ndarray
+    ) -> np.ndarray:
+        """[P̈; E η̈ + Ė η̇]."""
+        out = np.empty(6)
+        out[:3] = Xddot[:3]
+        out[3:] = (
+            self.euler_rate_matrix(X) @ Xddot[3:]
+            + self.euler_rate_matrix_dot(X, Xdot[3:]) @ Xdot[3:]
+        )
+        return out
+
+    def fk(
+        self,
+        q: np.ndarray,
+        X0: np.ndarray,
+        iterations: int = 8,
+        tol: float = 1e-11,
+    ) -> np.ndarray:
+        """Forward kinematics by Newton–Raphson on q(X) − q, warm-started from ``X0``.
+
+        Each iteration solves (J·blkdiag(I, E)) ΔX = q − q(X). Stops when
+        max|q(X) − q| < ``tol`` (m); from the previous servo sample that takes 1–2
+        iterations.
+
+        Raises:
+            SingularPoseError: cond(J) exceeds ``params.cond_limit`` at an iterate, or
+                no convergence within ``iterations``.
+        """
+        X = np.array(X0, dtype=float)
+        q = np.asarray(q, dtype=float)
+        for it in range(iterations + 1):
+            _, b, S, qx = self._legs(X)
+            r = q - qx
+            err = float(np.abs(r).max())
+            if err < tol:
+                return X
+            if it == iterations:
+                break
+            Jx = np.empty((6, 6))
+            Jx[:, :3] = S
+            Jx[:, 3:] = cross_rows(b, S)
+            if it == 0:
+                # The guard costs an SVD; checking the first iterate suffices because
+                # Newton steps from a warm start are tiny.
+                s = np.linalg.svd(Jx, compute_uv=False)
+                c = float(s[0] / s[-1]) if s[-1] > 0 else math.inf
+                if c > self.cond_limit:
+                    raise SingularPoseError(
+                        f"fk: cond(J) = {c:.3g} exceeds the limit {self.cond_limit:g} "
+                        f"at pose {np.array2string(X, precision=5)}"
+                    )
+            Jx[:, 3:] = Jx[:, 3:] @ self.euler_rate_matrix(X)
+            X += np.linalg.solve(Jx, r)
+        raise SingularPoseError(
+            f"fk: no convergence in {iterations} iterations (residual {err:.3g} m > "
+            f"tol {tol:g} m) from X0 = {np.array2string(np.asarray(X0), precision=5)}"
+        )
+
+    def condition_number(self, X: np.ndarray) -> float:
+        """cond(J(X)) (2-norm)."""
+        s = np.linalg.svd(self.jacobian(X), compute_uv=False)
+        return float(s[0] / s[-1]) if s[-1] > 0 else math.inf
+
+    # -- dynamics ------------------------------------------------------------------------
+    def platform_terms(
+        self, X: np.ndarray, twist: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(M_p, C_p ẋ, G_p) of platform + payloads via Pinocchio, base-frame twist coords.
+
+        Pinocchio's free-flyer velocity is the body-frame twist ν = Tᵀẋ with
+        T = blkdiag(R, R). Then F_p = T τ, so M_p = T M_ff Tᵀ and, since
+        ν̇ = Tᵀẍ + Ṫᵀẋ with Ṫᵀẋ = [−Rᵀ(ω × v); 0], C_pẋ = T(M_ff Ṫᵀẋ + nle − g),
+        G_p = T g.
+        """
+        model, data = self._pin_model, self._pin_data
+        R = rotation(X[3], X[4], X[5])
+        qpin = self._pin_q
+        qpin[:3] = X[:3]
+        qpin[3:] = pin.Quaternion(R).coeffs()
+        Rt = R.T
+        v, w = twist[:3], twist[3:]
+        nu = np.empty(6)
+        nu[:3] = Rt @ v
+        nu[3:] = Rt @ w
+        a = np.zeros(6)
+        a[:3] = -(Rt @ _cross3(w, v))
+        # rnea with the correction acceleration gives M a + C ν + g in one pass.
+        tau = pin.rnea(model, data, qpin, nu, a)
+        grav = pin.computeGeneralizedGravity(model, data, qpin)
+        Mff = pin.crba(model, data, qpin)
+        Mff = np.triu(Mff) + np.triu(Mff, 1).T
+        T = np.zeros((6, 6))
+        T[:3, :3] = R
+        T[3:, 3:] = R
+        Mp = T @ Mff @ T.T
+        Cp = T @ (tau - grav)
+        Gp = T @ grav
+        return Mp, Cp, Gp
+
+    def platform_terms_closed_form(
+        self, X: np.ndarray, twist: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(M_p, C_p ẋ, G_p) from the SPEC's closed form for the composite body.
+
+        M_p = [[m I, −m D], [m D, R I_c Rᵀ − m D D]], D = skew(R d);
+        C_pẋ = [m ω×(ω×r); ω×(I_w ω) + m r×(ω×(ω×r))]; G_p = [m V_g; m r × V_g].
+        """
+        R = rotation(X[3], X[4], X[5])
+        return self._closed_form(R, twist[3:], self.body)
+
+    def _closed_form(
+        self, R: np.ndarray, w: np.ndarray, body: Body
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        m = body.mass
+        r = R @ body.com
+        D = skew(r)
+        Iw = R @ body.inertia @ R.T
+        Mp = np.empty((6, 6))
+        Mp[:3, :3] = m * np.eye(3)
+        Mp[:3, 3:] = -m * D
+        Mp[3:, :3] = m * D
+        Mp[3:, 3:] = Iw - m * (D @ D)
+        wwr = _cross3(w, _cross3(w, r))
+        Cp = np.empty(6)
+        Cp[:3] = m * wwr
+        Cp[3:] = _cross3(w, Iw @ w) + m * _cross3(r, wwr)
+        mg = m * self.g
+        Gp = np.array((0.0, 0.0, mg, r[1] * mg, -r[0] * mg, 0.0))
+        return Mp, Cp, Gp
+
+    def _platform(
+        self, X: np.ndarray, twist: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.backend == "pinocchio":
+            return self.platform_terms(X, twist)
+        return self.platform_terms_closed_form(X, twist)
+
+    def joint_dynamics(
+        self, X: np.ndarray, twist: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Joint-space model (corrected), motor torque units (N·m).
+
+        M = k_f J⁻ᵀ M_p J⁻¹ + k_α I_m I₆, C q̇ = k_f J⁻ᵀ (C_p ẋ − M_p J⁻¹ J̇ ẋ),
+        G = k_f J⁻ᵀ G_p, evaluated at pose X with twist ẋ (so q̇ = J ẋ).
+
+        Returns:
+            (M (6,6), C q̇ (6,), G (6,)).
+        """
+        _, b, S, q, J = self._jacobian_parts(X)
+        Mp, Cp, Gp = self._platform(X, twist)
+        Ji = np.linalg.inv(J)
+        JiT = Ji.T
+        kf = self.k_f
+        JiT_Mp = kf * (JiT @ Mp)
+        M = JiT_Mp @ Ji
+        M[np.diag_indices(6)] += self.rotor
+        jdxd = self._jdot_xdot(b, S, q, J, twist)
+        Cqd = kf * (JiT @ Cp) - JiT_Mp @ (Ji @ jdxd)
+        G = kf * (JiT @ Gp)
+        return M, Cqd, G
+
+    def inverse_dynamics(
+        self, X: np.ndarray, twist: np.ndarray, twist_dot: np.ndarray
+    ) -> np.ndarray:
+        """Γ = M q̈ + C q̇ + G + Γ_f(q̇) for a pose trajectory sample (N·m, (6,))."""
+        J = self.jacobian(X)
+        qd = J @ twist
+        qdd = J @ twist_dot + self.jdot_xdot(X, twist)
+        M, Cqd, G = self.joint_dynamics(X, twist)
+        return M @ qdd + Cqd + G + self.friction(qd)
+
+    def friction(self, qdot: np.ndarray) -> np.ndarray:
+        """Nominal friction torque Γ_f = k_f (f_v q̇ + f_s tanh(q̇ / v_ε)) (N·m).
+
+        v_ε = params.friction_smoothing_velocity replaces sign() so that feedforward
+        torques stay continuous through velocity reversals.
+        """
+        return self._fv * qdot + self._fs * np.tanh(qdot / self._veps)
+
+    def kinetic_energy(self, X: np.ndarray, twist: np.ndarray) -> float:
+        """½ ẋᵀ M_p ẋ + ½ (k_α I_m / k_f) ‖q̇‖²: energy in leg-force units (J)."""
+        Mp, _, _ = self.platform_terms_closed_form(X, twist)
+        qd = self.jacobian(X) @ twist
+        return 0.5 * float(twist @ Mp @ twist) + 0.5 * self.rotor / self.k_f * float(qd @ qd)
+
+    def potential_energy(self, X: np.ndarray) -> float:
+        """m g z_com (J) of platform + payloads."""
+        R = rotation(X[3], X[4], X[5])
+        return self.body.mass * self.g * float(X[2] + R[2] @ self.body.com)
