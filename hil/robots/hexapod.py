@@ -34,8 +34,15 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg import lapack
 
 logger = logging.getLogger(__name__)
+
+# Direct LAPACK calls: np.linalg's per-call overhead is several µs at 6x6 (MACHINE-NOTES).
+_dgetrf = lapack.dgetrf
+_dgetri = lapack.dgetri
+_dgetrs = lapack.dgetrs
+_dgecon = lapack.dgecon
 
 PRESET_DIR = Path(__file__).resolve().parent.parent / "presets"
 PRESET_NAMES = ("mistral", "foehn")
@@ -440,6 +447,8 @@ class HexapodModel:
         payloads: rigid bodies fixed to the platform that the model knows about.
         backend: "pinocchio" (default, SPEC) or "closed_form" for the platform terms
             used by :meth:`joint_dynamics`; both agree to round-off (tested).
+        platform_joint_order: leg i joins A_i to platform joint ``order[i]`` of the
+            preset ring (default identity); for studying other leg pairings.
 
     All methods are pure (no state changes) and allocate only their small results.
     """
@@ -449,6 +458,7 @@ class HexapodModel:
         params: HexapodParams,
         payloads: Sequence[Body] = (),
         backend: str = "pinocchio",
+        platform_joint_order: Sequence[int] | None = None,
     ) -> None:
         if backend not in ("pinocchio", "closed_form"):
             raise ValueError(f"backend={backend!r}: allowed 'pinocchio' or 'closed_form'")
@@ -457,6 +467,13 @@ class HexapodModel:
         self.backend = backend
         self.A = params.base_joints
         self.B = params.platform_joints
+        if platform_joint_order is not None:
+            order = list(platform_joint_order)
+            if sorted(order) != list(range(6)):
+                raise ValueError(f"platform_joint_order={order}: must be a permutation of 0..5")
+            self.B = self.B[order]
+        self._A_l = self.A.tolist()
+        self._B_l = self.B.tolist()
         self.k_f = params.k_f
         self.k_alpha = params.k_alpha
         self.rotor = params.k_alpha * params.motor_inertia  # N·m per (m/s²) of leg accel
@@ -466,7 +483,9 @@ class HexapodModel:
         self._fs = params.k_f * params.dry_friction
         self._veps = params.friction_smoothing_velocity
         self.body = composite_body((params.platform_body, *self.payloads))
-        self._I6 = np.eye(6)
+        self._rotor_I = self.rotor * np.eye(6)
+        # G_p = g·M_p[:, 2] holds for the rigid body with gravity along −z
+        self._gravity_from_mass = True
         self._build_pinocchio()
 
     # -- construction --------------------------------------------------------------------
@@ -500,6 +519,45 @@ class HexapodModel:
         q = np.sqrt((L * L).sum(axis=1))
         return R, b, L / q[:, None], q
 
+    def _kin(
+        self, X: np.ndarray, twist: np.ndarray | None
+    ) -> tuple[list[float], list[list[float]], list[float]]:
+        """(q, J rows, J̇ẋ) in plain floats, one pass over the legs.
+
+        Numpy call overhead dominates at this size, so the per-leg arithmetic is scalar.
+        ``twist=None`` skips J̇ẋ (returned empty).
+        """
+        R = rotation(X[3], X[4], X[5]).tolist()
+        (r00, r01, _), (r10, r11, _), (r20, r21, _) = R
+        px, py, pz = float(X[0]), float(X[1]), float(X[2])
+        if twist is not None:
+            vx, vy, vz, wx, wy, wz = (float(v) for v in twist)
+        qs: list[float] = []
+        rows: list[list[float]] = []
+        jds: list[float] = []
+        for (ax, ay, _), (bx0, by0, _) in zip(self._A_l, self._B_l, strict=True):
+            # joints lie in z = 0 of their frames (B_z = A_z = 0)
+            bx = r00 * bx0 + r01 * by0
+            by = r10 * bx0 + r11 * by0
+            bz = r20 * bx0 + r21 * by0
+            lx, ly, lz = px + bx - ax, py + by - ay, pz + bz
+            q = math.sqrt(lx * lx + ly * ly + lz * lz)
+            iq = 1.0 / q
+            sx, sy, sz = lx * iq, ly * iq, lz * iq
+            qs.append(q)
+            rows.append([sx, sy, sz, by * sz - bz * sy, bz * sx - bx * sz, bx * sy - by * sx])
+            if twist is not None:
+                wbx, wby, wbz = wy * bz - wz * by, wz * bx - wx * bz, wx * by - wy * bx
+                ux, uy, uz = vx + wbx, vy + wby, vz + wbz
+                qd = sx * ux + sy * uy + sz * uz
+                jds.append(
+                    (ux * ux + uy * uy + uz * uz - qd * qd) * iq
+                    + sx * (wy * wbz - wz * wby)
+                    + sy * (wz * wbx - wx * wbz)
+                    + sz * (wx * wby - wy * wbx)
+                )
+        return qs, rows, jds
+
     def ik(self, X: np.ndarray) -> np.ndarray:
         """Leg lengths q_i = ‖P + R·B_i − A_i‖ (m), (6,)."""
         R = rotation(X[3], X[4], X[5])
@@ -513,11 +571,7 @@ class HexapodModel:
 
     def jacobian(self, X: np.ndarray) -> np.ndarray:
         """J (6,6) with q̇ = J·[v; ω]; row i = [S_iᵀ, ((R B_i) × S_i)ᵀ]."""
-        _, b, S, _ = self._legs(X)
-        J = np.empty((6, 6))
-        J[:, :3] = S
-        J[:, 3:] = cross_rows(b, S)
-        return J
+        return np.array(self._kin(X, None)[1])
 
     def _jacobian_parts(
         self, X: np.ndarray
@@ -602,48 +656,89 @@ class HexapodModel:
         self,
         q: np.ndarray,
         X0: np.ndarray,
-        iterations: int = 8,
+        iterations: int = 12,
         tol: float = 1e-11,
     ) -> np.ndarray:
         """Forward kinematics by Newton–Raphson on q(X) − q, warm-started from ``X0``.
 
-        Each iteration solves (J·blkdiag(I, E)) ΔX = q − q(X). Stops when
-        max|q(X) − q| < ``tol`` (m); from the previous servo sample that takes 1–2
-        iterations.
+        Each iteration solves (J·blkdiag(I, E)) ΔX = q − q(X), reusing the first
+        iterate's LU factorisation while the residual falls by more than 1000× per step
+        (simplified Newton) and refactoring otherwise. Stops when max|q(X) − q| < ``tol``
+        (m); from the previous servo sample that takes 2 iterations.
 
         Raises:
             SingularPoseError: cond(J) exceeds ``params.cond_limit`` at an iterate, or
                 no convergence within ``iterations``.
         """
         X = np.array(X0, dtype=float)
-        q = np.asarray(q, dtype=float)
+        qm = [float(v) for v in q]
+        err = prev_err = math.inf
+        lu = piv = None
         for it in range(iterations + 1):
-            _, b, S, qx = self._legs(X)
-            r = q - qx
-            err = float(np.abs(r).max())
+            if lu is None:
+                qx, rows, _ = self._kin(X, None)
+            else:
+                qx = self._ik_list(X)
+            r = [a - b for a, b in zip(qm, qx, strict=True)]
+            err = max(abs(v) for v in r)
             if err < tol:
                 return X
             if it == iterations:
                 break
-            Jx = np.empty((6, 6))
-            Jx[:, :3] = S
-            Jx[:, 3:] = cross_rows(b, S)
-            if it == 0:
-                # The guard costs an SVD; checking the first iterate suffices because
-                # Newton steps from a warm start are tiny.
-                s = np.linalg.svd(Jx, compute_uv=False)
-                c = float(s[0] / s[-1]) if s[-1] > 0 else math.inf
-                if c > self.cond_limit:
-                    raise SingularPoseError(
-                        f"fk: cond(J) = {c:.3g} exceeds the limit {self.cond_limit:g} "
-                        f"at pose {np.array2string(X, precision=5)}"
-                    )
-            Jx[:, 3:] = Jx[:, 3:] @ self.euler_rate_matrix(X)
-            X += np.linalg.solve(Jx, r)
+            if lu is not None and err > 1e-3 * prev_err:
+                # far from the solution (cold start): refresh the Jacobian, full Newton
+                qx, rows, _ = self._kin(X, None)
+                lu = None
+            if lu is None:
+                lu, piv = self._fk_factor(X, rows)
+            prev_err = err
+            # Simplified Newton: the first iterate's factorisation is reused; from a warm
+            # start the steps are so small that convergence stays practically quadratic.
+            dx, _ = _dgetrs(lu, piv, np.array(r))
+            X += dx
         raise SingularPoseError(
             f"fk: no convergence in {iterations} iterations (residual {err:.3g} m > "
             f"tol {tol:g} m) from X0 = {np.array2string(np.asarray(X0), precision=5)}"
         )
+
+    def _fk_factor(self, X: np.ndarray, rows: list[list[float]]) -> tuple[np.ndarray, np.ndarray]:
+        """LU of ∂q/∂X = J·blkdiag(I, E(η)), with the singularity guard."""
+        E = self.euler_rate_matrix(X).tolist()
+        jx = [
+            [
+                *row[:3],
+                row[3] * E[0][0] + row[4] * E[1][0] + row[5] * E[2][0],
+                row[3] * E[0][1] + row[4] * E[1][1] + row[5] * E[2][1],
+                row[5] + row[3] * E[0][2] + row[4] * E[1][2],
+            ]
+            for row in rows
+        ]
+        lu, piv, info = _dgetrf(np.array(jx))
+        anorm = max(sum(abs(row[j]) for row in jx) for j in range(6))
+        rcond = _dgecon(lu, anorm, norm="1")[0] if info == 0 else 0.0
+        # The guard uses LAPACK's 1-norm estimate of cond(J·blkdiag(I, E)): an SVD would
+        # cost more than the whole Newton step; at the workspace's small angles E ≈ I and
+        # cond₁ is within a factor 6 of the 2-norm cond(J).
+        if rcond * self.cond_limit < 1.0:
+            c = math.inf if rcond == 0.0 else 1.0 / rcond
+            raise SingularPoseError(
+                f"fk: cond(J) ≈ {c:.3g} exceeds the limit {self.cond_limit:g} "
+                f"at pose {np.array2string(X, precision=5)}"
+            )
+        return lu, piv
+
+    def _ik_list(self, X: np.ndarray) -> list[float]:
+        """Leg lengths as plain floats (the FK residual)."""
+        R = rotation(X[3], X[4], X[5]).tolist()
+        (r00, r01, _), (r10, r11, _), (r20, r21, _) = R
+        px, py, pz = float(X[0]), float(X[1]), float(X[2])
+        out = []
+        for (ax, ay, _), (bx0, by0, _) in zip(self._A_l, self._B_l, strict=True):
+            lx = px + r00 * bx0 + r01 * by0 - ax
+            ly = py + r10 * bx0 + r11 * by0 - ay
+            lz = pz + r20 * bx0 + r21 * by0
+            out.append(math.sqrt(lx * lx + ly * ly + lz * lz))
+        return out
 
     def condition_number(self, X: np.ndarray) -> float:
         """cond(J(X)) (2-norm)."""
@@ -661,19 +756,47 @@ class HexapodModel:
         ν̇ = Tᵀẍ + Ṫᵀẋ with Ṫᵀẋ = [−Rᵀ(ω × v); 0], C_pẋ = T(M_ff Ṫᵀẋ + nle − g),
         G_p = T g.
         """
-        model, data = self._pin_model, self._pin_data
         R = rotation(X[3], X[4], X[5])
+        return self._pin_terms(R, X, twist)
+
+    def _pin_terms(
+        self, R: np.ndarray, X: np.ndarray, twist: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        model, data = self._pin_model, self._pin_data
         qpin = self._pin_q
         qpin[:3] = X[:3]
         qpin[3:] = pin.Quaternion(R).coeffs()
         Rt = R.T
         v, w = twist[:3], twist[3:]
-        nu = np.empty(6)
-        nu[:3] = Rt @ v
-        nu[3:] = Rt @ w
+        nu = np.concatenate((Rt @ v, Rt @ w))
         a = np.zeros(6)
         a[:3] = -(Rt @ _cross3(w, v))
-        # rnea with the correction acceleration gives M a + C ν + g in one pass.
+        # rnea with the correction acceleration Ṫᵀẋ gives M_ff Ṫᵀẋ + C ν + g in one pass.
+        tau = pin.rnea(model, data, qpin, nu, a)
+        # M_p is the body's spatial inertia moved to world-aligned axes at P, which is
+        # T M_ff Tᵀ for a single free-flyer (cheaper than crba + two 6x6 products).
+        Mp = pin.SE3(R, np.zeros(3)).act(model.inertias[1]).matrix()
+        # gravity's generalized force: the inertia times the upward acceleration g e_z
+        Gp = self.g * Mp[:, 2]
+        CG = np.concatenate((R @ tau[:3], R @ tau[3:]))
+        return Mp, CG - Gp, Gp
+
+    def platform_terms_crba(
+        self, X: np.ndarray, twist: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Same as :meth:`platform_terms` through crba / rnea / generalized gravity.
+
+        Kept as an independent Pinocchio path for tests: M_p = T M_ff Tᵀ,
+        C_pẋ = T(rnea(q, ν, Ṫᵀẋ) − g), G_p = T g with T = blkdiag(R, R).
+        """
+        model, data = self._pin_model, self._pin_data
+        R = rotation(X[3], X[4], X[5])
+        qpin = np.concatenate((X[:3], pin.Quaternion(R).coeffs()))
+        Rt = R.T
+        v, w = twist[:3], twist[3:]
+        nu = np.concatenate((Rt @ v, Rt @ w))
+        a = np.zeros(6)
+        a[:3] = -(Rt @ _cross3(w, v))
         tau = pin.rnea(model, data, qpin, nu, a)
         grav = pin.computeGeneralizedGravity(model, data, qpin)
         Mff = pin.crba(model, data, qpin)
@@ -681,10 +804,7 @@ class HexapodModel:
         T = np.zeros((6, 6))
         T[:3, :3] = R
         T[3:, 3:] = R
-        Mp = T @ Mff @ T.T
-        Cp = T @ (tau - grav)
-        Gp = T @ grav
-        return Mp, Cp, Gp
+        return T @ Mff @ T.T, T @ (tau - grav), T @ grav
 
     def platform_terms_closed_form(
         self, X: np.ndarray, twist: np.ndarray
@@ -735,17 +855,20 @@ class HexapodModel:
         Returns:
             (M (6,6), C q̇ (6,), G (6,)).
         """
-        _, b, S, q, J = self._jacobian_parts(X)
+        _, rows, jds = self._kin(X, twist)
+        J = np.array(rows)
         Mp, Cp, Gp = self._platform(X, twist)
-        Ji = np.linalg.inv(J)
+        lu, piv, info = _dgetrf(J)
+        if info != 0:
+            raise SingularPoseError(f"joint_dynamics: J is singular at pose {X}")
+        Ji, _ = _dgetri(lu, piv)
         JiT = Ji.T
-        kf = self.k_f
-        JiT_Mp = kf * (JiT @ Mp)
-        M = JiT_Mp @ Ji
-        M[np.diag_indices(6)] += self.rotor
-        jdxd = self._jdot_xdot(b, S, q, J, twist)
-        Cqd = kf * (JiT @ Cp) - JiT_Mp @ (Ji @ jdxd)
-        G = kf * (JiT @ Gp)
+        # k_f J⁻ᵀ M_p, shared by M, C q̇ and G
+        K = JiT @ (self.k_f * Mp)
+        M = K @ Ji
+        M += self._rotor_I
+        Cqd = self.k_f * (JiT @ Cp) - K @ (Ji @ np.array(jds))
+        G = self.g * K[:, 2] if self._gravity_from_mass else self.k_f * (JiT @ Gp)
         return M, Cqd, G
 
     def inverse_dynamics(

@@ -163,8 +163,7 @@ def test_pairing_and_singular_geometries(name):
     assert list(dist.argmin(axis=1)) == list(range(6))
     assert m.condition_number(home) < 4
     # Sending both legs of a base pair to one platform pair is badly conditioned.
-    bad = HexapodModel(p)
-    bad.B = m.B[[1, 2, 3, 4, 5, 0]]
+    bad = HexapodModel(p, platform_joint_order=[1, 2, 3, 4, 5, 0])
     assert bad.condition_number(home) > 40
     # Radial legs (platform joints straight over the base joints' azimuths) cannot resist
     # a torque about z: J is singular at home and FK refuses it.
@@ -189,6 +188,10 @@ def test_pinocchio_platform_terms_match_closed_form(name):
         tw = rng.normal(size=6) * np.array([0.3, 0.3, 0.3, 1.0, 1.0, 1.0])
         Mp, Cp, Gp = m.platform_terms(X, tw)
         Mc, Cc, Gc = m.platform_terms_closed_form(X, tw)
+        Mb, Cb, Gb = m.platform_terms_crba(X, tw)
+        np.testing.assert_allclose(Mb, Mc, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(Cb, Cc, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(Gb, Gc, rtol=0, atol=1e-10)
         np.testing.assert_allclose(Mp, Mc, rtol=0, atol=1e-10)
         np.testing.assert_allclose(Cp, Cc, rtol=0, atol=1e-10)
         np.testing.assert_allclose(Gp, Gc, rtol=0, atol=1e-10)
