@@ -1,0 +1,533 @@
+"""The true hexapod plant: pose integration with the effects the controllers do not know.
+
+SPEC §2.1 "For simulation integrate the pose": the state is the platform pose (P, R) and
+the base-frame twist ẋ = [v; ω]; each servo period is split into ``substeps`` steps of a
+linearly implicit (semi-implicit Euler) scheme
+
+    (M_p + Jᵀ diag(m_r + h c_i) J) ẋ⁺ = M_p ẋ + Jᵀ (m_r q̇ + h (F − m_r J̇ẋ − F_d − F_b))
+                                          − h (C_p ẋ + G_p)
+
+with m_r = k_α I_m / k_f (the rotor inertia reflected to the leg, kg), F = Γ / k_f the
+motor force (N), q̇ = J ẋ, and the friction written as F_f = c(q̇)·q̇ with its *chord*
+c(q̇) = f_v + F_level(q̇)·tanh(q̇/v_r)/q̇ taken at the start of the substep and applied to
+the new velocity. The chord is positive and bounded (F_level/v_r at rest), so the step
+is unconditionally stable and never overshoots through zero velocity: stiction holds
+with a creep below ``regularisation_velocity`` and no chattering. The pose then moves
+with the new twist (P += h v, R ← exp(h ω̂) R). The encoder reads q = IK(X) exactly.
+
+True-plant effects (each configurable through :class:`TruePlantDefaults`, defaults on,
+numbers and reasons in ``hil/presets/<name>.toml``), all seeded by :meth:`reset`:
+
+* payload bodies (mass, centre-of-mass offset, inertia), changeable mid-run with
+  :meth:`HexapodPlant.set_payloads`;
+* leg masses: a fraction ``leg_mass_platform_fraction`` of each leg's mass is lumped as
+  a point mass at its platform joint and moves with the platform; the rest sits at the
+  base joint and does not move (a simple model that keeps the rigid-body structure);
+* friction beyond the nominal model: per-leg f_v and f_s drawn within ±``friction_error``
+  from the seed, and a Stribeck peak ``stiction_ratio``·F_c decaying with
+  ``stribeck_velocity``, regularised by tanh(q̇ / ``regularisation_velocity``);
+* a screw-misalignment force ``screw_disturbance``·sin(k_α q_i + φ_i) on each leg
+  (periodic at the screw rotation frequency; phases φ_i from the seed);
+* measurement noise on q and q̇ (``noise_q``, ``noise_qdot``), drawn once per step so
+  that repeated :meth:`measure` calls within a period agree; :meth:`truth` is noise-free.
+
+The holding brake: while ``brake[i]`` is true leg i is clamped by a stiff spring-damper
+(``brake_stiffness``, ``brake_damping``) anchored at the leg length where the brake
+engaged; it is integrated implicitly in the same step (the spring adds k·h to the
+chord), so it is stable at any stiffness. With torque off and no brake, gravity pulls
+the platform down through the legs' friction.
+
+Torque and encoder quantization and the velocity estimate belong to the drive.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import replace
+
+import numpy as np
+from scipy.linalg import lapack
+
+from drive_emulator.plants.base import JointSample, Plant, PlantTruth
+from hil.robots.hexapod import (
+    Body,
+    HexapodModel,
+    HexapodParams,
+    TruePlantDefaults,
+    composite_body,
+    euler_from_rotation,
+    rotation,
+)
+
+logger = logging.getLogger(__name__)
+
+_dposv = lapack.dposv
+
+
+def effects_off(defaults: TruePlantDefaults) -> TruePlantDefaults:
+    """The same integrator settings with every true-plant effect switched off.
+
+    The plant then follows the nominal model exactly except for the tanh
+    regularisation of the friction sign (``regularisation_velocity``).
+    """
+    return replace(
+        defaults,
+        leg_mass=0.0,
+        friction_error=0.0,
+        stribeck=False,
+        screw_disturbance=0.0,
+        noise_q=0.0,
+        noise_qdot=0.0,
+    )
+
+
+class HexapodPlant(Plant):
+    """Gough-Stewart hexapod true plant (6 axes, joint q = leg length in m).
+
+    Args:
+        params: hexapod preset.
+        payloads: payload bodies fixed to the platform at reset.
+        effects: true-plant effect settings; default ``params.plant``.
+        initial_pose: pose at reset; default the home pose.
+        substeps: overrides ``effects.substeps`` (≥ 1; the SPEC asks for ≥ 4).
+
+    ``step`` is real-time safe in the sense of doing no I/O; it allocates only small
+    temporaries.
+    """
+
+    n_axes = 6
+
+    def __init__(
+        self,
+        params: HexapodParams,
+        payloads: Sequence[Body] = (),
+        effects: TruePlantDefaults | None = None,
+        initial_pose: np.ndarray | None = None,
+        substeps: int | None = None,
+    ) -> None:
+        self.params = params
+        self.effects = params.plant if effects is None else effects
+        self.substeps = int(self.effects.substeps if substeps is None else substeps)
+        if self.substeps < 1:
+            raise ValueError(f"substeps={self.substeps}: must be an integer >= 1")
+        self.model = HexapodModel(params)  # geometry + nominal helpers (not in the hot path)
+        self.k_alpha = np.full(6, params.k_alpha)
+        self.rated_torque = np.full(6, params.rated_torque)
+        self.max_torque = np.full(6, params.max_torque)
+        self._A = [tuple(float(v) for v in a) for a in params.base_joints]
+        self._B = [tuple(float(v) for v in b) for b in params.platform_joints]
+        self._kf = params.k_f
+        self._mr = params.k_alpha * params.motor_inertia / params.k_f  # kg, per leg
+        self._g = params.gravity
+        self._initial_pose = (
+            self.model.home_pose() if initial_pose is None else np.array(initial_pose, float)
+        )
+        if self._initial_pose.shape != (6,):
+            raise ValueError(f"initial_pose has shape {self._initial_pose.shape}, expected (6,)")
+        self._payloads: tuple[Body, ...] = tuple(payloads)
+        self.track_energy = False
+        self.work_motor = 0.0  # J, ∫ F·q̇ dt of the motor forces (leg side)
+        self.work_friction = 0.0  # J, work of friction, disturbance and brake forces
+        self._buf = np.empty(84)  # J rows | [w_i J_i, f_i] rows | C_pẋ + G_p
+        self._set_body()
+        self.reset(0)
+
+    # -- configuration -------------------------------------------------------------------
+    def _set_body(self) -> None:
+        e = self.effects
+        bodies = [self.params.platform_body, *self._payloads]
+        lump = e.leg_mass * e.leg_mass_platform_fraction
+        if lump > 0.0:
+            bodies += [Body.point(lump, b) for b in self.params.platform_joints]
+        self.body = composite_body(bodies)
+        self._m = self.body.mass
+        self._d = tuple(float(v) for v in self.body.com)
+        self._Ic_l = self.body.inertia.tolist()
+
+    def set_payloads(self, bodies: Sequence[Body]) -> None:
+        """Replace the payload bodies now (mid-run allowed; the state is kept)."""
+        self._payloads = tuple(bodies)
+        self._set_body()
+        logger.debug("payloads set: total moving mass %.3f kg", self._m)
+
+    @property
+    def payloads(self) -> tuple[Body, ...]:
+        """The payload bodies currently fixed to the platform."""
+        return self._payloads
+
+    def true_model(self) -> HexapodModel:
+        """A :class:`HexapodModel` of the true rigid body (payloads and leg lumps)."""
+        e = self.effects
+        lump = e.leg_mass * e.leg_mass_platform_fraction
+        extra = [Body.point(lump, b) for b in self.params.platform_joints] if lump > 0 else []
+        return HexapodModel(self.params, [*self._payloads, *extra], backend="closed_form")
+
+    # -- state ---------------------------------------------------------------------------
+    def reset(self, seed: int) -> None:
+        """Initial pose at rest; friction errors, disturbance phases, noise re-seeded."""
+        e = self.effects
+        p = self.params
+        rng = np.random.default_rng(seed)
+        # Draw every random quantity whatever the switches, so that switching one effect
+        # off does not change the others for the same seed.
+        u_fv = rng.uniform(-1.0, 1.0, 6)
+        u_fs = rng.uniform(-1.0, 1.0, 6)
+        phases = rng.uniform(0.0, 2.0 * math.pi, 6)
+        self._rng = np.random.default_rng(rng.integers(0, 2**63))
+        self.fv = p.viscous_friction * (1.0 + e.friction_error * u_fv)
+        self.fc = p.dry_friction * (1.0 + e.friction_error * u_fs)
+        self.fst = self.fc * (e.stiction_ratio if e.stribeck else 1.0)
+        self.phases = phases
+        self._fv_l = self.fv.tolist()
+        self._fc_l = self.fc.tolist()
+        self._fst_l = self.fst.tolist()
+        self._ph_l = phases.tolist()
+        self._t = 0.0
+        self._brake_on = [False] * 6
+        self._qlock = [0.0] * 6
+        self.work_motor = 0.0
+        self.work_friction = 0.0
+        self.set_state(self._initial_pose, np.zeros(6))
+
+    def set_state(self, pose: np.ndarray, twist: np.ndarray) -> None:
+        """Put the platform at ``pose`` with base-frame ``twist`` (for tests, scenarios)."""
+        pose = np.asarray(pose, dtype=float)
+        self._P = [float(pose[0]), float(pose[1]), float(pose[2])]
+        self._R = rotation(pose[3], pose[4], pose[5]).reshape(-1).tolist()
+        self._tw = [float(v) for v in twist]
+        self._update_measurement()
+
+    @property
+    def time(self) -> float:
+        """Emulated time in seconds since reset."""
+        return self._t
+
+    def pose(self) -> np.ndarray:
+        """True pose [x y z φ θ ψ]."""
+        R = np.array(self._R).reshape(3, 3)
+        return np.array([*self._P, *euler_from_rotation(R)])
+
+    def twist(self) -> np.ndarray:
+        """True base-frame twist [v; ω]."""
+        return np.array(self._tw)
+
+    # -- kinematics in plain floats (numpy call overhead dominates at this size) ----------
+    def _legs(self) -> tuple[list[list[float]], list[float], list[float], list[float]]:
+        """(J rows, q, q̇, J̇ẋ) at the current state."""
+        r00, r01, _, r10, r11, _, r20, r21, _ = self._R
+        px, py, pz = self._P
+        vx, vy, vz, wx, wy, wz = self._tw
+        rows: list[list[float]] = []
+        qs: list[float] = []
+        qds: list[float] = []
+        jds: list[float] = []
+        for (ax, ay, _), (bx0, by0, _) in zip(self._A, self._B, strict=True):
+            # Joints lie in z = 0 of their frames, so B_z = A_z = 0.
+            bx = r00 * bx0 + r01 * by0
+            by = r10 * bx0 + r11 * by0
+            bz = r20 * bx0 + r21 * by0
+            lx = px + bx - ax
+            ly = py + by - ay
+            lz = pz + bz
+            q = math.sqrt(lx * lx + ly * ly + lz * lz)
+            iq = 1.0 / q
+            sx, sy, sz = lx * iq, ly * iq, lz * iq
+            # u = v + ω × b: velocity of the platform joint
+            wbx = wy * bz - wz * by
+            wby = wz * bx - wx * bz
+            wbz = wx * by - wy * bx
+            ux, uy, uz = vx + wbx, vy + wby, vz + wbz
+            qd = sx * ux + sy * uy + sz * uz
+            # J̇ẋ = (‖u‖² − q̇²)/q + S·(ω × (ω × b))
+            jd = (ux * ux + uy * uy + uz * uz - qd * qd) * iq + (
+                sx * (wy * wbz - wz * wby) + sy * (wz * wbx - wx * wbz) + sz * (wx * wby - wy * wbx)
+            )
+            rows.append([sx, sy, sz, by * sz - bz * sy, bz * sx - bx * sz, bx * sy - by * sx])
+            qs.append(q)
+            qds.append(qd)
+            jds.append(jd)
+        return rows, qs, qds, jds
+
+    def _platform(self) -> tuple[np.ndarray, list[float], list[list[float]]]:
+        """(M_p, r = R d, I_w = R I_c Rᵀ) of the composite body at the current R.
+
+        M_p = [[m I, −m D], [m D, I_w − m D D]], D = skew(r) (SPEC closed form).
+        """
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._R
+        R = ((r00, r01, r02), (r10, r11, r12), (r20, r21, r22))
+        m = self._m
+        dx, dy, dz = self._d
+        rx = r00 * dx + r01 * dy + r02 * dz
+        ry = r10 * dx + r11 * dy + r12 * dz
+        rz = r20 * dx + r21 * dy + r22 * dz
+        (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = self._Ic_l
+        RI = [
+            (a * c00 + b * c10 + c * c20, a * c01 + b * c11 + c * c21, a * c02 + b * c12 + c * c22)
+            for a, b, c in R
+        ]
+        Iw = [[u[0] * v[0] + u[1] * v[1] + u[2] * v[2] for v in R] for u in RI]
+        # I_w − m D D = I_w + m (‖r‖² I − r rᵀ)
+        rr = rx * rx + ry * ry + rz * rz
+        rv = (rx, ry, rz)
+        K = [
+            [Iw[i][j] + m * ((rr if i == j else 0.0) - rv[i] * rv[j]) for j in range(3)]
+            for i in range(3)
+        ]
+        mrx, mry, mrz = m * rx, m * ry, m * rz
+        Mp = np.array(
+            (
+                (m, 0.0, 0.0, 0.0, mrz, -mry),
+                (0.0, m, 0.0, -mrz, 0.0, mrx),
+                (0.0, 0.0, m, mry, -mrx, 0.0),
+                (0.0, -mrz, mry, *K[0]),
+                (mrz, 0.0, -mrx, *K[1]),
+                (-mry, mrx, 0.0, *K[2]),
+            )
+        )
+        return Mp, [rx, ry, rz], Iw
+
+    def _bias(self, r: list[float], Iw: list[list[float]]) -> list[float]:
+        """C_pẋ + G_p (closed form, SPEC §2.1) in plain floats."""
+        m = self._m
+        wx, wy, wz = self._tw[3:]
+        rx, ry, rz = r
+        (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = Iw
+        # ω × r, ω × (ω × r)
+        ax, ay, az = wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx
+        bx, by, bz = wy * az - wz * ay, wz * ax - wx * az, wx * ay - wy * ax
+        hx = i00 * wx + i01 * wy + i02 * wz
+        hy = i10 * wx + i11 * wy + i12 * wz
+        hz = i20 * wx + i21 * wy + i22 * wz
+        mg = m * self._g
+        return [
+            m * bx,
+            m * by,
+            m * bz + mg,
+            wy * hz - wz * hy + m * (ry * bz - rz * by) + ry * mg,
+            wz * hx - wx * hz + m * (rz * bx - rx * bz) - rx * mg,
+            wx * hy - wy * hx + m * (rx * by - ry * bx),
+        ]
+
+    # -- dynamics ------------------------------------------------------------------------
+    def step(self, torques: np.ndarray, dt: float, brake: np.ndarray | None = None) -> None:
+        """Advance by ``dt`` under motor torques (N·m) held constant.
+
+        ``brake[i]`` true clamps leg i (spring-damper anchored where it engaged).
+        """
+        if not dt > 0.0:
+            raise ValueError(f"dt={dt!r}: must be > 0 s")
+        e = self.effects
+        n = self.substeps
+        h = dt / n
+        ikf = 1.0 / self._kf
+        F = [float(t) * ikf for t in torques]
+        if len(F) != 6:
+            raise ValueError(f"torques has {len(F)} entries, expected 6")
+        if brake is None:
+            if any(self._brake_on):
+                self._brake_on = [False] * 6
+        else:
+            qs = self._legs_cache[1]
+            for i in range(6):
+                on = bool(brake[i])
+                if on and not self._brake_on[i]:
+                    self._qlock[i] = qs[i]
+                self._brake_on[i] = on
+        kbh = e.brake_stiffness * h + e.brake_damping
+        kb = e.brake_stiffness
+        mr = self._mr
+        ivr = 1.0 / e.regularisation_velocity
+        ivs = 1.0 / e.stribeck_velocity
+        stribeck = e.stribeck
+        dist = e.screw_disturbance
+        ka = self.params.k_alpha
+        reuse = e.reuse_mass_matrix
+        fv, fc, fst, ph = self._fv_l, self._fc_l, self._fst_l, self._ph_l
+        brake_on, qlock = self._brake_on, self._qlock
+        track = self.track_energy
+        buf = self._buf
+        Jv = buf[:36].reshape(6, 6)
+        Zv = buf[36:78].reshape(6, 7)
+        bias_v = buf[78:84]
+        tw_arr = np.array(self._tw)
+        for k in range(n):
+            rows, qs, qds, jds = self._legs_cache if k == 0 else self._legs()
+            if k == 0 or not reuse:
+                Mp, r, Iw = self._platform()
+            flat: list[float] = []
+            zflat: list[float] = []
+            ws: list[float] = []
+            fs: list[float] = []
+            for i in range(6):
+                qd = qds[i]
+                level = fc[i]
+                if stribeck:
+                    x = qd * ivs
+                    level += (fst[i] - level) * math.exp(-x * x)
+                # chord of the tanh-regularised friction: level·tanh(q̇/v_r)/q̇ (→ level/v_r)
+                y = qd * ivr
+                c = fv[i] + (level * ivr * math.tanh(y) / y if abs(y) > 1e-8 else level * ivr)
+                fi = F[i] - mr * jds[i]
+                if dist > 0.0:
+                    fi -= dist * math.sin(ka * qs[i] + ph[i])
+                if brake_on[i]:
+                    c += kbh
+                    fi -= kb * (qs[i] - qlock[i])
+                wi = mr + h * c
+                row = rows[i]
+                flat += row
+                zflat += [
+                    wi * row[0],
+                    wi * row[1],
+                    wi * row[2],
+                    wi * row[3],
+                    wi * row[4],
+                    wi * row[5],
+                ]
+                fz = mr * qd + h * fi
+                zflat.append(fz)
+                ws.append(wi)
+                fs.append(fz)
+            buf[:] = flat + zflat + self._bias(r, Iw)
+            Q = Jv.T @ Zv
+            A = Mp + Q[:, :6]
+            rhs = Q[:, 6] + Mp @ tw_arr - h * bias_v
+            _, tw_arr, info = _dposv(A, rhs)
+            if info != 0:
+                raise FloatingPointError(f"hexapod plant: step matrix not positive (info={info})")
+            new = tw_arr.tolist()
+            if track:
+                self._track(Jv, tw_arr, F, h, mr, qds, jds, ws, fs)
+            self._advance(new, h)
+        self._t += dt
+        self._update_measurement()
+
+    def _track(
+        self,
+        J: np.ndarray,
+        tw: np.ndarray,
+        F: list[float],
+        h: float,
+        mr: float,
+        qds: list[float],
+        jds: list[float],
+        ws: list[float],
+        fs: list[float],
+    ) -> None:
+        """Energy counters of one substep, with the forces exactly as the scheme applied."""
+        qd_new = (J @ tw).tolist()
+        for i in range(6):
+            self.work_motor += h * F[i] * qd_new[i]
+            # The scheme applies on leg i the friction + disturbance + brake impulse
+            # (w − m_r)·q̇⁺ + h(F − m_r J̇ẋ) − (f − m_r q̇) over the substep.
+            self.work_friction += qd_new[i] * (
+                (ws[i] - mr) * qd_new[i] - (h * (F[i] - mr * jds[i]) - (fs[i] - mr * qds[i]))
+            )
+
+    def _advance(self, tw: list[float], h: float) -> None:
+        """Pose update with the new twist: P += h v, R ← exp(h ω̂) R (Rodrigues)."""
+        self._tw = tw
+        vx, vy, vz, wx, wy, wz = tw
+        P = self._P
+        P[0] += h * vx
+        P[1] += h * vy
+        P[2] += h * vz
+        th = h * math.sqrt(wx * wx + wy * wy + wz * wz)
+        if th < 1e-15:
+            return
+        s = math.sin(th) / th * h
+        c = (1.0 - math.cos(th)) / (th * th) * h * h
+        # E = I + s ω̂ + c ω̂²
+        xx, yy, zz = wx * wx, wy * wy, wz * wz
+        e00 = 1.0 - c * (yy + zz)
+        e11 = 1.0 - c * (xx + zz)
+        e22 = 1.0 - c * (xx + yy)
+        e01 = -s * wz + c * wx * wy
+        e10 = s * wz + c * wx * wy
+        e02 = s * wy + c * wx * wz
+        e20 = -s * wy + c * wx * wz
+        e12 = -s * wx + c * wy * wz
+        e21 = s * wx + c * wy * wz
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._R
+        self._R = [
+            e00 * r00 + e01 * r10 + e02 * r20,
+            e00 * r01 + e01 * r11 + e02 * r21,
+            e00 * r02 + e01 * r12 + e02 * r22,
+            e10 * r00 + e11 * r10 + e12 * r20,
+            e10 * r01 + e11 * r11 + e12 * r21,
+            e10 * r02 + e11 * r12 + e12 * r22,
+            e20 * r00 + e21 * r10 + e22 * r20,
+            e20 * r01 + e21 * r11 + e22 * r21,
+            e20 * r02 + e21 * r12 + e22 * r22,
+        ]
+
+    def _update_measurement(self) -> None:
+        self._legs_cache = self._legs()
+        _, qs, qds, _ = self._legs_cache
+        self._q_true = np.array(qs)
+        self._qd_true = np.array(qds)
+        e = self.effects
+        if e.noise_q > 0.0 or e.noise_qdot > 0.0:
+            z = self._rng.standard_normal(12)
+            self._q_meas = self._q_true + e.noise_q * z[:6]
+            self._qd_meas = self._qd_true + e.noise_qdot * z[6:]
+        else:
+            self._q_meas = self._q_true
+            self._qd_meas = self._qd_true
+
+    def measure(self) -> JointSample:
+        """Leg lengths q = IK(X) and rates q̇ = J ẋ now, plus measurement noise."""
+        return JointSample(q=self._q_meas.copy(), qdot=self._qd_meas.copy())
+
+    def truth(self) -> PlantTruth:
+        """Noise-free joints, true pose and twist, and the energy counters."""
+        return PlantTruth(
+            t=self._t,
+            q=self._q_true.copy(),
+            qdot=self._qd_true.copy(),
+            pose=self.pose(),
+            twist=self.twist(),
+            extra={
+                "moving_mass": self._m,
+                "work_motor": self.work_motor,
+                "work_friction": self.work_friction,
+            },
+        )
+
+    # -- diagnostics (not real-time) -----------------------------------------------------
+    def energy(self) -> float:
+        """Kinetic (platform + reflected rotors) + potential energy now (J, leg side)."""
+        Mp, r, _ = self._platform()
+        tw = np.array(self._tw)
+        kin = 0.5 * float(tw @ Mp @ tw) + 0.5 * self._mr * float(self._qd_true @ self._qd_true)
+        return kin + self._m * self._g * (self._P[2] + r[2])
+
+    def friction_force(self, qdot: np.ndarray) -> np.ndarray:
+        """The true friction force per leg (N) at leg rates ``qdot``."""
+        e = self.effects
+        level = self.fc.copy()
+        if e.stribeck:
+            level = level + (self.fst - self.fc) * np.exp(-((qdot / e.stribeck_velocity) ** 2))
+        return self.fv * qdot + level * np.tanh(qdot / e.regularisation_velocity)
+
+    def pose_acceleration(self, torques: np.ndarray) -> np.ndarray:
+        """ẍ of the continuous model at the current state (explicit friction, no brake).
+
+        Solves (M_p + m_r JᵀJ) ẍ = Jᵀ(Γ/k_f − F_f(q̇) − F_d − m_r J̇ẋ) − C_pẋ − G_p.
+        """
+        rows, qs, qds, jds = self._legs()
+        J = np.array(rows)
+        Mp, r, Iw = self._platform()
+        bias = np.array(self._bias(r, Iw))
+        qd = np.array(qds)
+        f = (
+            np.asarray(torques, float) / self._kf
+            - self.friction_force(qd)
+            - self._mr * np.array(jds)
+        )
+        e = self.effects
+        if e.screw_disturbance > 0:
+            f -= e.screw_disturbance * np.sin(self.params.k_alpha * np.array(qs) + self.phases)
+        return np.linalg.solve(Mp + self._mr * J.T @ J, J.T @ f - bias)
