@@ -10,7 +10,8 @@ linearly implicit (semi-implicit Euler) scheme
 with m_r = k_α I_m / k_f (the rotor inertia reflected to the leg, kg), F = Γ / k_f the
 motor force (N), q̇ = J ẋ, and the friction written as F_f = c(q̇)·q̇ with its *chord*
 c(q̇) = f_v + F_level(q̇)·tanh(q̇/v_r)/q̇ taken at the start of the substep and applied to
-the new velocity. The chord is positive and bounded (F_level/v_r at rest), so the step
+the new velocity (solved in increment form, A·Δẋ = Jᵀ h(F − m_r J̇ẋ − F_d − F_b − c q̇)
+− h(C_pẋ + G_p), where the rotor term cancels). The chord is positive and bounded (F_level/v_r at rest), so the step
 is unconditionally stable and never overshoots through zero velocity: stiction holds
 with a creep below ``regularisation_velocity`` and no chattering. The pose then moves
 with the new twist (P += h v, R ← exp(h ω̂) R). The encoder reads q = IK(X) exactly.
@@ -118,6 +119,7 @@ class HexapodPlant(Plant):
         self.max_torque = np.full(6, params.max_torque)
         self._A = [tuple(float(v) for v in a) for a in params.base_joints]
         self._B = [tuple(float(v) for v in b) for b in params.platform_joints]
+        self._leg_consts: list[tuple[float, ...]] = []
         self._kf = params.k_f
         self._mr = params.k_alpha * params.motor_inertia / params.k_f  # kg, per leg
         self._g = params.gravity
@@ -180,10 +182,19 @@ class HexapodPlant(Plant):
         self.fc = p.dry_friction * (1.0 + e.friction_error * u_fs)
         self.fst = self.fc * (e.stiction_ratio if e.stribeck else 1.0)
         self.phases = phases
-        self._fv_l = self.fv.tolist()
-        self._fc_l = self.fc.tolist()
-        self._fst_l = self.fst.tolist()
-        self._ph_l = phases.tolist()
+        # per-leg constants of the hot loop: A_x, A_y, B_x, B_y, f_v, F_c, F_st, φ
+        self._leg_consts = [
+            (a[0], a[1], b[0], b[1], fv_i, fc_i, fst_i, ph_i)
+            for a, b, fv_i, fc_i, fst_i, ph_i in zip(
+                self._A,
+                self._B,
+                self.fv.tolist(),
+                self.fc.tolist(),
+                self.fst.tolist(),
+                phases.tolist(),
+                strict=True,
+            )
+        ]
         self._t = 0.0
         self._brake_on = [False] * 6
         self._qlock = [0.0] * 6
@@ -344,62 +355,70 @@ class HexapodPlant(Plant):
         dist = e.screw_disturbance
         ka = self.params.k_alpha
         reuse = e.reuse_mass_matrix
-        fv, fc, fst, ph = self._fv_l, self._fc_l, self._fst_l, self._ph_l
+        legs = self._leg_consts
         brake_on, qlock = self._brake_on, self._qlock
         track = self.track_energy
         buf = self._buf
         Jv = buf[:36].reshape(6, 6)
         Zv = buf[36:78].reshape(6, 7)
         bias_v = buf[78:84]
-        tw_arr = np.array(self._tw)
+        P = self._P
         for k in range(n):
-            rows, qs, qds, jds = self._legs_cache if k == 0 else self._legs()
             if k == 0 or not reuse:
                 Mp, r, Iw = self._platform()
+            r00, r01, _, r10, r11, _, r20, r21, _ = self._R
+            px, py, pz = P
+            vx, vy, vz, wx, wy, wz = tw = self._tw
             flat: list[float] = []
             zflat: list[float] = []
-            ws: list[float] = []
-            fs: list[float] = []
-            for i in range(6):
-                qd = qds[i]
-                level = fc[i]
+            if track:
+                rec: list[tuple[float, float, float, float, float]] = []
+            for i, (ax, ay, bx0, by0, fv, fc, fst, ph) in enumerate(legs):
+                # leg kinematics (joints in z = 0 of their frames), as in _legs()
+                bx = r00 * bx0 + r01 * by0
+                by = r10 * bx0 + r11 * by0
+                bz = r20 * bx0 + r21 * by0
+                lx, ly, lz = px + bx - ax, py + by - ay, pz + bz
+                q = math.sqrt(lx * lx + ly * ly + lz * lz)
+                iq = 1.0 / q
+                sx, sy, sz = lx * iq, ly * iq, lz * iq
+                wbx, wby, wbz = wy * bz - wz * by, wz * bx - wx * bz, wx * by - wy * bx
+                ux, uy, uz = vx + wbx, vy + wby, vz + wbz
+                qd = sx * ux + sy * uy + sz * uz
+                jd = (ux * ux + uy * uy + uz * uz - qd * qd) * iq + (
+                    sx * (wy * wbz - wz * wby)
+                    + sy * (wz * wbx - wx * wbz)
+                    + sz * (wx * wby - wy * wbx)
+                )
+                cx, cy, cz = by * sz - bz * sy, bz * sx - bx * sz, bx * sy - by * sx
+                # friction as a chord: level·tanh(q̇/v_r)/q̇ (→ level/v_r at rest)
+                level = fc
                 if stribeck:
                     x = qd * ivs
-                    level += (fst[i] - level) * math.exp(-x * x)
-                # chord of the tanh-regularised friction: level·tanh(q̇/v_r)/q̇ (→ level/v_r)
+                    level += (fst - fc) * math.exp(-x * x)
                 y = qd * ivr
-                c = fv[i] + (level * ivr * math.tanh(y) / y if abs(y) > 1e-8 else level * ivr)
-                fi = F[i] - mr * jds[i]
+                c = fv + (level * ivr * math.tanh(y) / y if abs(y) > 1e-8 else level * ivr)
+                fi = F[i] - mr * jd
                 if dist > 0.0:
-                    fi -= dist * math.sin(ka * qs[i] + ph[i])
+                    fi -= dist * math.sin(ka * q + ph)
                 if brake_on[i]:
                     c += kbh
-                    fi -= kb * (qs[i] - qlock[i])
+                    fi -= kb * (q - qlock[i])
                 wi = mr + h * c
-                row = rows[i]
-                flat += row
-                zflat += [
-                    wi * row[0],
-                    wi * row[1],
-                    wi * row[2],
-                    wi * row[3],
-                    wi * row[4],
-                    wi * row[5],
-                ]
-                fz = mr * qd + h * fi
-                zflat.append(fz)
-                ws.append(wi)
-                fs.append(fz)
-            buf[:] = flat + zflat + self._bias(r, Iw)
+                flat += (sx, sy, sz, cx, cy, cz)
+                # Δ-form: A Δẋ = Jᵀ h (f − c q̇) − h (C_pẋ + G_p); the rotor term cancels.
+                zflat += (wi * sx, wi * sy, wi * sz, wi * cx, wi * cy, wi * cz, h * (fi - c * qd))
+                if track:
+                    rec.append((c, fi, jd, qd, F[i]))
+            bias = self._bias(r, Iw)
+            buf[:] = flat + zflat + bias
             Q = Jv.T @ Zv
-            A = Mp + Q[:, :6]
-            rhs = Q[:, 6] + Mp @ tw_arr - h * bias_v
-            _, tw_arr, info = _dposv(A, rhs)
+            _, dtw, info = _dposv(Mp + Q[:, :6], Q[:, 6] - h * bias_v)
             if info != 0:
                 raise FloatingPointError(f"hexapod plant: step matrix not positive (info={info})")
-            new = tw_arr.tolist()
+            new = [a + b for a, b in zip(tw, dtw.tolist(), strict=True)]
             if track:
-                self._track(Jv, tw_arr, F, h, mr, qds, jds, ws, fs)
+                self._track(Jv, new, h, mr, rec)
             self._advance(new, h)
         self._t += dt
         self._update_measurement()
@@ -407,24 +426,18 @@ class HexapodPlant(Plant):
     def _track(
         self,
         J: np.ndarray,
-        tw: np.ndarray,
-        F: list[float],
+        tw: list[float],
         h: float,
         mr: float,
-        qds: list[float],
-        jds: list[float],
-        ws: list[float],
-        fs: list[float],
+        rec: list[tuple[float, float, float, float, float]],
     ) -> None:
         """Energy counters of one substep, with the forces exactly as the scheme applied."""
-        qd_new = (J @ tw).tolist()
-        for i in range(6):
-            self.work_motor += h * F[i] * qd_new[i]
-            # The scheme applies on leg i the friction + disturbance + brake impulse
-            # (w − m_r)·q̇⁺ + h(F − m_r J̇ẋ) − (f − m_r q̇) over the substep.
-            self.work_friction += qd_new[i] * (
-                (ws[i] - mr) * qd_new[i] - (h * (F[i] - mr * jds[i]) - (fs[i] - mr * qds[i]))
-            )
+        qd_new = (J @ np.array(tw)).tolist()
+        for (c, fi, jd, _, F), qn in zip(rec, qd_new, strict=True):
+            self.work_motor += h * F * qn
+            # The scheme applies on the leg the force c·q̇⁺ + F_d + F_b, where
+            # F_d + F_b = F − m_r J̇ẋ − f_i (the explicit part).
+            self.work_friction += h * qn * (c * qn + F - mr * jd - fi)
 
     def _advance(self, tw: list[float], h: float) -> None:
         """Pose update with the new twist: P += h v, R ← exp(h ω̂) R (Rodrigues)."""
