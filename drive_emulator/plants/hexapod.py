@@ -11,10 +11,12 @@ with m_r = k_α I_m / k_f (the rotor inertia reflected to the leg, kg), F = Γ /
 motor force (N), q̇ = J ẋ, and the friction written as F_f = c(q̇)·q̇ with its *chord*
 c(q̇) = f_v + F_level(q̇)·tanh(q̇/v_r)/q̇ taken at the start of the substep and applied to
 the new velocity (solved in increment form, A·Δẋ = Jᵀ h(F − m_r J̇ẋ − F_d − F_b − c q̇)
-− h(C_pẋ + G_p), where the rotor term cancels). The chord is positive and bounded (F_level/v_r at rest), so the step
-is unconditionally stable and never overshoots through zero velocity: stiction holds
-with a creep below ``regularisation_velocity`` and no chattering. The pose then moves
-with the new twist (P += h v, R ← exp(h ω̂) R). The encoder reads q = IK(X) exactly.
+− h(C_pẋ + G_p), where the rotor term cancels). The chord is positive and bounded
+(F_level/v_r at rest), so the step stays stable however stiff the stiction regime is
+and does not chatter (for a single leg it cannot overshoot through zero velocity):
+stiction holds with a creep of the order of ``regularisation_velocity`` times
+atanh(load / stiction). The pose then moves with the new twist (P += h v,
+R ← exp(h ω̂) R). The encoder reads q = IK(X) exactly; there is no FK in the plant.
 
 True-plant effects (each configurable through :class:`TruePlantDefaults`, defaults on,
 numbers and reasons in ``hil/presets/<name>.toml``), all seeded by :meth:`reset`:
@@ -59,6 +61,8 @@ from hil.robots.hexapod import (
     TruePlantDefaults,
     composite_body,
     euler_from_rotation,
+    rigid_body_bias,
+    rigid_body_inertia,
     rotation,
 )
 
@@ -262,64 +266,12 @@ class HexapodPlant(Plant):
         return rows, qs, qds, jds
 
     def _platform(self) -> tuple[np.ndarray, list[float], list[list[float]]]:
-        """(M_p, r = R d, I_w = R I_c Rᵀ) of the composite body at the current R.
-
-        M_p = [[m I, −m D], [m D, I_w − m D D]], D = skew(r) (SPEC closed form).
-        """
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._R
-        R = ((r00, r01, r02), (r10, r11, r12), (r20, r21, r22))
-        m = self._m
-        dx, dy, dz = self._d
-        rx = r00 * dx + r01 * dy + r02 * dz
-        ry = r10 * dx + r11 * dy + r12 * dz
-        rz = r20 * dx + r21 * dy + r22 * dz
-        (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = self._Ic_l
-        RI = [
-            (a * c00 + b * c10 + c * c20, a * c01 + b * c11 + c * c21, a * c02 + b * c12 + c * c22)
-            for a, b, c in R
-        ]
-        Iw = [[u[0] * v[0] + u[1] * v[1] + u[2] * v[2] for v in R] for u in RI]
-        # I_w − m D D = I_w + m (‖r‖² I − r rᵀ)
-        rr = rx * rx + ry * ry + rz * rz
-        rv = (rx, ry, rz)
-        K = [
-            [Iw[i][j] + m * ((rr if i == j else 0.0) - rv[i] * rv[j]) for j in range(3)]
-            for i in range(3)
-        ]
-        mrx, mry, mrz = m * rx, m * ry, m * rz
-        Mp = np.array(
-            (
-                (m, 0.0, 0.0, 0.0, mrz, -mry),
-                (0.0, m, 0.0, -mrz, 0.0, mrx),
-                (0.0, 0.0, m, mry, -mrx, 0.0),
-                (0.0, -mrz, mry, *K[0]),
-                (mrz, 0.0, -mrx, *K[1]),
-                (-mry, mrx, 0.0, *K[2]),
-            )
-        )
-        return Mp, [rx, ry, rz], Iw
+        """(M_p, r = R d, I_w = R I_c Rᵀ) of the composite body at the current R."""
+        return rigid_body_inertia(self._R, self._m, self._d, self._Ic_l)
 
     def _bias(self, r: list[float], Iw: list[list[float]]) -> list[float]:
         """C_pẋ + G_p (closed form, SPEC §2.1) in plain floats."""
-        m = self._m
-        wx, wy, wz = self._tw[3:]
-        rx, ry, rz = r
-        (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = Iw
-        # ω × r, ω × (ω × r)
-        ax, ay, az = wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx
-        bx, by, bz = wy * az - wz * ay, wz * ax - wx * az, wx * ay - wy * ax
-        hx = i00 * wx + i01 * wy + i02 * wz
-        hy = i10 * wx + i11 * wy + i12 * wz
-        hz = i20 * wx + i21 * wy + i22 * wz
-        mg = m * self._g
-        return [
-            m * bx,
-            m * by,
-            m * bz + mg,
-            wy * hz - wz * hy + m * (ry * bz - rz * by) + ry * mg,
-            wz * hx - wx * hz + m * (rz * bx - rx * bz) - rx * mg,
-            wx * hy - wy * hx + m * (rx * by - ry * bx),
-        ]
+        return rigid_body_bias(self._m, self._g, r, Iw, self._tw[3:])
 
     # -- dynamics ------------------------------------------------------------------------
     def step(self, torques: np.ndarray, dt: float, brake: np.ndarray | None = None) -> None:

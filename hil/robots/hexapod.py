@@ -435,6 +435,78 @@ def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
+def rigid_body_inertia(
+    R: Sequence[float], m: float, d: Sequence[float], Ic: Sequence[Sequence[float]]
+) -> tuple[np.ndarray, list[float], list[list[float]]]:
+    """M_p of a rigid body in base-frame twist coordinates, in plain floats.
+
+    Args:
+        R: rotation matrix, row-major, 9 floats.
+        m: mass (kg); d: centre of mass in the platform frame (m); Ic: inertia about
+            the centre of mass in platform axes (3x3 nested).
+
+    Returns:
+        (M_p = [[m I, −m D], [m D, I_w − m D D]] (6,6), r = R d, I_w = R I_c Rᵀ).
+    """
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+    rows = ((r00, r01, r02), (r10, r11, r12), (r20, r21, r22))
+    dx, dy, dz = d
+    rx = r00 * dx + r01 * dy + r02 * dz
+    ry = r10 * dx + r11 * dy + r12 * dz
+    rz = r20 * dx + r21 * dy + r22 * dz
+    (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = Ic
+    RI = [
+        (a * c00 + b * c10 + c * c20, a * c01 + b * c11 + c * c21, a * c02 + b * c12 + c * c22)
+        for a, b, c in rows
+    ]
+    Iw = [[u[0] * v[0] + u[1] * v[1] + u[2] * v[2] for v in rows] for u in RI]
+    # I_w − m D D = I_w + m (‖r‖² I − r rᵀ)
+    rr = rx * rx + ry * ry + rz * rz
+    rv = (rx, ry, rz)
+    K = [
+        [Iw[i][j] + m * ((rr if i == j else 0.0) - rv[i] * rv[j]) for j in range(3)]
+        for i in range(3)
+    ]
+    mrx, mry, mrz = m * rx, m * ry, m * rz
+    Mp = np.array(
+        (
+            (m, 0.0, 0.0, 0.0, mrz, -mry),
+            (0.0, m, 0.0, -mrz, 0.0, mrx),
+            (0.0, 0.0, m, mry, -mrx, 0.0),
+            (0.0, -mrz, mry, *K[0]),
+            (mrz, 0.0, -mrx, *K[1]),
+            (-mry, mrx, 0.0, *K[2]),
+        )
+    )
+    return Mp, [rx, ry, rz], Iw
+
+
+def rigid_body_bias(
+    m: float, g: float, r: Sequence[float], Iw: Sequence[Sequence[float]], w: Sequence[float]
+) -> list[float]:
+    """C_pẋ + G_p of a rigid body (closed form, SPEC §2.1), in plain floats.
+
+    C_pẋ = [m ω×(ω×r); ω×(I_w ω) + m r×(ω×(ω×r))], G_p = [m g e_z; m r × g e_z].
+    """
+    wx, wy, wz = w
+    rx, ry, rz = r
+    (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = Iw
+    ax, ay, az = wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx
+    bx, by, bz = wy * az - wz * ay, wz * ax - wx * az, wx * ay - wy * ax
+    hx = i00 * wx + i01 * wy + i02 * wz
+    hy = i10 * wx + i11 * wy + i12 * wz
+    hz = i20 * wx + i21 * wy + i22 * wz
+    mg = m * g
+    return [
+        m * bx,
+        m * by,
+        m * bz + mg,
+        wy * hz - wz * hy + m * (ry * bz - rz * by) + ry * mg,
+        wz * hx - wx * hz + m * (rz * bx - rx * bz) - rx * mg,
+        wx * hy - wy * hx + m * (rx * by - ry * bx),
+    ]
+
+
 # ---------------------------------------------------------------------------------------
 # The model
 
@@ -483,6 +555,8 @@ class HexapodModel:
         self._fs = params.k_f * params.dry_friction
         self._veps = params.friction_smoothing_velocity
         self.body = composite_body((params.platform_body, *self.payloads))
+        self._body_com_l = self.body.com.tolist()
+        self._body_inertia_l = self.body.inertia.tolist()
         self._rotor_I = self.rotor * np.eye(6)
         # G_p = g·M_p[:, 2] holds for the rigid body with gravity along −z
         self._gravity_from_mass = True
@@ -501,6 +575,7 @@ class HexapodModel:
         self._pin_model = model
         self._pin_data = model.createData()
         self._pin_q = np.zeros(7)
+        self._zero3 = np.zeros(3)
 
     def with_payloads(self, payloads: Sequence[Body]) -> HexapodModel:
         """A copy of this model carrying other payload bodies."""
@@ -520,14 +595,14 @@ class HexapodModel:
         return R, b, L / q[:, None], q
 
     def _kin(
-        self, X: np.ndarray, twist: np.ndarray | None
+        self, X: np.ndarray, twist: np.ndarray | None, Rm: np.ndarray | None = None
     ) -> tuple[list[float], list[list[float]], list[float]]:
         """(q, J rows, J̇ẋ) in plain floats, one pass over the legs.
 
         Numpy call overhead dominates at this size, so the per-leg arithmetic is scalar.
         ``twist=None`` skips J̇ẋ (returned empty).
         """
-        R = rotation(X[3], X[4], X[5]).tolist()
+        R = (rotation(X[3], X[4], X[5]) if Rm is None else Rm).tolist()
         (r00, r01, _), (r10, r11, _), (r20, r21, _) = R
         px, py, pz = float(X[0]), float(X[1]), float(X[2])
         if twist is not None:
@@ -766,19 +841,43 @@ class HexapodModel:
         qpin = self._pin_q
         qpin[:3] = X[:3]
         qpin[3:] = pin.Quaternion(R).coeffs()
-        Rt = R.T
-        v, w = twist[:3], twist[3:]
-        nu = np.concatenate((Rt @ v, Rt @ w))
-        a = np.zeros(6)
-        a[:3] = -(Rt @ _cross3(w, v))
-        # rnea with the correction acceleration Ṫᵀẋ gives M_ff Ṫᵀẋ + C ν + g in one pass.
-        tau = pin.rnea(model, data, qpin, nu, a)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R.reshape(-1).tolist()
+        vx, vy, vz, wx, wy, wz = twist.tolist()
+        cx, cy, cz = wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx  # ω × v
+        # body-frame twist ν = Tᵀẋ and the correction acceleration Ṫᵀẋ = [−Rᵀ(ω × v); 0]
+        nu_a = np.array(
+            (
+                r00 * vx + r10 * vy + r20 * vz,
+                r01 * vx + r11 * vy + r21 * vz,
+                r02 * vx + r12 * vy + r22 * vz,
+                r00 * wx + r10 * wy + r20 * wz,
+                r01 * wx + r11 * wy + r21 * wz,
+                r02 * wx + r12 * wy + r22 * wz,
+                -(r00 * cx + r10 * cy + r20 * cz),
+                -(r01 * cx + r11 * cy + r21 * cz),
+                -(r02 * cx + r12 * cy + r22 * cz),
+                0.0,
+                0.0,
+                0.0,
+            )
+        )
+        # rnea with the correction acceleration gives M_ff Ṫᵀẋ + C ν + g in one pass.
+        tx, ty, tz, nx, ny, nz = pin.rnea(model, data, qpin, nu_a[:6], nu_a[6:]).tolist()
         # M_p is the body's spatial inertia moved to world-aligned axes at P, which is
         # T M_ff Tᵀ for a single free-flyer (cheaper than crba + two 6x6 products).
-        Mp = pin.SE3(R, np.zeros(3)).act(model.inertias[1]).matrix()
+        Mp = pin.SE3(R, self._zero3).act(model.inertias[1]).matrix()
         # gravity's generalized force: the inertia times the upward acceleration g e_z
         Gp = self.g * Mp[:, 2]
-        CG = np.concatenate((R @ tau[:3], R @ tau[3:]))
+        CG = np.array(
+            (
+                r00 * tx + r01 * ty + r02 * tz,
+                r10 * tx + r11 * ty + r12 * tz,
+                r20 * tx + r21 * ty + r22 * tz,
+                r00 * nx + r01 * ny + r02 * nz,
+                r10 * nx + r11 * ny + r12 * nz,
+                r20 * nx + r21 * ny + r22 * nz,
+            )
+        )
         return Mp, CG - Gp, Gp
 
     def platform_terms_crba(
@@ -820,29 +919,22 @@ class HexapodModel:
     def _closed_form(
         self, R: np.ndarray, w: np.ndarray, body: Body
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        m = body.mass
-        r = R @ body.com
-        D = skew(r)
-        Iw = R @ body.inertia @ R.T
-        Mp = np.empty((6, 6))
-        Mp[:3, :3] = m * np.eye(3)
-        Mp[:3, 3:] = -m * D
-        Mp[3:, :3] = m * D
-        Mp[3:, 3:] = Iw - m * (D @ D)
-        wwr = _cross3(w, _cross3(w, r))
-        Cp = np.empty(6)
-        Cp[:3] = m * wwr
-        Cp[3:] = _cross3(w, Iw @ w) + m * _cross3(r, wwr)
-        mg = m * self.g
-        Gp = np.array((0.0, 0.0, mg, r[1] * mg, -r[0] * mg, 0.0))
-        return Mp, Cp, Gp
+        if body is self.body:
+            d, Ic = self._body_com_l, self._body_inertia_l
+        else:
+            d, Ic = body.com.tolist(), body.inertia.tolist()
+        Mp, r, Iw = rigid_body_inertia(R.reshape(-1).tolist(), body.mass, d, Ic)
+        mg = body.mass * self.g
+        Gp = [0.0, 0.0, mg, r[1] * mg, -r[0] * mg, 0.0]
+        CG = rigid_body_bias(body.mass, self.g, r, Iw, w.tolist())
+        return Mp, np.array([a - b for a, b in zip(CG, Gp, strict=True)]), np.array(Gp)
 
     def _platform(
-        self, X: np.ndarray, twist: np.ndarray
+        self, X: np.ndarray, twist: np.ndarray, R: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self.backend == "pinocchio":
-            return self.platform_terms(X, twist)
-        return self.platform_terms_closed_form(X, twist)
+            return self._pin_terms(R, X, twist)
+        return self._closed_form(R, twist[3:], self.body)
 
     def joint_dynamics(
         self, X: np.ndarray, twist: np.ndarray
@@ -855,9 +947,10 @@ class HexapodModel:
         Returns:
             (M (6,6), C q̇ (6,), G (6,)).
         """
-        _, rows, jds = self._kin(X, twist)
+        R = rotation(X[3], X[4], X[5])
+        _, rows, jds = self._kin(X, twist, R)
         J = np.array(rows)
-        Mp, Cp, Gp = self._platform(X, twist)
+        Mp, Cp, Gp = self._platform(X, twist, R)
         lu, piv, info = _dgetrf(J)
         if info != 0:
             raise SingularPoseError(f"joint_dynamics: J is singular at pose {X}")
