@@ -37,8 +37,10 @@ numbers and reasons in ``hil/presets/<name>.toml``), all seeded by :meth:`reset`
 The holding brake: while ``brake[i]`` is true leg i is clamped by a stiff spring-damper
 (``brake_stiffness``, ``brake_damping``) anchored at the leg length where the brake
 engaged; it is integrated implicitly in the same step (the spring adds k·h to the
-chord), so it is stable at any stiffness. With torque off and no brake, gravity pulls
-the platform down through the legs' friction.
+chord), so it is stable at any stiffness (deflection = leg force / stiffness, e.g.
+49 µm at 18 N·m with the presets). With torque off and no brake, gravity pulls the
+platform down through the legs' friction until the legs reach their mechanical end
+stops (``leg_min`` / ``leg_max``, one-sided spring-dampers integrated the same way).
 
 Torque and encoder quantization and the velocity estimate belong to the drive.
 """
@@ -300,6 +302,9 @@ class HexapodPlant(Plant):
                 self._brake_on[i] = on
         kbh = e.brake_stiffness * h + e.brake_damping
         kb = e.brake_stiffness
+        ks = e.end_stop_stiffness
+        ksh = ks * h + e.end_stop_damping
+        qmin, qmax = self.params.leg_min, self.params.leg_max
         mr = self._mr
         ivr = 1.0 / e.regularisation_velocity
         ivs = 1.0 / e.stribeck_velocity
@@ -356,6 +361,12 @@ class HexapodPlant(Plant):
                 if brake_on[i]:
                     c += kbh
                     fi -= kb * (q - qlock[i])
+                if q < qmin:
+                    c += ksh
+                    fi -= ks * (q - qmin)
+                elif q > qmax:
+                    c += ksh
+                    fi -= ks * (q - qmax)
                 wi = mr + h * c
                 flat += (sx, sy, sz, cx, cy, cz)
                 # Δ-form: A Δẋ = Jᵀ h (f − c q̇) − h (C_pẋ + G_p); the rotor term cancels.

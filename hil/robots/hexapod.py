@@ -131,6 +131,8 @@ class TruePlantDefaults:
     noise_qdot: float
     brake_stiffness: float
     brake_damping: float
+    end_stop_stiffness: float
+    end_stop_damping: float
     reuse_mass_matrix: bool
 
 
@@ -163,6 +165,8 @@ class HexapodParams:
     home_height: float
     base_half_angle_deg: float
     platform_half_angle_deg: float
+    leg_min: float
+    leg_max: float
     cond_limit: float
     plant: TruePlantDefaults
 
@@ -235,6 +239,8 @@ _SCHEMA: dict[str, dict[str, str]] = {
         "home_height": "pos",
         "base_half_angle_deg": "angle",
         "platform_half_angle_deg": "angle",
+        "leg_min": "pos",
+        "leg_max": "pos",
         "cond_limit": "pos",
     },
     "plant": {
@@ -251,6 +257,8 @@ _SCHEMA: dict[str, dict[str, str]] = {
         "noise_qdot": "nonneg",
         "brake_stiffness": "pos",
         "brake_damping": "nonneg",
+        "end_stop_stiffness": "pos",
+        "end_stop_damping": "nonneg",
         "reuse_mass_matrix": "bool",
     },
 }
@@ -359,6 +367,18 @@ def load_hexapod_preset(name_or_path: str | Path) -> HexapodParams:
             f"{p}: actuator.rated_torque = {ac['rated_torque']} must not exceed "
             f"actuator.max_torque = {ac['max_torque']}"
         )
+    home_leg = float(
+        np.linalg.norm(
+            _joint_ring(ge["platform_radius"], ge["platform_half_angle_deg"])[0]
+            + (0.0, 0.0, ge["home_height"])
+            - _joint_ring(ge["base_radius"], ge["base_half_angle_deg"])[0]
+        )
+    )
+    if not ge["leg_min"] < home_leg < ge["leg_max"]:
+        raise PresetError(
+            f"{p}: the home leg length {home_leg:.4f} m must lie strictly between "
+            f"geometry.leg_min = {ge['leg_min']} and geometry.leg_max = {ge['leg_max']}"
+        )
     return HexapodParams(
         name=top["name"],
         gravity=top["gravity"],
@@ -382,6 +402,8 @@ def load_hexapod_preset(name_or_path: str | Path) -> HexapodParams:
         home_height=ge["home_height"],
         base_half_angle_deg=ge["base_half_angle_deg"],
         platform_half_angle_deg=ge["platform_half_angle_deg"],
+        leg_min=ge["leg_min"],
+        leg_max=ge["leg_max"],
         cond_limit=ge["cond_limit"],
         plant=TruePlantDefaults(**tp),
     )

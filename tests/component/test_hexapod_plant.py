@@ -55,6 +55,18 @@ def test_falls_with_torque_off_and_no_brake(name):
     assert np.all(tr.qdot < -0.05)  # every leg is being pushed in
 
 
+def test_falling_platform_comes_to_rest_on_the_end_stops():
+    p = load_hexapod_preset("foehn")
+    plant = HexapodPlant(p)
+    plant.reset(0)
+    for _ in range(3000):  # 1.5 s
+        plant.step(np.zeros(6), T)
+    tr = plant.truth()
+    # the legs sit on the lower stops, deflected by the weight only (µm), at rest
+    assert np.all(tr.q < p.leg_min) and np.all(tr.q > p.leg_min - 1e-4)
+    assert np.abs(tr.qdot).max() < 1e-4
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_brake_holds_with_torque_off(name):
     p = load_hexapod_preset(name)

@@ -60,7 +60,15 @@ def _comment_block(text: str, key: str) -> str:
     return "\n".join([header, *block])
 
 
-_ASSUMED = ["rated_torque", "leg_mass ", "stiction_ratio", "com_offset", "base_radius"]
+_ASSUMED = [
+    "rated_torque",
+    "leg_mass ",
+    "stiction_ratio",
+    "com_offset",
+    "base_radius",
+    "leg_min",
+    "leg_max",
+]
 
 
 @pytest.mark.parametrize(
@@ -102,6 +110,11 @@ def test_unknown_name_lists_allowed():
         ("rated_torque = 6.0", "rated_torque = 20.0", r"rated_torque = 20\.0 must not exceed"),
         ("base_half_angle_deg = 8.0", "base_half_angle_deg = 75.0", r"0 < a < 60"),
         ("cond_limit = 1000.0", "cond_limt = 1000.0", r"unknown field\(s\) \['cond_limt'\]"),
+        (
+            "leg_max = 2.25",
+            "leg_max = 1.80",
+            r"home leg length 1\.8688 m must lie strictly between",
+        ),
     ],
 )
 def test_bad_field_is_named(tmp_path, old, new, message):
