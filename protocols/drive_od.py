@@ -1,0 +1,175 @@
+"""The object dictionary of an emulated CiA 402 CST servo drive (SPEC §1.1) and the
+default PDO mappings both sides build their :class:`~protocols.pdo.PdoMap` from."""
+
+from __future__ import annotations
+
+from protocols.canopen import check_node_id, rpdo_id, tpdo_id
+from protocols.od import Access, DataType, Entry, ObjectDictionary
+from protocols.pdo import MapEntry, PdoMap
+
+U8, U16, U32 = DataType.UNSIGNED8, DataType.UNSIGNED16, DataType.UNSIGNED32
+I8, I16, I32 = DataType.INTEGER8, DataType.INTEGER16, DataType.INTEGER32
+
+CONTROLWORD = (0x6040, 0)
+STATUSWORD = (0x6041, 0)
+TARGET_TORQUE = (0x6071, 0)
+POSITION_ACTUAL = (0x6064, 0)
+VELOCITY_ACTUAL = (0x606C, 0)
+TORQUE_ACTUAL = (0x6077, 0)
+
+RPDO1_DEFAULT = (MapEntry(0x6040, 0, 16), MapEntry(0x6071, 0, 16))
+TPDO1_FD_DEFAULT = (
+    MapEntry(0x6041, 0, 16),
+    MapEntry(0x6064, 0, 32),
+    MapEntry(0x606C, 0, 32),
+    MapEntry(0x6077, 0, 16),
+)
+TPDO1_CLASSIC = (MapEntry(0x6041, 0, 16), MapEntry(0x6064, 0, 32))
+TPDO2_CLASSIC = (MapEntry(0x606C, 0, 32), MapEntry(0x6077, 0, 16))
+
+# object types of every mappable object, for PdoMap construction on the master side
+MAPPABLE_TYPES: dict[tuple[int, int], DataType] = {
+    CONTROLWORD: U16,
+    STATUSWORD: U16,
+    TARGET_TORQUE: I16,
+    POSITION_ACTUAL: I32,
+    VELOCITY_ACTUAL: I32,
+    TORQUE_ACTUAL: I16,
+    (0x60B2, 0): I16,
+    (0x6061, 0): I8,
+    (0x603F, 0): U16,
+}
+
+DEVICE_TYPE_CST_SERVO = 0x00020192
+SUPPORTED_MODES_CST = 1 << 9
+
+
+def default_maps(fd: bool = True) -> tuple[PdoMap, list[PdoMap]]:
+    """(RPDO1 map, [TPDO maps]) of the default mapping on CAN FD or classic CAN."""
+    rpdo = PdoMap(RPDO1_DEFAULT, MAPPABLE_TYPES)
+    if fd:
+        return rpdo, [PdoMap(TPDO1_FD_DEFAULT, MAPPABLE_TYPES)]
+    return rpdo, [PdoMap(TPDO1_CLASSIC, MAPPABLE_TYPES), PdoMap(TPDO2_CLASSIC, MAPPABLE_TYPES)]
+
+
+def _record(od: ObjectDictionary, index: int, name: str, subs: list[Entry]) -> None:
+    for n, e in enumerate(subs):
+        od.add(e, object_name=name if n == 0 else None)
+
+
+def build_drive_od(
+    node: int,
+    rated_torque_mnm: int,
+    max_torque_permille: int = 1000,
+    period_us: int = 500,
+    fd: bool = True,
+    heartbeat_ms: int = 100,
+    master_node: int = 0,
+    master_heartbeat_ms: int = 0,
+) -> ObjectDictionary:
+    """The object dictionary of one drive with the default mappings of SPEC §1.1."""
+    check_node_id(node)
+    od = ObjectDictionary(f"drive{node}")
+    od.add_var(0x1000, "Device type", U32, access=Access.CONST, default=DEVICE_TYPE_CST_SERVO)
+    od.add_var(0x1001, "Error register", U8, access=Access.RO)
+    od.add_var(0x1006, "Communication cycle period", U32, default=period_us)
+    od.add_var(0x1007, "Synchronous window length", U32, default=0)
+    od.add_var(0x1017, "Producer heartbeat time", U16, default=heartbeat_ms)
+    _record(
+        od,
+        0x1016,
+        "Consumer heartbeat time",
+        [
+            Entry(0x1016, 0, "Highest sub-index supported", U8, Access.CONST, 1),
+            Entry(
+                0x1016,
+                1,
+                "Consumer heartbeat time 1",
+                U32,
+                Access.RW,
+                (master_node << 16) | master_heartbeat_ms,
+            ),
+        ],
+    )
+    _record(
+        od,
+        0x1018,
+        "Identity object",
+        [
+            Entry(0x1018, 0, "Highest sub-index supported", U8, Access.CONST, 4),
+            Entry(0x1018, 1, "Vendor-ID", U32, Access.RO, 0x00000000),
+            Entry(0x1018, 2, "Product code", U32, Access.RO, 0x00000402),
+            Entry(0x1018, 3, "Revision number", U32, Access.RO, 0x00010000),
+            Entry(0x1018, 4, "Serial number", U32, Access.RO, node),
+        ],
+    )
+    _record(
+        od,
+        0x1400,
+        "RPDO1 communication parameter",
+        [
+            Entry(0x1400, 0, "Highest sub-index supported", U8, Access.CONST, 5),
+            Entry(0x1400, 1, "COB-ID used by RPDO", U32, Access.RW, rpdo_id(1, node)),
+            Entry(0x1400, 2, "Transmission type", U8, Access.RW, 1),
+            Entry(0x1400, 5, "Event timer", U16, Access.RW, 0),
+        ],
+    )
+    _mapping(od, 0x1600, "RPDO1 mapping parameter", RPDO1_DEFAULT)
+    tpdos = [TPDO1_FD_DEFAULT] if fd else [TPDO1_CLASSIC, TPDO2_CLASSIC]
+    for n, mapping in enumerate(tpdos):
+        _record(
+            od,
+            0x1800 + n,
+            f"TPDO{n + 1} communication parameter",
+            [
+                Entry(0x1800 + n, 0, "Highest sub-index supported", U8, Access.CONST, 2),
+                Entry(0x1800 + n, 1, "COB-ID used by TPDO", U32, Access.RW, tpdo_id(n + 1, node)),
+                Entry(0x1800 + n, 2, "Transmission type", U8, Access.RW, 1),
+            ],
+        )
+        _mapping(od, 0x1A00 + n, f"TPDO{n + 1} mapping parameter", mapping)
+    od.add_var(0x603F, "Error code", U16, access=Access.RO, pdo_mappable=True)
+    od.add_var(0x6007, "Abort connection option code", I16, default=1, low=0, high=3)
+    od.add_var(0x6040, "Controlword", U16, pdo_mappable=True)
+    od.add_var(0x6041, "Statusword", U16, access=Access.RO, pdo_mappable=True)
+    od.add_var(0x605A, "Quick stop option code", I16, default=2, low=0, high=6)
+    od.add_var(0x605E, "Fault reaction option code", I16, default=0, low=0, high=2)
+    od.add_var(0x6060, "Modes of operation", I8, default=0, low=0, high=10)
+    od.add_var(0x6061, "Modes of operation display", I8, access=Access.RO, pdo_mappable=True)
+    od.add_var(0x6064, "Position actual value", I32, access=Access.RO, pdo_mappable=True)
+    od.add_var(0x606C, "Velocity actual value", I32, access=Access.RO, pdo_mappable=True)
+    od.add_var(0x6065, "Following error window", U32, default=0xFFFFFFFF)
+    od.add_var(0x6066, "Following error time out", U16, default=0)
+    od.add_var(0x6071, "Target torque", I16, pdo_mappable=True, low=-32768, high=32767)
+    od.add_var(0x6072, "Max torque", U16, default=max_torque_permille, low=0, high=5000)
+    od.add_var(0x6076, "Motor rated torque", U32, default=rated_torque_mnm, access=Access.RO)
+    od.add_var(0x6077, "Torque actual value", I16, access=Access.RO, pdo_mappable=True)
+    od.add_var(0x60B2, "Torque offset", I16, default=0, pdo_mappable=True)
+    _record(
+        od,
+        0x60C2,
+        "Interpolation time period",
+        [
+            Entry(0x60C2, 0, "Highest sub-index supported", U8, Access.CONST, 2),
+            Entry(0x60C2, 1, "Interpolation time period value", U8, Access.RW, 5),
+            Entry(0x60C2, 2, "Interpolation time index", I8, Access.RW, -4),
+        ],
+    )
+    od.add_var(0x6502, "Supported drive modes", U32, access=Access.RO, default=SUPPORTED_MODES_CST)
+    return od
+
+
+def _mapping(od: ObjectDictionary, index: int, name: str, entries: tuple[MapEntry, ...]) -> None:
+    subs = [Entry(index, 0, "Number of mapped objects", U8, Access.RW, len(entries), 0, 8)]
+    for i in range(8):
+        word = entries[i].encode() if i < len(entries) else 0
+        subs.append(Entry(index, i + 1, f"Mapped object {i + 1}", U32, Access.RW, word))
+    _record(od, index, name, subs)
+
+
+def map_from_od(od: ObjectDictionary, mapping_index: int) -> PdoMap:
+    """Build the PdoMap a mapping parameter (0x16xx/0x1Axx) currently describes."""
+    count = od.get(mapping_index, 0)
+    words = [od.get(mapping_index, i + 1) for i in range(count)]
+    dtypes = {(e.index, e.subindex): e.dtype for e in od}
+    return PdoMap.from_words(words, dtypes)
