@@ -127,6 +127,28 @@ TRANSITIONS: dict[tuple[State, Command], tuple[State, int]] = {
     (State.QUICK_STOP_ACTIVE, Command.ENABLE_OPERATION): (State.OPERATION_ENABLED, 16),
 }
 
+# Commands that keep a state as it is: repeated every cycle by a master, never illegal.
+HOLD_COMMANDS: dict[State, frozenset[Command]] = {
+    State.SWITCH_ON_DISABLED: frozenset({Command.DISABLE_VOLTAGE, Command.QUICK_STOP}),
+    State.READY_TO_SWITCH_ON: frozenset({Command.SHUTDOWN}),
+    State.SWITCHED_ON: frozenset({Command.SWITCH_ON}),
+    State.OPERATION_ENABLED: frozenset({Command.ENABLE_OPERATION}),
+    State.QUICK_STOP_ACTIVE: frozenset({Command.QUICK_STOP}),
+    State.FAULT: frozenset(set(Command) - {Command.FAULT_RESET}),
+    State.FAULT_REACTION_ACTIVE: frozenset(set(Command)),
+    State.NOT_READY_TO_SWITCH_ON: frozenset(set(Command)),
+}
+
+
+def is_illegal(state: State, command: Command) -> bool:
+    """A command with no transition from ``state`` that does not merely hold it."""
+    return (
+        command is not Command.NONE
+        and (state, command) not in TRANSITIONS
+        and command not in HOLD_COMMANDS[state]
+    )
+
+
 # Automatic transitions (no command): 0 power-on, 1 self-test done, 13 fault, 14 reaction done.
 AUTO_TRANSITIONS: dict[int, tuple[State | None, State]] = {
     0: (None, State.NOT_READY_TO_SWITCH_ON),

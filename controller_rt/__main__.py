@@ -1,0 +1,157 @@
+"""``python -m controller_rt``: the CANopen master and controller as one process.
+
+Boots the drives (NMT reset communication until every boot-up is heard), configures
+them over SDO (cycle period, CST mode, rated torque), starts them (NMT), enables them
+through the 402 state machine, runs the cyclic loop, and stops them: orderly at the
+end, or a fault-stop (quick stop to every drive) when the supervisor trips.
+
+Exit status: 0 done, 3 fault-stop, 2 bad configuration, 1 protocol failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from controller_rt.app import build_setup
+from controller_rt.loop import LockstepLoop, LoopResult
+from controller_rt.master import Master, MasterError
+from controller_rt.supervisor import Supervisor
+from hil import config as hcfg
+from hil.bus import BusConfigError, make_bus, parse_bus_spec
+from hil.metrics import tracking_metrics
+from protocols import canopen as co
+
+log = logging.getLogger("controller_rt")
+
+EXIT_OK, EXIT_PROTOCOL, EXIT_CONFIG, EXIT_FAULT_STOP = 0, 1, 2, 3
+
+
+def summarize(cfg: hcfg.RunConfig, res: LoopResult, k_alpha: np.ndarray) -> dict[str, object]:
+    lg = res.log
+    n = lg.cycles
+    m = tracking_metrics(lg.q_d[:n], lg.q[:n], lg.torque[:n], lg.qdot[:n], k_alpha, cfg.period)
+    active = slice(1, n)  # cycle 0 has no SYNC of its own inside the run
+    cyc = lg.wait_ns[active] + lg.compute_ns[active] + lg.send_ns[active]
+
+    def pct(a: np.ndarray, p: float) -> float:
+        return float(np.percentile(a, p)) / 1e3 if a.size else 0.0
+
+    return {
+        "run_id": cfg.run_id,
+        "robot": cfg.robot,
+        "controller": cfg.controller,
+        "cycles": n,
+        "enable_cycles": res.enable_cycles,
+        "stop_cycles": res.stop_cycles,
+        "emulated_s": n * cfg.period,
+        "wall_s": res.wall_s,
+        "realtime_factor": n * cfg.period / res.wall_s if res.wall_s > 0 else 0.0,
+        "rmse_q": m.rmse_q,
+        "rmse_axis": list(m.rmse_axis),
+        "max_abs_axis": list(m.max_abs_axis),
+        "peak_torque": m.peak_torque,
+        "energy": m.energy,
+        "timing_us": {
+            "cycle_p50": pct(cyc, 50),
+            "cycle_p99": pct(cyc, 99),
+            "wait_p50": pct(lg.wait_ns[active], 50),
+            "compute_p50": pct(lg.compute_ns[active], 50),
+            "compute_p99": pct(lg.compute_ns[active], 99),
+            "send_p50": pct(lg.send_ns[active], 50),
+        },
+        "trip": None if res.trip is None else res.trip.__dict__,
+        "final_states": {str(k): v for k, v in res.final_states.items()},
+        "emcy": [{"cycle": c, "node": nd, "code": f"0x{code:04X}"} for c, nd, code in res.emcy],
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m controller_rt",
+        description="CANopen master and servo controller for emulated or real CiA 402 drives.",
+    )
+    ap.add_argument(
+        "--config", required=True, help="run configuration (.json from hil run, or .toml)"
+    )
+    ap.add_argument("--result", help="write the run summary (JSON) here")
+    ap.add_argument("--samples", help="write the per-cycle samples (.npz) here")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    args = ap.parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="controller_rt %(levelname)s: %(message)s",
+    )
+    try:
+        text = Path(args.config).read_text()
+        cfg = (
+            hcfg.RunConfig.from_json(text)
+            if args.config.endswith(".json")
+            else hcfg.load(args.config)
+        )
+        if cfg.mode != "lockstep":
+            raise hcfg.ConfigError("mode", cfg.mode, "lockstep (realtime mode is not built yet)")
+        setup = build_setup(cfg)
+        specs = [parse_bus_spec(b, fd=cfg.fd) for b in cfg.buses]
+        buses = [make_bus(s) for s in specs]
+    except (OSError, ValueError, BusConfigError) as exc:
+        print(f"controller_rt: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    bus_nodes = hcfg.split_nodes(cfg)
+    master = Master(
+        buses,
+        bus_nodes,
+        setup.k_alpha,
+        fd=cfg.fd,
+        master_node=cfg.master_node,
+        reply_timeout=cfg.reply_timeout,
+    )
+    try:
+        master.wait_bootup()
+        master.configure(cfg.period)
+        master.nmt(co.NmtCommand.START)
+        nodes = [n for g in bus_nodes for n in g]
+        sup = Supervisor(nodes, cfg.following_error_window, cfg.following_error_timeout, cfg.period)
+        setup.controller.prepare(setup.reference, cfg.period)
+        loop = LockstepLoop(
+            master, setup.controller, setup.reference, cfg.period, sup, setup.hold_torque
+        )
+        res = loop.run()
+    except MasterError as exc:
+        print(f"controller_rt: {exc}", file=sys.stderr)
+        try:
+            master.nmt(co.NmtCommand.STOP)
+        finally:
+            master.shutdown()
+        return EXIT_PROTOCOL
+    master.shutdown()
+    summary = summarize(cfg, res, setup.k_alpha)
+    if args.result:
+        Path(args.result).write_text(json.dumps(summary, indent=1))
+    if args.samples:
+        lg = res.log
+        n = lg.cycles
+        np.savez_compressed(
+            args.samples,
+            t=lg.t[:n],
+            q_d=lg.q_d[:n],
+            q=lg.q[:n],
+            qdot=lg.qdot[:n],
+            torque=lg.torque[:n],
+            statusword=lg.statusword[:n],
+        )
+    if res.trip is not None:
+        states = ", ".join(f"node {k}: {v}" for k, v in res.final_states.items())
+        print(f"controller_rt: fault-stop: {res.trip.message}; drives: {states}", file=sys.stderr)
+        return EXIT_FAULT_STOP
+    log.info("done: %d cycles, RMSE_q %.2f µm", res.log.cycles, summary["rmse_q"] * 1e6)  # type: ignore[operator]
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,55 @@
+"""What the controller process runs for a configuration: its controller, reference and
+model constants, chosen by the robot preset's kind."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from controller_rt.controllers.base import Controller, ReferenceTable
+from hil.config import RunConfig
+from hil.robots.presets import preset_kind
+from hil.robots.single_axis import load_single_axes
+
+
+@dataclass
+class ControlSetup:
+    controller: Controller
+    reference: ReferenceTable
+    k_alpha: np.ndarray
+    hold_torque: np.ndarray
+
+
+def build_setup(cfg: RunConfig) -> ControlSetup:
+    """The controller, reference and constants for ``cfg.robot``."""
+    kind = preset_kind(cfg.robot)
+    builder = BUILDERS.get(kind)
+    if builder is None:
+        raise ValueError(f"robot {cfg.robot!r}: kind {kind!r} has no controller setup")
+    return builder(cfg)
+
+
+def _single_axes(cfg: RunConfig) -> ControlSetup:
+    from controller_rt.controllers.pd import PdGravityController
+    from controller_rt.trajectories.demo import demo_reference
+
+    params = load_single_axes(cfg.robot)
+    if cfg.controller != "pd":
+        raise ValueError(
+            f"configuration field 'controller' = {cfg.controller!r} is not allowed for the "
+            f"{cfg.robot} robot: allowed: pd"
+        )
+    n = len(params.axes)
+    amps = (0.05, 0.03, 0.04, 0.02, 0.05, 0.03)[:n]
+    freqs = (0.5, 0.8, 0.6, 0.9, 0.4, 0.7)[:n]
+    ctl = PdGravityController(params)
+    return ControlSetup(
+        ctl,
+        demo_reference(cfg.period, cfg.duration, amps, freqs),
+        np.array([a.k_alpha for a in params.axes]),
+        ctl.hold_torque(),
+    )
+
+
+BUILDERS = {"single_axes": _single_axes}

@@ -1,0 +1,86 @@
+"""The safety supervisor of the controller (SPEC §3): following error, NaN/Inf guard,
+drive faults. It only decides; the cyclic loop carries out the fault-stop."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from protocols.cia402 import State
+
+
+@dataclass(frozen=True)
+class Trip:
+    """Why and when the run was fault-stopped."""
+
+    cycle: int
+    t: float
+    kind: str  # following_error | non_finite | drive_fault | no_reply
+    axis: int | None
+    node: int | None
+    value: float
+    limit: float
+    message: str
+
+
+class Supervisor:
+    """Following-error window/timeout per axis (0x6065/0x6066 semantics, checked in the
+    controller because a CST drive has no position demand) and the NaN/Inf guard."""
+
+    def __init__(self, nodes: list[int], window: float, timeout: float, period: float) -> None:
+        self.nodes = nodes
+        self.window = window
+        self.timeout_cycles = max(1, round(timeout / period))
+        self.period = period
+        self._over = np.zeros(len(nodes), dtype=int)
+
+    def reset(self) -> None:
+        self._over[:] = 0
+
+    def check(
+        self, cycle: int, e: np.ndarray, torque: np.ndarray, states: list[State]
+    ) -> Trip | None:
+        t = cycle * self.period
+        if not np.all(np.isfinite(torque)):
+            a = int(np.flatnonzero(~np.isfinite(torque))[0])
+            return Trip(
+                cycle,
+                t,
+                "non_finite",
+                a,
+                self.nodes[a],
+                float(torque[a]),
+                0.0,
+                f"axis {a} (node {self.nodes[a]}): non-finite torque command {torque[a]}",
+            )
+        for a, st in enumerate(states):
+            if st in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+                return Trip(
+                    cycle,
+                    t,
+                    "drive_fault",
+                    a,
+                    self.nodes[a],
+                    0.0,
+                    0.0,
+                    f"axis {a} (node {self.nodes[a]}): drive reports {st.name}",
+                )
+        over = np.abs(e) > self.window
+        self._over = np.where(over, self._over + 1, 0)
+        hit = np.flatnonzero(self._over >= self.timeout_cycles)
+        if hit.size:
+            a = int(hit[0])
+            return Trip(
+                cycle,
+                t,
+                "following_error",
+                a,
+                self.nodes[a],
+                float(e[a]),
+                self.window,
+                f"axis {a} (node {self.nodes[a]}): following error {e[a] * 1e3:+.3f} mm exceeds "
+                f"the window ±{self.window * 1e3:.3f} mm for {self.timeout_cycles} cycles "
+                f"({self.timeout_cycles * self.period * 1e3:.1f} ms) at t = {t:.4f} s",
+            )
+        return None

@@ -1,0 +1,111 @@
+"""``python -m drive_emulator``: the emulated drives and their plant as one process.
+
+Reads the run configuration (JSON written by ``hil run``, or a TOML file plus
+overrides), opens the buses, serves until every node is NMT-stopped, a signal, or an
+idle timeout, and writes a JSON report of every drive's final state and counters.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+from drive_emulator.emulator import DriveGroup, EmulatorLoop, PlantEvent
+from drive_emulator.plants.base import Plant
+from drive_emulator.plants.registry import make_plant
+from hil import config as hcfg
+from hil.bus import BusConfigError, make_bus, parse_bus_spec
+
+log = logging.getLogger("drive_emulator")
+
+
+def plant_events(cfg: hcfg.RunConfig) -> list[PlantEvent]:
+    """Scenario events the plant undergoes (unknown to the controller)."""
+    events: list[PlantEvent] = []
+    if cfg.load_step is not None:
+        step = cfg.load_step
+
+        def apply(plant: Plant) -> None:
+            ext = getattr(plant, "external_force", None)
+            if ext is None:
+                raise ValueError(f"plant {type(plant).__name__} takes no external force")
+            ext[step.axis] = step.force
+
+        events.append((step.t, apply, f"load step {step.force:+.0f} N on axis {step.axis}"))
+    return events
+
+
+def build_group(cfg: hcfg.RunConfig) -> DriveGroup:
+    plant = make_plant(cfg.robot)
+    plant.reset(cfg.seed)
+    return DriveGroup(
+        plant,
+        hcfg.split_nodes(cfg),
+        cfg.period,
+        fd=cfg.fd,
+        has_brake=cfg.has_brake,
+        brake_delay=cfg.brake_delay,
+        master_node=cfg.master_node,
+        events=plant_events(cfg),
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m drive_emulator",
+        description="Emulated CiA 402 CST servo drives around one plant, on CAN.",
+    )
+    ap.add_argument(
+        "--config", required=True, help="run configuration (.json from hil run, or .toml)"
+    )
+    ap.add_argument("--report", help="write the final drive report (JSON) here")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    args = ap.parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="drive_emulator %(levelname)s: %(message)s",
+    )
+    try:
+        text = Path(args.config).read_text()
+        cfg = (
+            hcfg.RunConfig.from_json(text)
+            if args.config.endswith(".json")
+            else hcfg.load(args.config)
+        )
+        group = build_group(cfg)
+        specs = [parse_bus_spec(b, fd=cfg.fd) for b in cfg.buses]
+        buses = [
+            make_bus(s, group.filters(i) if s.interface == "socketcan" else None)
+            for i, s in enumerate(specs)
+        ]
+    except (OSError, ValueError, BusConfigError) as exc:
+        print(f"drive_emulator: {exc}", file=sys.stderr)
+        return 2
+    sync_timeout = 1.5 * cfg.period if cfg.mode == "realtime" else cfg.lockstep_watchdog
+    loop = EmulatorLoop(group, buses, sync_timeout=sync_timeout)
+    log.info(
+        "%d drives %s on %s, plant %s, ready",
+        len(group.drives),
+        hcfg.split_nodes(cfg),
+        ", ".join(str(s) for s in specs),
+        cfg.robot,
+    )
+    try:
+        reason = loop.run()
+    finally:
+        for b in buses:
+            b.shutdown()
+    report = group.report()
+    report["exit_reason"] = reason
+    report["sync_losses"] = loop.sync_losses
+    if args.report:
+        Path(args.report).write_text(json.dumps(report, indent=1))
+    log.info("stopped (%s) after %d cycles", reason, group.cycle)
+    return 1 if reason.startswith("no frame") else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,406 @@
+"""One emulated CiA 402 servo drive in Cyclic Synchronous Torque mode.
+
+:class:`EmulatedDrive` owns its object dictionary, its 402 and NMT states, the latched
+RPDO, the communication-loss supervision and its fault reactions. It sees only
+``(can_id, data)`` pairs: frames in, frames out, I/O at the edge (the emulator around
+it talks to the bus and the plant). All SI <-> drive-unit conversion happens here:
+positions and velocities in encoder increments (2^20 counts per motor revolution
+through k_α), torques in per mille of the rated torque 0x6076.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+from protocols import canopen as co
+from protocols.cia402 import (
+    TORQUE_STATES,
+    Command,
+    Mode,
+    State,
+    Status,
+    decode_command,
+    fault_transition,
+    is_illegal,
+    next_state,
+    statusword,
+)
+from protocols.drive_od import build_drive_od, map_from_od
+from protocols.od import AbortCode, Entry, SdoAbortError
+from protocols.pdo import PdoLengthError, PdoMap
+from protocols.sdo import SdoServer
+
+log = logging.getLogger(__name__)
+
+COUNTS_PER_REV = 1 << 20
+Frame = tuple[int, bytes]
+
+
+@dataclass
+class DriveCounters:
+    """What a drive noticed, reported at the end of a run."""
+
+    syncs: int = 0
+    rpdos: int = 0
+    rpdo_length_errors: int = 0
+    missed_rpdos: int = 0  # SYNCs with no fresh RPDO since the previous one
+    sdo_requests: int = 0
+    sdo_aborts: int = 0
+    illegal_commands: int = 0
+    emcy_sent: list[int] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class AxisUnits:
+    """The conversion between the joint (SI) and the drive's units for one axis."""
+
+    k_alpha: float  # rad of motor per m of joint
+    rated_torque: float  # N·m
+
+    @property
+    def counts_per_m(self) -> float:
+        return self.k_alpha * COUNTS_PER_REV / (2.0 * math.pi)
+
+    def position_counts(self, q: float) -> int:
+        c = round(q * self.counts_per_m)
+        return ((c + (1 << 31)) % (1 << 32)) - (1 << 31)  # I32 wraps like an encoder
+
+    def torque_nm(self, permille: float) -> float:
+        return permille * 1e-3 * self.rated_torque
+
+    def torque_permille(self, torque: float) -> int:
+        return max(-32768, min(32767, round(torque / self.rated_torque * 1e3)))
+
+
+class EmulatedDrive:
+    """One CiA 402 node. ``on_frame`` and ``on_sync`` return the frames to send."""
+
+    def __init__(
+        self,
+        node: int,
+        units: AxisUnits,
+        max_torque: float,
+        period: float = 5e-4,
+        fd: bool = True,
+        has_brake: bool = True,
+        brake_delay: float = 0.0,
+        quick_stop_gain: float | None = None,
+        standstill_velocity: float = 1e-3,
+    ) -> None:
+        co.check_node_id(node)
+        self.node = node
+        self.units = units
+        self.fd = fd
+        self.has_brake = has_brake
+        self.brake_delay = brake_delay
+        self.standstill_velocity = standstill_velocity
+        # damping (N·m per m/s of joint velocity) used to ramp down on quick stop / fault
+        self.quick_stop_gain = quick_stop_gain
+        max_pm = min(65535, round(max_torque / units.rated_torque * 1e3))
+        self.od = build_drive_od(
+            node,
+            rated_torque_mnm=round(units.rated_torque * 1e3),
+            max_torque_permille=max_pm,
+            period_us=round(period * 1e6),
+            fd=fd,
+        )
+        self.sdo = SdoServer(self.od)
+        self.counters = DriveCounters()
+        self.state = State.NOT_READY_TO_SWITCH_ON
+        self.nmt = co.NmtState.BOOTUP
+        self.transitions: list[tuple[float, State, State, int]] = []
+        self._cw_prev = 0
+        self._latched_cw: int | None = None
+        self._latched_torque = 0
+        self._fresh_rpdo = False
+        self._applied_torque = 0.0  # N·m, what the motor produces this period
+        self._brake_since: float | None = None
+        self._last_counts: int | None = None
+        self._velocity_counts = 0
+        self._velocity_si = 0.0
+        self._flags = 0
+        self._pending_fault: tuple[int, int] | None = None
+        self._rpdo_deadline: float | None = None
+        self._last_rpdo_time = 0.0
+        self.t = 0.0
+        self._rebuild_maps()
+        self.od.on_write(0x1600, self._on_mapping_write)
+        self.od.on_write(0x1A00, self._on_mapping_write)
+        if not fd:
+            self.od.on_write(0x1A01, self._on_mapping_write)
+        self.od.on_write(0x6040, self._on_controlword_sdo)
+        self.od.on_write(0x6060, self._on_mode_write)
+        self._enter(State.SWITCH_ON_DISABLED, 1)  # transition 0 then 1 at power-on
+
+    # -- configuration -------------------------------------------------------------
+    def _rebuild_maps(self) -> None:
+        self.rpdo_map: PdoMap = map_from_od(self.od, 0x1600)
+        self.tpdo_maps: list[PdoMap] = [map_from_od(self.od, 0x1A00)]
+        if not self.fd:
+            self.tpdo_maps.append(map_from_od(self.od, 0x1A01))
+        self.rpdo_cob = self.od.get(0x1400, 1) & 0x7FF
+        self.tpdo_cobs = [self.od.get(0x1800 + i, 1) & 0x7FF for i in range(len(self.tpdo_maps))]
+
+    def _on_mapping_write(self, entry: Entry, value: int) -> None:
+        if entry.subindex != 0 or value == 0:
+            return  # CiA 301: entries are edited while sub 0 is 0, then sub 0 is set
+        words = [self.od.get(entry.index, i + 1) for i in range(value)]
+        dtypes = {(e.index, e.subindex): e.dtype for e in self.od}
+        for w in words:
+            idx, sub = (w >> 16) & 0xFFFF, (w >> 8) & 0xFF
+            if idx >= 0x1000 and (
+                (idx, sub) not in self.od or not self.od.entry(idx, sub).pdo_mappable
+            ):
+                raise SdoAbortError(AbortCode.CANNOT_MAP, entry.index, 0, f"0x{idx:04X}:{sub:02X}")
+        try:
+            pdo = PdoMap.from_words(words, dtypes)
+        except (KeyError, ValueError) as exc:
+            raise SdoAbortError(
+                AbortCode.GENERAL_INCOMPATIBILITY, entry.index, 0, str(exc)
+            ) from None
+        if pdo.size > (64 if self.fd else 8):
+            raise SdoAbortError(AbortCode.PDO_LENGTH_EXCEEDED, entry.index, 0, f"{pdo.size} B")
+        self._rebuild_maps()
+
+    def _on_mode_write(self, entry: Entry, value: int) -> None:
+        if value not in (0, int(Mode.CST)):
+            raise SdoAbortError(
+                AbortCode.VALUE_RANGE, 0x6060, 0, f"mode {value}: only 10 (CST) is supported"
+            )
+        self.od.set(0x6061, 0, value)
+
+    def _on_controlword_sdo(self, entry: Entry, value: int) -> None:
+        self._apply_controlword(value)
+
+    # -- state machine ---------------------------------------------------------------
+    def _enter(self, new: State, transition: int) -> None:
+        old = self.state
+        if new is old:
+            return
+        self.state = new
+        self.transitions.append((self.t, old, new, transition))
+        log.debug("node %d: %s -> %s (transition %d)", self.node, old.name, new.name, transition)
+        if new not in TORQUE_STATES:
+            self._applied_torque = 0.0
+
+    def _apply_controlword(self, cw: int) -> None:
+        cmd = decode_command(cw, self._cw_prev)
+        self._cw_prev = cw
+        if cmd is Command.NONE:
+            return
+        if self.state is State.FAULT_REACTION_ACTIVE:
+            return  # the reaction runs to its end whatever the master says
+        allowed_16 = self.od.get(0x605A) in (5, 6, 7, 8)
+        if (
+            self.state is State.QUICK_STOP_ACTIVE
+            and cmd is Command.ENABLE_OPERATION
+            and not allowed_16
+        ):
+            self.counters.illegal_commands += 1
+            return
+        new, tr = next_state(self.state, cmd)
+        if tr is None:
+            self.counters.illegal_commands += int(is_illegal(self.state, cmd))
+            return
+        if tr == 15:
+            self.od.set(0x603F, 0, 0)
+            self.od.set(0x1001, 0, 0)
+            self._pending_fault = None
+        if tr == 11 and self.od.get(0x605A) == 0:
+            self._enter(State.QUICK_STOP_ACTIVE, 11)
+            self._enter(State.SWITCH_ON_DISABLED, 12)  # option 0: disable drive at once
+            return
+        self._enter(new, tr)
+
+    def raise_fault(self, code: int, register: int = co.ErrorRegister.GENERIC) -> list[Frame]:
+        """Enter Fault Reaction Active with an EMCY (transition 13)."""
+        frames = self._emcy(code, register)
+        self.od.set(0x603F, 0, code)
+        self.od.set(0x1001, 0, self.od.get(0x1001) | register)
+        new, tr = fault_transition(self.state)
+        if tr is not None:
+            self._enter(new, tr)
+            if self.od.get(0x605E) != 2:
+                self._enter(State.FAULT, 14)  # torque off: the reaction is immediate
+        return frames
+
+    def comm_loss(self, code: int) -> list[Frame]:
+        """Communication lost: EMCY, then the 0x6007 abort-connection reaction."""
+        option = self.od.get(0x6007)
+        if option == 1:
+            return self.raise_fault(code, co.ErrorRegister.COMMUNICATION)
+        frames = self._emcy(code, co.ErrorRegister.COMMUNICATION)
+        if option == 2 and self.state is not State.SWITCH_ON_DISABLED:
+            if self.state not in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+                self._enter(
+                    State.SWITCH_ON_DISABLED, 9 if self.state is State.OPERATION_ENABLED else 10
+                )
+        elif option == 3 and self.state is State.OPERATION_ENABLED:
+            self._apply_quick_stop()
+        return frames
+
+    def _apply_quick_stop(self) -> None:
+        if self.od.get(0x605A) == 0:
+            self._enter(State.QUICK_STOP_ACTIVE, 11)
+            self._enter(State.SWITCH_ON_DISABLED, 12)
+        else:
+            self._enter(State.QUICK_STOP_ACTIVE, 11)
+
+    def _emcy(self, code: int, register: int) -> list[Frame]:
+        self.counters.emcy_sent.append(code)
+        payload = co.encode_emcy(co.Emcy(code, self.od.get(0x1001) | register))
+        return [(co.emcy_id(self.node), payload)]
+
+    # -- frames --------------------------------------------------------------------
+    def on_nmt(self, command: co.NmtCommand) -> list[Frame]:
+        before = self.nmt
+        self.nmt = co.nmt_after(self.nmt, command)
+        if command in (co.NmtCommand.RESET_NODE, co.NmtCommand.RESET_COMMUNICATION):
+            return [(co.heartbeat_id(self.node), co.encode_heartbeat(co.NmtState.BOOTUP))]
+        left = before is co.NmtState.OPERATIONAL and self.nmt is not co.NmtState.OPERATIONAL
+        if left and self.state is State.OPERATION_ENABLED:
+            return self.comm_loss(co.EmcyCode.SYNC_TIMEOUT)
+        return []
+
+    def on_sdo(self, data: bytes) -> list[Frame]:
+        if self.nmt is co.NmtState.STOPPED:
+            return []
+        self.counters.sdo_requests += 1
+        before = self.sdo.aborts
+        response = self.sdo.handle(data)
+        self.counters.sdo_aborts += self.sdo.aborts - before
+        return [] if response is None else [(co.sdo_tx_id(self.node), response)]
+
+    def on_rpdo(self, data: bytes) -> list[Frame]:
+        """Latch an RPDO; it is applied at the next SYNC. A wrong length raises EMCY."""
+        if self.nmt is not co.NmtState.OPERATIONAL:
+            return []
+        try:
+            values = self.rpdo_map.decode(data)
+        except PdoLengthError as exc:
+            self.counters.rpdo_length_errors += 1
+            code = co.EmcyCode.PDO_LENGTH_SHORT if exc.too_short else co.EmcyCode.PDO_LENGTH_LONG
+            return self._emcy(code, co.ErrorRegister.COMMUNICATION)
+        self.counters.rpdos += 1
+        for (idx, _sub), v in zip(self.rpdo_map.objects, values, strict=True):
+            if idx == 0x6040:
+                self._latched_cw = v
+            elif idx == 0x6071:
+                self._latched_torque = v
+            elif idx == 0x60B2:
+                self.od.set(0x60B2, 0, v)
+        self._fresh_rpdo = True
+        return []
+
+    def check_rpdo_timeout(self, t: float) -> list[Frame]:
+        """RPDO event timer 0x1400:5 (ms) in emulated time; 0 disables it."""
+        timer_ms = self.od.get(0x1400, 5)
+        if timer_ms == 0 or self.nmt is not co.NmtState.OPERATIONAL:
+            return []
+        if self.state is not State.OPERATION_ENABLED:
+            return []
+        if t - self._last_rpdo_time > timer_ms * 1e-3 + 1e-12:
+            self._last_rpdo_time = t  # one report per expiry
+            return self.comm_loss(co.EmcyCode.RPDO_TIMEOUT)
+        return []
+
+    def on_sync(self, t: float, q: float, qdot: float) -> list[Frame]:
+        """SYNC: apply the latched command, sample the axis, build the TPDO(s).
+
+        ``q``/``qdot`` are the plant's true joint position and velocity at ``t``.
+        """
+        self.t = t
+        frames: list[Frame] = []
+        if self.nmt is not co.NmtState.OPERATIONAL:
+            return frames
+        self.counters.syncs += 1
+        if self._fresh_rpdo:
+            self._last_rpdo_time = t
+            if self._latched_cw is not None:
+                self.od.set(0x6040, 0, self._latched_cw)
+                self._apply_controlword(self._latched_cw)
+            self.od.set(0x6071, 0, self._latched_torque)
+        elif self.counters.syncs > 1:
+            self.counters.missed_rpdos += 1
+        self._fresh_rpdo = False
+        frames += self.check_rpdo_timeout(t)
+        counts = self.units.position_counts(q)
+        if self._last_counts is not None:
+            # the drive's own velocity estimate: encoder difference over the period
+            dt = self.od.get(0x1006) * 1e-6
+            diff = ((counts - self._last_counts + (1 << 31)) % (1 << 32)) - (1 << 31)
+            self._velocity_counts = round(diff / dt)
+        self._last_counts = counts
+        self._velocity_si = qdot
+        self._update_torque(qdot)
+        frames += self._tpdos(counts)
+        return frames
+
+    def _update_torque(self, qdot: float) -> None:
+        mode = self.od.get(0x6061)
+        limit = self.units.torque_nm(self.od.get(0x6072))
+        self._flags = Status.REMOTE
+        if self.state is State.OPERATION_ENABLED and mode == Mode.CST:
+            demand = self.units.torque_nm(self.od.get(0x6071) + self.od.get(0x60B2))
+            if abs(demand) > limit:
+                self._flags |= Status.INTERNAL_LIMIT
+            self._applied_torque = max(-limit, min(limit, demand))
+            self._flags |= Status.TORQUE_APPLIED
+        elif self.state in (State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE):
+            # ramp down: brake the axis with the drive's own velocity damping
+            gain = self.quick_stop_gain or 0.0
+            self._applied_torque = max(-limit, min(limit, -gain * qdot))
+            if abs(qdot) < self.standstill_velocity:
+                self._applied_torque = 0.0
+                if self.state is State.FAULT_REACTION_ACTIVE:
+                    self._enter(State.FAULT, 14)
+                elif self.od.get(0x605A) in (1, 2):
+                    self._enter(State.SWITCH_ON_DISABLED, 12)
+                else:
+                    self._flags |= Status.TARGET_REACHED
+        else:
+            self._applied_torque = 0.0
+        if self.state is State.OPERATION_ENABLED or self.state is State.QUICK_STOP_ACTIVE:
+            self._brake_since = None
+        elif self._brake_since is None:
+            self._brake_since = self.t
+
+    def _tpdos(self, counts: int) -> list[Frame]:
+        values = {
+            0x6041: self.statusword,
+            0x6064: counts,
+            0x606C: max(-(1 << 31), min((1 << 31) - 1, self._velocity_counts)),
+            0x6077: self.units.torque_permille(self._applied_torque),
+            0x6061: self.od.get(0x6061),
+            0x603F: self.od.get(0x603F),
+            0x60B2: self.od.get(0x60B2),
+        }
+        self.od.set(0x6041, 0, values[0x6041])
+        self.od.set(0x6064, 0, counts)
+        self.od.set(0x606C, 0, values[0x606C])
+        self.od.set(0x6077, 0, values[0x6077])
+        out = []
+        for cob, pdo in zip(self.tpdo_cobs, self.tpdo_maps, strict=True):
+            out.append((cob, pdo.encode(*(values[i] for i, _ in pdo.objects))))
+        return out
+
+    # -- outputs for the plant -------------------------------------------------------
+    @property
+    def statusword(self) -> int:
+        return statusword(self.state, self._flags)
+
+    @property
+    def torque(self) -> float:
+        """Motor torque applied over the coming period (N·m)."""
+        return self._applied_torque
+
+    @property
+    def brake_engaged(self) -> bool:
+        if not self.has_brake or self._brake_since is None:
+            return False
+        return self.t - self._brake_since >= self.brake_delay - 1e-12
+
+    def heartbeat(self) -> Frame:
+        return (co.heartbeat_id(self.node), co.encode_heartbeat(self.nmt))

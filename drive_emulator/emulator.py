@@ -1,0 +1,338 @@
+"""N emulated drives around one shared plant, on one or more CAN buses.
+
+:class:`DriveGroup` is the pure core: frames in, frames out, the plant stepped once per
+SYNC cycle (SPEC §1.4): on SYNC_k every drive applies its latched RPDO, samples the
+plant at t_k and answers its TPDO; when every bus has seen SYNC_k the plant evolves
+over [t_k, t_k + T] under the applied torques (zero-order hold).
+:class:`EmulatorLoop` is the I/O edge: it receives from the buses, runs the wall-clock
+supervision (SYNC watchdog, heartbeat production and consumption) and sends.
+"""
+
+from __future__ import annotations
+
+import logging
+import select
+import signal
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+
+from drive_emulator.drive import AxisUnits, EmulatedDrive, Frame
+from drive_emulator.plants.base import Plant
+from hil.bus import to_message
+from protocols import canopen as co
+from protocols.cia402 import State
+
+log = logging.getLogger(__name__)
+
+PlantEvent = tuple[float, Callable[[Plant], None], str]
+
+
+@dataclass
+class GroupCounters:
+    unknown_frames: int = 0
+    echo_frames: int = 0
+    malformed_frames: int = 0
+    cycles: int = 0
+    unknown_ids: dict[int, int] = field(default_factory=dict)
+
+
+class DriveGroup:
+    """The drives of one plant, assigned to buses; pure apart from the plant it steps."""
+
+    def __init__(
+        self,
+        plant: Plant,
+        bus_nodes: Sequence[Sequence[int]],
+        period: float,
+        fd: bool = True,
+        has_brake: bool = True,
+        brake_delay: float = 0.0,
+        master_node: int = 127,
+        events: Sequence[PlantEvent] = (),
+    ) -> None:
+        nodes = [n for group in bus_nodes for n in group]
+        if len(nodes) != plant.n_axes:
+            raise ValueError(f"{len(nodes)} node ids {nodes} for a plant with {plant.n_axes} axes")
+        if len(set(nodes)) != len(nodes):
+            raise ValueError(f"node ids {nodes} are not unique")
+        self.plant = plant
+        self.period = period
+        self.master_node = master_node
+        self.bus_nodes = [list(g) for g in bus_nodes]
+        self.drives: dict[int, EmulatedDrive] = {}
+        self.axis_of: dict[int, int] = {}
+        for axis, node in enumerate(nodes):
+            units = AxisUnits(float(plant.k_alpha[axis]), float(plant.rated_torque[axis]))
+            # quick-stop damping: stop the reflected mass in ~10 ms without saturating long
+            gain = float(plant.max_torque[axis]) / 0.05
+            self.drives[node] = EmulatedDrive(
+                node,
+                units,
+                float(plant.max_torque[axis]),
+                period,
+                fd=fd,
+                has_brake=has_brake,
+                brake_delay=brake_delay,
+                quick_stop_gain=gain,
+            )
+            self.axis_of[node] = axis
+        self.counters = GroupCounters()
+        self.cycle = 0
+        self._synced = [False] * len(self.bus_nodes)
+        self._sample: tuple[np.ndarray, np.ndarray] | None = None
+        self._events = sorted(events, key=lambda e: e[0])
+        self.events_fired: list[tuple[float, str]] = []
+        self.ever_operational = False
+        # COB-IDs this process produces itself: heard back on multicast, never "unknown"
+        self._own = set()
+        for n in nodes:
+            self._own |= {co.emcy_id(n), co.sdo_tx_id(n), co.heartbeat_id(n)}
+            self._own |= {co.tpdo_id(i, n) for i in (1, 2, 3, 4)}
+
+    @property
+    def t(self) -> float:
+        return self.cycle * self.period
+
+    def filters(self, bus_index: int) -> list[dict[str, int]]:
+        """Kernel receive filters for a bus: only the COB-IDs its drives consume."""
+        ids = {co.NMT_ID, co.SYNC_ID, co.heartbeat_id(self.master_node)}
+        for n in self.bus_nodes[bus_index]:
+            ids |= {co.rpdo_id(1, n), co.sdo_rx_id(n)}
+        return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(ids)]
+
+    def handle(self, bus_index: int, can_id: int, data: bytes) -> list[Frame]:
+        """Frames to send on ``bus_index`` in answer to one received frame."""
+        fn, node = co.split_cob_id(can_id)
+        if fn is co.Function.SYNC:
+            return self._on_sync(bus_index)
+        if fn is co.Function.NMT:
+            try:
+                command, target = co.decode_nmt(data)
+            except ValueError:
+                self.counters.malformed_frames += 1
+                return []
+            out: list[Frame] = []
+            for n in self.bus_nodes[bus_index]:
+                if target in (0, n):
+                    out += self.drives[n].on_nmt(command)
+            if command is co.NmtCommand.START:
+                self.ever_operational = True
+            return out
+        if can_id in self._own:
+            self.counters.echo_frames += 1
+            return []
+        drive = self.drives.get(node) if node in self.bus_nodes[bus_index] else None
+        if drive is not None and fn is co.Function.RPDO1 and can_id == drive.rpdo_cob:
+            return drive.on_rpdo(data)
+        if drive is not None and fn is co.Function.SDO_RX:
+            return drive.on_sdo(data)
+        if fn is co.Function.HEARTBEAT and node == self.master_node:
+            return []
+        self.counters.unknown_frames += 1
+        self.counters.unknown_ids[can_id] = self.counters.unknown_ids.get(can_id, 0) + 1
+        return []
+
+    def _on_sync(self, bus_index: int) -> list[Frame]:
+        if self._synced[bus_index]:
+            # a second SYNC on this bus before the others: this cycle is over for it
+            self._advance()
+        t = self.t
+        while self._events and self._events[0][0] <= t + 1e-12:
+            _, action, what = self._events.pop(0)
+            action(self.plant)
+            self.events_fired.append((t, what))
+            log.info("plant event at t=%.4f s: %s", t, what)
+        if self._sample is None:
+            s = self.plant.measure()
+            self._sample = (s.q, s.qdot)
+        q, qdot = self._sample
+        out: list[Frame] = []
+        for n in self.bus_nodes[bus_index]:
+            a = self.axis_of[n]
+            out += self.drives[n].on_sync(t, float(q[a]), float(qdot[a]))
+        self._synced[bus_index] = True
+        if all(self._synced):
+            self._advance()
+        return out
+
+    def _advance(self) -> None:
+        torques = np.zeros(self.plant.n_axes)
+        brake = np.zeros(self.plant.n_axes, dtype=bool)
+        for n, d in self.drives.items():
+            a = self.axis_of[n]
+            torques[a] = d.torque
+            brake[a] = d.brake_engaged
+        self.plant.step(torques, self.period, brake)
+        self.cycle += 1
+        self.counters.cycles += 1
+        self._synced = [False] * len(self._synced)
+        self._sample = None
+
+    def comm_loss(self, code: int, bus_index: int | None = None) -> list[tuple[int, Frame]]:
+        """Apply a communication-loss reaction to every drive (of one bus)."""
+        out = []
+        for b, nodes in enumerate(self.bus_nodes):
+            if bus_index is not None and b != bus_index:
+                continue
+            for n in nodes:
+                d = self.drives[n]
+                if d.nmt is co.NmtState.OPERATIONAL and d.state is not State.SWITCH_ON_DISABLED:
+                    out += [(b, f) for f in d.comm_loss(code)]
+        return out
+
+    def all_stopped(self) -> bool:
+        return self.ever_operational and all(
+            d.nmt is co.NmtState.STOPPED for d in self.drives.values()
+        )
+
+    def report(self) -> dict[str, object]:
+        truth = self.plant.truth()
+        return {
+            "cycles": self.cycle,
+            "t": self.t,
+            "unknown_frames": self.counters.unknown_frames,
+            "unknown_ids": {f"0x{k:03X}": v for k, v in sorted(self.counters.unknown_ids.items())},
+            "malformed_frames": self.counters.malformed_frames,
+            "plant_events": [{"t": t, "what": w} for t, w in self.events_fired],
+            "final_q": [float(v) for v in truth.q],
+            "drives": {
+                str(n): {
+                    "state": d.state.name,
+                    "nmt": d.nmt.name,
+                    "statusword": f"0x{d.statusword:04X}",
+                    "error_code": f"0x{d.od.get(0x603F):04X}",
+                    "brake": d.brake_engaged,
+                    "syncs": d.counters.syncs,
+                    "rpdos": d.counters.rpdos,
+                    "missed_rpdos": d.counters.missed_rpdos,
+                    "rpdo_length_errors": d.counters.rpdo_length_errors,
+                    "illegal_commands": d.counters.illegal_commands,
+                    "sdo_aborts": d.counters.sdo_aborts,
+                    "emcy": [f"0x{c:04X}" for c in d.counters.emcy_sent],
+                }
+                for n, d in sorted(self.drives.items())
+            },
+        }
+
+
+class EmulatorLoop:
+    """Runs a :class:`DriveGroup` on real buses until every node is NMT-stopped or a signal."""
+
+    def __init__(
+        self,
+        group: DriveGroup,
+        buses: Sequence[can.BusABC],
+        sync_timeout: float,
+        heartbeat_consumer_timeout: float = 0.0,
+        idle_timeout: float = 30.0,
+        exit_on_stop: bool = True,
+    ) -> None:
+        if len(buses) != len(group.bus_nodes):
+            raise ValueError(f"{len(buses)} buses for {len(group.bus_nodes)} node groups")
+        self.group = group
+        self.buses = list(buses)
+        self.sync_timeout = sync_timeout
+        self.hb_timeout = heartbeat_consumer_timeout
+        self.idle_timeout = idle_timeout
+        self.exit_on_stop = exit_on_stop
+        self._stop = False
+        self.sync_losses = 0
+        self.heartbeat_losses = 0
+        self.exit_reason = ""
+
+    def request_stop(self, *_: object) -> None:
+        self._stop = True
+
+    def _send(self, bus_index: int, frames: Sequence[Frame]) -> None:
+        bus = self.buses[bus_index]
+        fd = bus.protocol is can.CanProtocol.CAN_FD
+        for can_id, data in frames:
+            bus.send(to_message(can_id, data, fd))
+
+    def _heartbeats(self) -> None:
+        for b, nodes in enumerate(self.group.bus_nodes):
+            self._send(b, [self.group.drives[n].heartbeat() for n in nodes])
+
+    def run(self) -> str:
+        """Serve until done; returns why it stopped."""
+        signal.signal(signal.SIGTERM, self.request_stop)
+        signal.signal(signal.SIGINT, self.request_stop)
+        g = self.group
+        for b, nodes in enumerate(g.bus_nodes):  # boot-up messages
+            self._send(
+                b, [(co.heartbeat_id(n), co.encode_heartbeat(co.NmtState.BOOTUP)) for n in nodes]
+            )
+        for d in g.drives.values():
+            d.nmt = co.NmtState.PRE_OPERATIONAL
+        try:
+            filenos = [b.fileno() for b in self.buses]
+            use_select = all(f >= 0 for f in filenos)
+        except NotImplementedError:
+            use_select = False
+        hb_period = max(g.drives[n].od.get(0x1017) for n in g.drives) * 1e-3
+        now = time.monotonic()
+        next_hb = now + hb_period if hb_period > 0 else float("inf")
+        last_sync = [now] * len(self.buses)
+        last_master_hb = [now] * len(self.buses)
+        sync_lost = [False] * len(self.buses)
+        hb_lost = [False] * len(self.buses)
+        last_frame = now
+        while not self._stop:
+            now = time.monotonic()
+            timeout = max(0.0, min(next_hb - now, 0.05))
+            ready = range(len(self.buses))
+            if use_select:
+                r, _, _ = select.select(self.buses, [], [], timeout)
+                ready = [self.buses.index(b) for b in r]
+            for b in ready:
+                msg = self.buses[b].recv(0.0 if use_select else timeout / len(self.buses))
+                while msg is not None:
+                    last_frame = time.monotonic()
+                    if msg.arbitration_id == co.SYNC_ID:
+                        last_sync[b] = last_frame
+                        sync_lost[b] = False
+                    elif msg.arbitration_id == co.heartbeat_id(g.master_node):
+                        last_master_hb[b] = last_frame
+                        hb_lost[b] = False
+                    self._send(b, g.handle(b, msg.arbitration_id, bytes(msg.data)))
+                    msg = self.buses[b].recv(0.0)
+            now = time.monotonic()
+            if now >= next_hb:
+                self._heartbeats()
+                next_hb = now + hb_period
+            for b in range(len(self.buses)):
+                operational = any(
+                    g.drives[n].nmt is co.NmtState.OPERATIONAL for n in g.bus_nodes[b]
+                )
+                if not operational:
+                    last_sync[b] = now
+                    last_master_hb[b] = now
+                    continue
+                if not sync_lost[b] and g.cycle > 0 and now - last_sync[b] > self.sync_timeout:
+                    sync_lost[b] = True
+                    self.sync_losses += 1
+                    log.warning("bus %d: no SYNC for %.3f s: SYNC timeout", b, now - last_sync[b])
+                    for bb, f in g.comm_loss(co.EmcyCode.SYNC_TIMEOUT, b):
+                        self._send(bb, [f])
+                if (
+                    self.hb_timeout > 0
+                    and not hb_lost[b]
+                    and now - last_master_hb[b] > self.hb_timeout
+                ):
+                    hb_lost[b] = True
+                    self.heartbeat_losses += 1
+                    log.warning("bus %d: master heartbeat lost", b)
+                    for bb, f in g.comm_loss(co.EmcyCode.HEARTBEAT_LOSS, b):
+                        self._send(bb, [f])
+            if self.exit_on_stop and g.all_stopped():
+                self.exit_reason = "all nodes stopped by NMT"
+                return self.exit_reason
+            if now - last_frame > self.idle_timeout:
+                self.exit_reason = f"no frame for {self.idle_timeout:.0f} s"
+                return self.exit_reason
+        self.exit_reason = "signal"
+        return self.exit_reason

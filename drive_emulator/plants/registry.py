@@ -1,0 +1,27 @@
+"""Robot preset name -> plant. The preset file's ``kind`` picks the plant class."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from drive_emulator.plants.base import Plant
+from hil.robots.presets import preset_kind
+
+
+def _single_axes(name: str) -> Plant:
+    from drive_emulator.plants.single_axis import SingleAxesPlant
+    from hil.robots.single_axis import load_single_axes
+
+    return SingleAxesPlant(load_single_axes(name))
+
+
+BUILDERS: dict[str, Callable[[str], Plant]] = {"single_axes": _single_axes}
+
+
+def make_plant(name: str) -> Plant:
+    kind = preset_kind(name)
+    if kind not in BUILDERS:
+        raise ValueError(
+            f"robot {name!r}: preset kind {kind!r} has no plant; have {sorted(BUILDERS)}"
+        )
+    return BUILDERS[kind](name)

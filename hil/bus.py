@@ -1,0 +1,239 @@
+"""The bus factory: the only place in the project where python-can buses are built.
+
+A bus is named by a :class:`BusSpec` (interface, channel, options) that can be written
+as one string and passed to another process: ``socketcan:vcan0``,
+``udp_multicast:239.255.12.34:43210``, ``virtual:test``, or any other python-can
+interface as ``NAME:CHANNEL``. ``auto`` picks ``socketcan`` on ``vcan0`` where the
+kernel has SocketCAN and that interface exists, ``udp_multicast`` otherwise, and logs
+one line saying which and why.
+
+``udp_multicast`` traffic is kept on the loopback interface (the group is joined and
+sent on 127.0.0.1 with TTL 0), so two processes on one machine talk without any frame
+leaving the host.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import random
+import socket
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import can
+from can.interfaces.udp_multicast import UdpMulticastBus
+from can.interfaces.udp_multicast.bus import GeneralPurposeUdpMulticastBus
+from can.interfaces.udp_multicast.utils import is_msgpack_installed
+
+log = logging.getLogger(__name__)
+
+KNOWN_INTERFACES = ("auto", "socketcan", "udp_multicast", "virtual")
+DEFAULT_UDP_PORT = 43113
+LOOPBACK = "127.0.0.1"
+
+
+class BusConfigError(ValueError):
+    """A bus specification that cannot be used, with what is allowed."""
+
+
+@dataclass(frozen=True)
+class BusSpec:
+    """Where one CAN bus is and how it is opened."""
+
+    interface: str
+    channel: str
+    fd: bool = True
+    port: int | None = None  # udp_multicast only
+    bitrate: int = 1_000_000
+    data_bitrate: int = 5_000_000
+    options: dict[str, Any] = field(default_factory=dict)
+
+    def __str__(self) -> str:
+        tail = f":{self.port}" if self.port is not None else ""
+        return f"{self.interface}:{self.channel}{tail}"
+
+
+def parse_bus_spec(text: str, fd: bool = True) -> BusSpec:
+    """Parse ``INTERFACE[:CHANNEL[:PORT]]``; ``auto`` resolves to the machine's default."""
+    parts = text.strip().split(":")
+    iface = parts[0]
+    if not iface:
+        raise BusConfigError(f"bus {text!r}: empty interface name; allowed: {KNOWN_INTERFACES}")
+    if iface == "auto":
+        if len(parts) > 1:
+            raise BusConfigError(f"bus {text!r}: 'auto' takes no channel")
+        return default_bus_spec(fd=fd)
+    if iface == "udp_multicast":
+        channel = parts[1] if len(parts) > 1 and parts[1] else fresh_multicast_group()
+        port = DEFAULT_UDP_PORT
+        if len(parts) > 2:
+            try:
+                port = int(parts[2])
+            except ValueError:
+                raise BusConfigError(f"bus {text!r}: port {parts[2]!r} is not an integer") from None
+            if not 1024 <= port <= 65535:
+                raise BusConfigError(f"bus {text!r}: port {port} outside 1024..65535")
+        try:
+            if not socket.inet_aton(channel)[0] & 0xF0 == 0xE0:
+                raise OSError
+        except OSError:
+            raise BusConfigError(
+                f"bus {text!r}: channel {channel!r} is not an IPv4 multicast group (224.0.0.0/4)"
+            ) from None
+        return BusSpec("udp_multicast", channel, fd=fd, port=port)
+    if iface == "socketcan":
+        return BusSpec("socketcan", parts[1] if len(parts) > 1 else "vcan0", fd=fd)
+    if iface == "virtual":
+        return BusSpec("virtual", parts[1] if len(parts) > 1 else "hil", fd=fd)
+    if iface not in can.VALID_INTERFACES:
+        raise BusConfigError(
+            f"bus {text!r}: unknown interface {iface!r}; allowed: auto, socketcan, "
+            "udp_multicast, virtual or a python-can interface "
+            f"({', '.join(sorted(can.VALID_INTERFACES))})"
+        )
+    return BusSpec(iface, ":".join(parts[1:]), fd=fd)
+
+
+def socketcan_available(channel: str = "vcan0") -> tuple[bool, str]:
+    """Whether the kernel has SocketCAN and ``channel`` exists, with the reason."""
+    if not hasattr(socket, "AF_CAN"):
+        return False, "this platform has no AF_CAN sockets"
+    try:
+        s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+        s.close()
+    except OSError as exc:
+        return False, f"the kernel refuses AF_CAN sockets ({exc.strerror or exc})"
+    if not os.path.exists(f"/sys/class/net/{channel}"):
+        return False, f"SocketCAN works but there is no {channel} interface"
+    return True, f"SocketCAN is available and {channel} exists"
+
+
+def fresh_multicast_group(rng: random.Random | None = None) -> str:
+    """A random administratively scoped group, so concurrent runs do not hear each other."""
+    r = rng or random.SystemRandom()
+    return f"239.255.{r.randrange(1, 255)}.{r.randrange(1, 255)}"
+
+
+def default_bus_spec(fd: bool = True, channel: str = "vcan0") -> BusSpec:
+    """The machine's default bus, with one log line saying which and why."""
+    ok, why = socketcan_available(channel)
+    if ok:
+        log.info("bus: socketcan on %s (%s)", channel, why)
+        return BusSpec("socketcan", channel, fd=fd)
+    group = fresh_multicast_group()
+    log.info("bus: udp_multicast on %s, loopback only (%s)", group, why)
+    return BusSpec("udp_multicast", group, fd=fd, port=DEFAULT_UDP_PORT)
+
+
+def derive_specs(first: BusSpec, count: int) -> list[BusSpec]:
+    """``count`` distinct buses of the same kind as ``first`` (vcan0, vcan1, …; next groups)."""
+    specs = [first]
+    for i in range(1, count):
+        if first.interface == "socketcan" and first.channel[-1:].isdigit():
+            stem = first.channel.rstrip("0123456789")
+            n = int(first.channel[len(stem) :])
+            specs.append(replace(first, channel=f"{stem}{n + i}"))
+        elif first.interface == "udp_multicast":
+            a, b, c, d = (int(x) for x in first.channel.split("."))
+            specs.append(replace(first, channel=f"{a}.{b}.{c}.{(d + i) % 254 + 1}"))
+        else:
+            specs.append(replace(first, channel=f"{first.channel}{i}"))
+    return specs
+
+
+class _LoopbackGroup(GeneralPurposeUdpMulticastBus):
+    """python-can's multicast socket, joined and sent on the loopback interface only."""
+
+    def _create_socket(self, address_family: socket.AddressFamily) -> socket.socket:
+        if address_family != socket.AF_INET:
+            raise OSError("loopback multicast is IPv4 only here")
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, struct.pack("@I", 0))
+            sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(LOOPBACK))
+            sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            if hasattr(socket, "SO_REUSEPORT"):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, 35, 1)  # SO_TIMESTAMPNS
+                self.timestamp_nanosecond = True
+            except OSError:
+                self.timestamp_nanosecond = False
+            sock.bind((self.group, self.port))
+            mreq = socket.inet_aton(self.group) + socket.inet_aton(LOOPBACK)
+            sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, mreq)
+            return sock
+        except OSError as error:
+            sock.close()
+            raise can.CanInitializationError(
+                f"could not open loopback multicast {self.group}:{self.port}: {error}"
+            ) from error
+
+
+class LoopbackUdpMulticastBus(UdpMulticastBus):
+    """python-can's ``udp_multicast`` bus kept on loopback. Note that, like the stock
+    interface, it delivers a process's own frames back to it; nodes ignore the COB-IDs
+    they produce themselves."""
+
+    def __init__(self, channel: str, port: int = DEFAULT_UDP_PORT, fd: bool = True, **kw: Any):
+        is_msgpack_installed()
+        can.BusABC.__init__(self, channel, **kw)
+        self._multicast = _LoopbackGroup(channel, port, 0)
+        self._can_protocol = can.CanProtocol.CAN_FD if fd else can.CanProtocol.CAN_20
+
+
+def make_bus(spec: BusSpec, can_filters: Sequence[dict[str, int]] | None = None) -> can.BusABC:
+    """Open the bus ``spec`` names. Kernel filters are used where the interface has them."""
+    filters = list(can_filters) if can_filters is not None else None
+    try:
+        if spec.interface == "udp_multicast":
+            return LoopbackUdpMulticastBus(
+                spec.channel, port=spec.port or DEFAULT_UDP_PORT, fd=spec.fd, can_filters=filters
+            )
+        if spec.interface == "socketcan":
+            return can.Bus(
+                interface="socketcan",
+                channel=spec.channel,
+                fd=spec.fd,
+                can_filters=filters,
+                receive_own_messages=False,
+                **spec.options,
+            )
+        if spec.interface == "virtual":
+            return can.Bus(
+                interface="virtual",
+                channel=spec.channel,
+                can_filters=filters,
+                receive_own_messages=False,
+                protocol=can.CanProtocol.CAN_FD if spec.fd else can.CanProtocol.CAN_20,
+                **spec.options,
+            )
+        return can.Bus(
+            interface=spec.interface,
+            channel=spec.channel,
+            fd=spec.fd,
+            bitrate=spec.bitrate,
+            data_bitrate=spec.data_bitrate,
+            can_filters=filters,
+            **spec.options,
+        )
+    except (can.CanError, OSError, ValueError) as exc:
+        raise BusConfigError(f"cannot open bus {spec}: {exc}") from exc
+
+
+_FD_FUNCTIONS = (0x180, 0x200, 0x280, 0x300, 0x380, 0x400, 0x480, 0x500)
+
+
+def to_message(can_id: int, data: bytes, fd_bus: bool) -> can.Message:
+    """A python-can frame for ``(can_id, data)``: on a CAN FD bus the PDOs (and anything
+    longer than 8 bytes) go as FD frames with bit-rate switch, the services (NMT, SYNC,
+    EMCY, SDO, heartbeat) as classic frames, as the bus-load model assumes."""
+    fd = fd_bus and (len(data) > 8 or (can_id & 0x780) in _FD_FUNCTIONS)
+    return can.Message(
+        arbitration_id=can_id, data=data, is_extended_id=False, is_fd=fd, bitrate_switch=fd
+    )

@@ -1,0 +1,36 @@
+"""Locating robot presets (TOML files under ``hil/presets``) and reading their kind."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+PRESETS = Path(__file__).resolve().parent.parent / "presets"
+ROBOT_KINDS = ("single_axes", "hexapod", "machine_tool", "lifting_axis")
+
+
+def preset_path(name: str | Path) -> Path:
+    """The file of robot preset ``name`` (a name under hil/presets, or a path)."""
+    path = Path(name)
+    if path.suffix != ".toml":
+        path = PRESETS / f"{name}.toml"
+    if not path.exists():
+        raise ValueError(
+            f"robot {str(name)!r}: no preset {path}; known robots: {', '.join(known_robots())}"
+        )
+    return path
+
+
+def preset_kind(name: str | Path) -> str:
+    return str(tomllib.loads(preset_path(name).read_text()).get("kind", ""))
+
+
+def known_robots() -> list[str]:
+    out = []
+    for p in sorted(PRESETS.glob("*.toml")):
+        try:
+            if tomllib.loads(p.read_text()).get("kind") in ROBOT_KINDS:
+                out.append(p.stem)
+        except tomllib.TOMLDecodeError:
+            continue
+    return out
