@@ -78,7 +78,7 @@ class Master:
         self,
         buses: Sequence[can.BusABC],
         bus_nodes: Sequence[Sequence[int]],
-        k_alpha: Sequence[float],
+        k_alpha: Sequence[float] | np.ndarray,
         fd: bool = True,
         master_node: int = 127,
         reply_timeout: float = 2.0,

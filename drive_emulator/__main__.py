@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg.robot,
     )
     try:
-        reason = loop.run()
+        reason = loop.run(install_signals=True)
     finally:
         for b in buses:
             b.shutdown()

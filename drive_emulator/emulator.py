@@ -257,10 +257,12 @@ class EmulatorLoop:
         for b, nodes in enumerate(self.group.bus_nodes):
             self._send(b, [self.group.drives[n].heartbeat() for n in nodes])
 
-    def run(self) -> str:
-        """Serve until done; returns why it stopped."""
-        signal.signal(signal.SIGTERM, self.request_stop)
-        signal.signal(signal.SIGINT, self.request_stop)
+    def run(self, install_signals: bool = False) -> str:
+        """Serve until done; returns why it stopped. ``install_signals`` makes SIGTERM and
+        SIGINT end the loop cleanly (main thread of the process only)."""
+        if install_signals:
+            signal.signal(signal.SIGTERM, self.request_stop)
+            signal.signal(signal.SIGINT, self.request_stop)
         g = self.group
         for b, nodes in enumerate(g.bus_nodes):  # boot-up messages
             self._send(
@@ -284,7 +286,7 @@ class EmulatorLoop:
         while not self._stop:
             now = time.monotonic()
             timeout = max(0.0, min(next_hb - now, 0.05))
-            ready = range(len(self.buses))
+            ready: list[int] = list(range(len(self.buses)))
             if use_select:
                 r, _, _ = select.select(self.buses, [], [], timeout)
                 ready = [self.buses.index(b) for b in r]
