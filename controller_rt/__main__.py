@@ -145,6 +145,14 @@ def main(argv: list[str] | None = None) -> int:
             torque=lg.torque[:n],
             statusword=lg.statusword[:n],
         )
+    if args.samples:
+        lg = res.log
+        np.savez(
+            str(Path(args.samples).with_name("timing.npz")),
+            wait=lg.wait_ns[1 : lg.cycles],
+            compute=lg.compute_ns[1 : lg.cycles],
+            send=lg.send_ns[1 : lg.cycles],
+        )
     if res.trip is not None:
         states = ", ".join(f"node {k}: {v}" for k, v in res.final_states.items())
         print(f"controller_rt: fault-stop: {res.trip.message}; drives: {states}", file=sys.stderr)

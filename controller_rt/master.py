@@ -132,11 +132,16 @@ class Master:
                 if msg is not None:
                     return self.buses.index(bus), msg
             return None
-        for b, bus in enumerate(self.buses):
-            msg = bus.recv(timeout / len(self.buses))
-            if msg is not None:
-                return b, msg
-        return None
+        # interfaces without a file descriptor (virtual): poll the buses in turn with
+        # short blocking receives, so a busy bus cannot starve the others
+        deadline = time.monotonic() + timeout
+        while True:
+            for b, bus in enumerate(self.buses):
+                msg = bus.recv(0.0005)
+                if msg is not None:
+                    return b, msg
+            if time.monotonic() >= deadline:
+                return None
 
     def _maybe_heartbeat(self) -> None:
         now = time.monotonic()

@@ -35,6 +35,11 @@ from protocols.sdo import SdoServer
 log = logging.getLogger(__name__)
 
 COUNTS_PER_REV = 1 << 20
+_REMOTE = int(Status.REMOTE)
+_INTERNAL_LIMIT = int(Status.INTERNAL_LIMIT)
+_TORQUE_APPLIED = int(Status.TORQUE_APPLIED)
+_TARGET_REACHED = int(Status.TARGET_REACHED)
+_CST = int(Mode.CST)
 Frame = tuple[int, bytes]
 
 
@@ -125,6 +130,12 @@ class EmulatedDrive:
         self._rpdo_deadline: float | None = None
         self._last_rpdo_time = 0.0
         self.t = 0.0
+        od = self.od
+        self._e_cw, self._e_target = od.entry(0x6040, 0), od.entry(0x6071, 0)
+        self._e_offset, self._e_max = od.entry(0x60B2, 0), od.entry(0x6072, 0)
+        self._e_status, self._e_pos = od.entry(0x6041, 0), od.entry(0x6064, 0)
+        self._e_vel, self._e_torque = od.entry(0x606C, 0), od.entry(0x6077, 0)
+        self._e_mode, self._e_period = od.entry(0x6061, 0), od.entry(0x1006, 0)
         self._rebuild_maps()
         self.od.on_write(0x1600, self._on_mapping_write)
         self.od.on_write(0x1A00, self._on_mapping_write)
@@ -142,6 +153,7 @@ class EmulatedDrive:
             self.tpdo_maps.append(map_from_od(self.od, 0x1A01))
         self.rpdo_cob = self.od.get(0x1400, 1) & 0x7FF
         self.tpdo_cobs = [self.od.get(0x1800 + i, 1) & 0x7FF for i in range(len(self.tpdo_maps))]
+        self._tpdo_entries: list[list[Entry]] | None = None
 
     def _on_mapping_write(self, entry: Entry, value: int) -> None:
         if entry.subindex != 0 or value == 0:
@@ -319,9 +331,9 @@ class EmulatedDrive:
         if self._fresh_rpdo:
             self._last_rpdo_time = t
             if self._latched_cw is not None:
-                self.od.set(0x6040, 0, self._latched_cw)
+                self._e_cw.value = self._latched_cw  # decoded as U16: in range
                 self._apply_controlword(self._latched_cw)
-            self.od.set(0x6071, 0, self._latched_torque)
+            self._e_target.value = self._latched_torque
         elif self.counters.syncs > 1:
             self.counters.missed_rpdos += 1
         self._fresh_rpdo = False
@@ -329,7 +341,7 @@ class EmulatedDrive:
         counts = self.units.position_counts(q)
         if self._last_counts is not None:
             # the drive's own velocity estimate: encoder difference over the period
-            dt = self.od.get(0x1006) * 1e-6
+            dt = self._e_period.value * 1e-6
             diff = ((counts - self._last_counts + (1 << 31)) % (1 << 32)) - (1 << 31)
             self._velocity_counts = round(diff / dt)
         self._last_counts = counts
@@ -339,15 +351,16 @@ class EmulatedDrive:
         return frames
 
     def _update_torque(self, qdot: float) -> None:
-        mode = self.od.get(0x6061)
-        limit = self.units.torque_nm(self.od.get(0x6072))
-        self._flags = Status.REMOTE
-        if self.state is State.OPERATION_ENABLED and mode == Mode.CST:
-            demand = self.units.torque_nm(self.od.get(0x6071) + self.od.get(0x60B2))
-            if abs(demand) > limit:
-                self._flags |= Status.INTERNAL_LIMIT
-            self._applied_torque = max(-limit, min(limit, demand))
-            self._flags |= Status.TORQUE_APPLIED
+        mode = self._e_mode.value
+        limit = self.units.torque_nm(self._e_max.value)
+        self._flags = _REMOTE
+        if self.state is State.OPERATION_ENABLED and mode == _CST:
+            demand = self.units.torque_nm(self._e_target.value + self._e_offset.value)
+            if demand > limit or demand < -limit:
+                self._flags |= _INTERNAL_LIMIT
+                demand = limit if demand > 0 else -limit
+            self._applied_torque = demand
+            self._flags |= _TORQUE_APPLIED
         elif self.state in (State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE):
             # ramp down: brake the axis with the drive's own velocity damping
             gain = self.quick_stop_gain or 0.0
@@ -359,7 +372,7 @@ class EmulatedDrive:
                 elif self.od.get(0x605A) in (1, 2):
                     self._enter(State.SWITCH_ON_DISABLED, 12)
                 else:
-                    self._flags |= Status.TARGET_REACHED
+                    self._flags |= _TARGET_REACHED
         else:
             self._applied_torque = 0.0
         if self.state is State.OPERATION_ENABLED or self.state is State.QUICK_STOP_ACTIVE:
@@ -368,23 +381,21 @@ class EmulatedDrive:
             self._brake_since = self.t
 
     def _tpdos(self, counts: int) -> list[Frame]:
-        values = {
-            0x6041: self.statusword,
-            0x6064: counts,
-            0x606C: max(-(1 << 31), min((1 << 31) - 1, self._velocity_counts)),
-            0x6077: self.units.torque_permille(self._applied_torque),
-            0x6061: self.od.get(0x6061),
-            0x603F: self.od.get(0x603F),
-            0x60B2: self.od.get(0x60B2),
-        }
-        self.od.set(0x6041, 0, values[0x6041])
-        self.od.set(0x6064, 0, counts)
-        self.od.set(0x606C, 0, values[0x606C])
-        self.od.set(0x6077, 0, values[0x6077])
-        out = []
-        for cob, pdo in zip(self.tpdo_cobs, self.tpdo_maps, strict=True):
-            out.append((cob, pdo.encode(*(values[i] for i, _ in pdo.objects))))
-        return out
+        vel = max(-(1 << 31), min((1 << 31) - 1, self._velocity_counts))
+        self._e_status.value = self.statusword
+        self._e_pos.value = counts
+        self._e_vel.value = vel
+        self._e_torque.value = self.units.torque_permille(self._applied_torque)
+        if self._tpdo_entries is None:  # resolved once per mapping
+            self._tpdo_entries = [
+                [self.od.entry(i, s) for i, s in p.objects] for p in self.tpdo_maps
+            ]
+        return [
+            (cob, pdo.encode(*[e.value for e in entries]))
+            for cob, pdo, entries in zip(
+                self.tpdo_cobs, self.tpdo_maps, self._tpdo_entries, strict=True
+            )
+        ]
 
     # -- outputs for the plant -------------------------------------------------------
     @property

@@ -291,7 +291,8 @@ class EmulatorLoop:
                 r, _, _ = select.select(self.buses, [], [], timeout)
                 ready = [self.buses.index(b) for b in r]
             for b in ready:
-                msg = self.buses[b].recv(0.0 if use_select else timeout / len(self.buses))
+                wait = 0.0 if use_select else min(timeout, 0.0005)
+                msg = self.buses[b].recv(wait)
                 while msg is not None:
                     last_frame = time.monotonic()
                     if msg.arbitration_id == co.SYNC_ID:

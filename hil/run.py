@@ -25,6 +25,7 @@ from typing import Any
 from hil import config as hcfg
 from hil.bus import BusConfigError, derive_specs, parse_bus_spec
 from hil.robots.presets import preset_path
+from protocols import busload
 
 EXIT_FAULT_STOP = 3
 
@@ -56,6 +57,19 @@ def resolve_buses(cfg: hcfg.RunConfig, buses_needed: int | None = None) -> hcfg.
     else:
         specs = derive_specs(first, count)
     return hcfg.from_mapping({"buses": [str(s) for s in specs]}, cfg)
+
+
+def check_bus_load(cfg: hcfg.RunConfig) -> list[str]:
+    """Per-bus cycle budget (SPEC §1.6); refuses a bus over 100 % unless allowed."""
+    lines = []
+    for b, nodes in enumerate(hcfg.split_nodes(cfg)):
+        bud = busload.budget(busload.servo_cycle_frames(len(nodes), fd=cfg.fd), cfg.period)
+        busload.check_load(bud, cfg.allow_bus_overload, label=f"bus {b} ({cfg.buses[b]})")
+        lines.append(
+            f"bus {b}: {len(nodes)} drives, {bud.total * 1e6:.1f} µs of {cfg.period * 1e6:.0f} µs "
+            f"({bud.load * 100:.0f} %)"
+        )
+    return lines
 
 
 def _stop(procs: list[subprocess.Popen[bytes]], grace: float = 3.0) -> None:
@@ -201,6 +215,8 @@ def config_from_args(args: argparse.Namespace) -> hcfg.RunConfig:
             overrides[name] = v
     if args.bus:
         overrides["buses"] = args.bus
+    if getattr(args, "allow_bus_overload", None):
+        overrides["allow_bus_overload"] = True
     overrides.update(_parse_sets(args.set or []))
     return hcfg.load(args.config, overrides)
 
@@ -218,6 +234,12 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
         help="bus spec(s), comma-separated: auto (default), socketcan:vcan0, "
         "udp_multicast[:GROUP[:PORT]], virtual, or NAME:CHANNEL of any python-can interface",
     )
+    p.add_argument(
+        "--allow-bus-overload",
+        action="store_true",
+        default=None,
+        help="run even if a bus's computed per-cycle load exceeds 100 %%",
+    )
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config field")
     p.add_argument("--out", default="runs", help="directory for run folders (default ./runs)")
 
@@ -226,6 +248,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     try:
         cfg = resolve_buses(config_from_args(args))
         preset_path(cfg.robot)
+        check_bus_load(cfg)
     except (hcfg.ConfigError, BusConfigError, ValueError) as exc:
         print(f"hil run: {exc}", file=sys.stderr)
         return 2

@@ -100,6 +100,12 @@ _VOLTAGE_STATES = frozenset(
     }
 )
 
+# statusword of each state before flag bits (the state code, plus bit 4 where powered)
+_STATUS_BASE: dict[State, int] = {
+    st: value | (int(Status.VOLTAGE_ENABLED) if st in _VOLTAGE_STATES else 0)
+    for st, (_, value) in STATE_CODES.items()
+}
+
 # States in which the drive produces torque.
 TORQUE_STATES = frozenset(
     {State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE}
@@ -194,18 +200,19 @@ def fault_transition(state: State) -> tuple[State, int | None]:
 
 def statusword(state: State, flags: int = 0) -> int:
     """The statusword of ``state`` with extra ``flags`` (:class:`Status` bits)."""
-    _, value = STATE_CODES[state]
-    word = value
-    if state in _VOLTAGE_STATES:
-        word |= Status.VOLTAGE_ENABLED
-    return (word | int(flags)) & 0xFFFF
+    return (_STATUS_BASE[state] | int(flags)) & 0xFFFF
+
+
+# decoding tables: the 0x6F-coded states first, so they are not taken for 0x4F ones
+_DECODE = {v: st for st, (m, v) in STATE_CODES.items() if m == 0x6F}
+_DECODE_4F = {v: st for st, (m, v) in STATE_CODES.items() if m == 0x4F}
 
 
 def state_from_statusword(word: int) -> State:
     """Decode the state from a statusword (master side); raises on an invalid code."""
-    # check the wider masks first so 0x6F states are not mistaken for 0x4F ones
-    for st in sorted(STATE_CODES, key=lambda s: -STATE_CODES[s][0]):
-        mask, value = STATE_CODES[st]
-        if word & mask == value:
-            return st
+    st = _DECODE.get(word & 0x6F)
+    if st is None:
+        st = _DECODE_4F.get(word & 0x4F)
+    if st is not None:
+        return st
     raise ValueError(f"statusword 0x{word:04X} encodes no CiA 402 state")

@@ -118,9 +118,11 @@ class Entry:
     high: int | None = None
     pdo_mappable: bool = False
     value: int = field(init=False)
+    type_range: tuple[int, int] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.value = self.default
+        self.type_range = type_bounds(self.dtype)
 
     @property
     def bounds(self) -> tuple[int, int]:
@@ -191,7 +193,7 @@ class ObjectDictionary:
     def set(self, index: int, subindex: int, value: int) -> None:
         """Device-internal write: bypasses access rights (e.g. statusword), not range."""
         e = self.entry(index, subindex)
-        lo, hi = type_bounds(e.dtype)
+        lo, hi = e.type_range
         if not lo <= value <= hi:
             raise ValueError(
                 f"0x{index:04X}:{subindex:02X} {e.name}: {value} outside the {e.dtype.name} range"

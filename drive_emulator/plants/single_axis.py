@@ -29,13 +29,13 @@ class SingleAxesPlant(Plant):
         self.k_alpha = np.array([a.k_alpha for a in ax])
         self.rated_torque = np.array([a.rated_torque for a in ax])
         self.max_torque = np.array([a.max_torque for a in ax])
-        self._m = np.array([a.effective_mass for a in ax])
-        self._fv = np.array([a.viscous for a in ax])
-        self._fc = np.array([a.coulomb for a in ax])
-        self._fs = np.array([a.stiction for a in ax])
-        self._fg = np.array([a.gravity_force for a in ax])
-        self._lo = np.array([a.stroke[0] for a in ax])
-        self._hi = np.array([a.stroke[1] for a in ax])
+        self._m = [a.effective_mass for a in ax]
+        self._fv = [a.viscous for a in ax]
+        self._fc = [a.coulomb for a in ax]
+        self._fs = [a.stiction for a in ax]
+        self._fg = [a.gravity_force for a in ax]
+        self._lo = [a.stroke[0] for a in ax]
+        self._hi = [a.stroke[1] for a in ax]
         self.external_force = np.zeros(self.n_axes)
         self.q = np.zeros(self.n_axes)
         self.v = np.zeros(self.n_axes)
@@ -53,26 +53,43 @@ class SingleAxesPlant(Plant):
         return self._t
 
     def step(self, torques: np.ndarray, dt: float, brake: np.ndarray | None = None) -> None:
+        # Scalar per-axis arithmetic: for a handful of axes this is several times faster
+        # than numpy on tiny arrays, and the step must fit well inside the servo period.
         h = dt / self.substeps
-        drive = self.k_alpha * np.asarray(torques, dtype=float)
-        for _ in range(self.substeps):
-            f = drive + self._fg + self.external_force - self._fv * self.v
-            moving = np.abs(self.v) > self.v_stick
-            breaking = np.abs(f) > self._fs
-            slip = moving | breaking
-            direction = np.where(moving, np.sign(self.v), np.sign(f))
-            a = np.where(slip, (f - self._fc * direction) / self._m, 0.0)
-            v_new = np.where(slip, self.v + h * a, 0.0)
-            # a sliding axis that would reverse within the step sticks instead of chattering
-            v_new = np.where(moving & (np.sign(v_new) != np.sign(self.v)) & ~breaking, 0.0, v_new)
-            if brake is not None:
-                v_new = np.where(brake, 0.0, v_new)
-            self.v = v_new
-            self.q = self.q + h * self.v
-            hit = (self.q < self._lo) | (self.q > self._hi)
-            if hit.any():
-                self.q = np.clip(self.q, self._lo, self._hi)
-                self.v = np.where(hit, 0.0, self.v)
+        q = self.q.tolist()
+        v = self.v.tolist()
+        tq = [float(x) for x in torques]
+        brk = [False] * self.n_axes if brake is None else [bool(x) for x in brake]
+        vs = self.v_stick
+        for i in range(self.n_axes):
+            if brk[i]:
+                v[i] = 0.0
+                continue
+            m, fv, fc, fs = self._m[i], self._fv[i], self._fc[i], self._fs[i]
+            lo, hi = self._lo[i], self._hi[i]
+            static = self.k_alpha[i] * tq[i] + self._fg[i] + self.external_force[i]
+            qi, vi = q[i], v[i]
+            for _ in range(self.substeps):
+                f = static - fv * vi
+                if vi > vs or vi < -vs:
+                    direction = 1.0 if vi > 0 else -1.0
+                    v_new = vi + h * (f - fc * direction) / m
+                    # a sliding axis that would reverse within the step sticks instead
+                    if v_new * vi < 0.0 and abs(f) <= fs:
+                        v_new = 0.0
+                elif f > fs or f < -fs:
+                    direction = 1.0 if f > 0 else -1.0
+                    v_new = vi + h * (f - fc * direction) / m
+                else:
+                    v_new = 0.0  # stuck: static friction balances f
+                vi = v_new
+                qi += h * vi
+                if qi < lo or qi > hi:  # inelastic hard stop
+                    qi = lo if qi < lo else hi
+                    vi = 0.0
+            q[i], v[i] = qi, vi
+        self.q = np.array(q)
+        self.v = np.array(v)
         self._t += dt
 
     def measure(self) -> JointSample:

@@ -1,0 +1,128 @@
+#!/usr/bin/env python3
+"""Benchmark: lockstep cycles per second, two processes over udp_multicast beside the
+same loop in one process on python-can's virtual bus, for 2 and 6 axes.
+
+Prints, per configuration, the median and p99 cycle time split into the wait for the
+drives' TPDOs (bus + drive emulator + plant), the controller's compute and the RPDO
+send, and the resulting cycles per second. Medians over ``--repeat`` runs. Figures
+depend on the machine and its load: compare the rows of one run, not across runs.
+
+    python3 tools/bench_lockstep.py [--duration 2] [--repeat 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import threading
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from controller_rt.app import build_setup
+from controller_rt.loop import LockstepLoop
+from controller_rt.master import Master
+from controller_rt.supervisor import Supervisor
+from drive_emulator.__main__ import build_group
+from drive_emulator.emulator import EmulatorLoop
+from hil import config as hcfg
+from hil.bus import BusSpec, fresh_multicast_group, make_bus
+from hil.run import launch
+from protocols import canopen as co
+
+
+def in_process(cfg: hcfg.RunConfig) -> dict[str, np.ndarray]:
+    tag = uuid.uuid4().hex[:6]
+    specs = [BusSpec("virtual", f"b{tag}{i}") for i in range(len(cfg.buses))]
+    group = build_group(cfg)
+    emu = EmulatorLoop(group, [make_bus(s) for s in specs], sync_timeout=10.0)
+    th = threading.Thread(target=emu.run, daemon=True)
+    th.start()
+    setup = build_setup(cfg)
+    master = Master([make_bus(s) for s in specs], hcfg.split_nodes(cfg), setup.k_alpha)
+    try:
+        master.wait_bootup()
+        master.configure(cfg.period)
+        master.nmt(co.NmtCommand.START)
+        setup.controller.prepare(setup.reference, cfg.period)
+        sup = Supervisor(list(cfg.node_ids), 1.0, 1.0, cfg.period)
+        res = LockstepLoop(
+            master, setup.controller, setup.reference, cfg.period, sup, setup.hold_torque
+        ).run()
+    finally:
+        emu.request_stop()
+        th.join(5)
+        master.shutdown()
+        for b in emu.buses:
+            b.shutdown()
+    lg = res.log
+    s = slice(1, lg.cycles)
+    return {"wait": lg.wait_ns[s], "compute": lg.compute_ns[s], "send": lg.send_ns[s]}
+
+
+def two_processes(cfg: hcfg.RunConfig, tmp: Path) -> dict[str, np.ndarray]:
+    out = launch(cfg, tmp / cfg.run_id)
+    if out.status != 0:
+        raise SystemExit(f"two-process run failed: {out.message}")
+    d = np.load(tmp / cfg.run_id / "timing.npz")
+    return {k: d[k] for k in ("wait", "compute", "send")}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--duration", type=float, default=2.0, help="emulated seconds per run")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per configuration (median)")
+    args = ap.parse_args()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmpd:
+        tmp = Path(tmpd)
+        for robot, nodes, nbus in (("demo2", (1, 2), 1), ("demo6", (1, 2, 3, 4, 5, 6), 2)):
+            for where in ("two processes, udp_multicast", "one process, virtual"):
+                per: dict[str, list[float]] = {
+                    "wait": [],
+                    "compute": [],
+                    "send": [],
+                    "cycle": [],
+                    "p99": [],
+                }
+                for r in range(args.repeat):
+                    buses = tuple(
+                        f"udp_multicast:{fresh_multicast_group()}:{43113 + i}" for i in range(nbus)
+                    )
+                    cfg = hcfg.from_mapping(
+                        {
+                            "robot": robot,
+                            "node_ids": list(nodes),
+                            "buses": list(buses),
+                            "duration": args.duration,
+                            "run_id": f"bench{r}{robot}",
+                        }
+                    )
+                    t = two_processes(cfg, tmp) if where.startswith("two") else in_process(cfg)
+                    cyc = t["wait"] + t["compute"] + t["send"]
+                    for k in ("wait", "compute", "send"):
+                        per[k].append(float(np.median(t[k])) / 1e3)
+                    per["cycle"].append(float(np.median(cyc)) / 1e3)
+                    per["p99"].append(float(np.percentile(cyc, 99)) / 1e3)
+                med = {k: statistics.median(v) for k, v in per.items()}
+                rows.append((len(nodes), where, med))
+    print(f"lockstep, {args.duration:g} s emulated per run, medians of {args.repeat} runs (µs)")
+    head = ("axes", "where", "cycle p50", "p99", "bus+drives", "compute", "send", "cycles/s")
+    print("{:>4}  {:<30} {:>9} {:>7} {:>10} {:>8} {:>6} {:>9}".format(*head))
+    for n, where, m in rows:
+        print(
+            f"{n:>4}  {where:<30} {m['cycle']:>9.0f} {m['p99']:>7.0f} {m['wait']:>10.0f} "
+            f"{m['compute']:>8.0f} {m['send']:>6.0f} {1e6 / m['cycle']:>9.0f}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
