@@ -1,0 +1,224 @@
+"""Expedited SDO server on a drive object dictionary: every abort path and typed round trips."""
+
+from __future__ import annotations
+
+import struct
+
+import pytest
+
+from protocols.drive_od import build_drive_od
+from protocols.od import AbortCode, DataType, Entry, ObjectDictionary, SdoAbortError
+from protocols.sdo import (
+    SdoKind,
+    SdoServer,
+    decode_request,
+    decode_response,
+    encode_abort,
+    encode_download,
+    encode_upload_request,
+)
+
+
+@pytest.fixture
+def od() -> ObjectDictionary:
+    return build_drive_od(1, 2000)
+
+
+@pytest.fixture
+def server(od: ObjectDictionary) -> SdoServer:
+    return SdoServer(od)
+
+
+def abort_frame(index: int, sub: int, code: int) -> bytes:
+    """The abort frame written out byte by byte (CiA 301): 0x80, index LE, sub, code LE."""
+    return bytes(
+        [0x80, index & 0xFF, index >> 8, sub] + [(code >> (8 * i)) & 0xFF for i in range(4)]
+    )
+
+
+def write(index: int, sub: int, fmt: str, value: int) -> bytes:
+    return encode_download(index, sub, struct.pack(fmt, value))
+
+
+# (name, request, index, sub, abort code)
+ABORTS = [
+    ("read missing object", encode_upload_request(0x2000, 0), 0x2000, 0, 0x06020000),
+    ("write missing object", write(0x6080, 0, "<I", 1), 0x6080, 0, 0x06020000),
+    ("read missing sub of record", encode_upload_request(0x1018, 5), 0x1018, 5, 0x06090011),
+    ("read sub 1 of a variable", encode_upload_request(0x6040, 1), 0x6040, 1, 0x06090011),
+    ("write missing sub", write(0x1400, 3, "<B", 1), 0x1400, 3, 0x06090011),
+    ("write statusword", write(0x6041, 0, "<H", 0x27), 0x6041, 0, 0x06010002),
+    ("write rated torque", write(0x6076, 0, "<I", 1000), 0x6076, 0, 0x06010002),
+    ("write device type (const)", write(0x1000, 0, "<I", 0), 0x1000, 0, 0x06010002),
+    ("write position actual", write(0x6064, 0, "<i", 5), 0x6064, 0, 0x06010002),
+    ("quick stop option 7", write(0x605A, 0, "<h", 7), 0x605A, 0, 0x06090031),
+    ("quick stop option -1", write(0x605A, 0, "<h", -1), 0x605A, 0, 0x06090032),
+    ("abort connection option 4", write(0x6007, 0, "<h", 4), 0x6007, 0, 0x06090031),
+    ("abort connection option -1", write(0x6007, 0, "<h", -1), 0x6007, 0, 0x06090032),
+    ("max torque 5001", write(0x6072, 0, "<H", 5001), 0x6072, 0, 0x06090031),
+    ("mode of operation 11", write(0x6060, 0, "<b", 11), 0x6060, 0, 0x06090031),
+    ("mapped object count 9", write(0x1600, 0, "<B", 9), 0x1600, 0, 0x06090031),
+    ("1 byte to a U32", encode_download(0x1006, 0, b"\x01"), 0x1006, 0, 0x06070010),
+    ("4 bytes to a U16", write(0x6040, 0, "<I", 6), 0x6040, 0, 0x06070010),
+    ("2 bytes to an I8", write(0x6060, 0, "<h", 10), 0x6060, 0, 0x06070010),
+    (
+        "segmented download initiate",
+        bytes([0x21, 0x06, 0x10, 0x00, 4, 0, 0, 0]),
+        0x1006,
+        0,
+        0x05040001,
+    ),
+    ("download segment", bytes([0x00, 0x06, 0x10, 0x00, 0, 0, 0, 0]), 0x1006, 0, 0x05040001),
+    ("upload segment", bytes([0x60, 0x06, 0x10, 0x00, 0, 0, 0, 0]), 0x1006, 0, 0x05040001),
+    ("block upload", bytes([0xA0, 0x06, 0x10, 0x00, 0, 0, 0, 0]), 0x1006, 0, 0x05040001),
+    ("block download", bytes([0xC0, 0x06, 0x10, 0x00, 0, 0, 0, 0]), 0x1006, 0, 0x05040001),
+]
+
+
+@pytest.mark.parametrize(
+    ("request_", "index", "sub", "code"), [a[1:] for a in ABORTS], ids=[a[0] for a in ABORTS]
+)
+def test_abort_paths(
+    server: SdoServer, od: ObjectDictionary, request_: bytes, index: int, sub: int, code: int
+) -> None:
+    before = {(e.index, e.subindex): e.value for e in od}
+    response = server.handle(request_)
+    assert response == abort_frame(index, sub, code)
+    assert response == encode_abort(index, sub, code)
+    frame = decode_response(response)
+    assert (frame.kind, frame.index, frame.subindex, frame.abort_code) == (
+        SdoKind.ABORT,
+        index,
+        sub,
+        code,
+    )
+    assert server.aborts == 1
+    # a refused request changes nothing in the dictionary
+    assert {(e.index, e.subindex): e.value for e in od} == before
+
+
+def test_abort_code_enum_matches_cia301_numbers() -> None:
+    assert AbortCode.OBJECT_DOES_NOT_EXIST == 0x06020000
+    assert AbortCode.SUBINDEX_DOES_NOT_EXIST == 0x06090011
+    assert AbortCode.READ_ONLY == 0x06010002
+    assert AbortCode.VALUE_TOO_HIGH == 0x06090031
+    assert AbortCode.VALUE_TOO_LOW == 0x06090032
+    assert AbortCode.LENGTH_MISMATCH == 0x06070010
+    assert AbortCode.COMMAND_SPECIFIER == 0x05040001
+
+
+def test_short_frame_is_a_general_abort(server: SdoServer) -> None:
+    assert server.handle(bytes([0x40, 0x00, 0x10, 0x00])) == abort_frame(0x1000, 0, 0x08000000)
+
+
+def test_client_abort_needs_no_answer(server: SdoServer) -> None:
+    assert server.handle(encode_abort(0x1006, 0, 0x05040000)) is None
+    assert server.aborts == 0
+
+
+def test_failed_hook_rolls_the_write_back(server: SdoServer, od: ObjectDictionary) -> None:
+    def refuse_csp(entry: Entry, value: int) -> None:
+        if value == 8:
+            raise SdoAbortError(AbortCode.GENERAL_INCOMPATIBILITY, entry.index, entry.subindex)
+
+    od.on_write(0x6060, refuse_csp)
+    assert server.handle(write(0x6060, 0, "<b", 10)) == bytes([0x60, 0x60, 0x60, 0, 0, 0, 0, 0])
+    assert server.handle(write(0x6060, 0, "<b", 8)) == abort_frame(0x6060, 0, 0x06040043)
+    assert od.get(0x6060) == 10
+
+
+def test_read_device_type_bytes(server: SdoServer) -> None:
+    # 0x43: upload response, expedited, size indicated, 4 bytes
+    assert server.handle(encode_upload_request(0x1000, 0)) == bytes(
+        [0x43, 0x00, 0x10, 0x00, 0x92, 0x01, 0x02, 0x00]
+    )
+    assert encode_upload_request(0x1000, 0) == bytes([0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0])
+
+
+def test_read_u8_and_u16_response_sizes(server: SdoServer) -> None:
+    # 1 byte: n = 3 unused -> 0x4F; 2 bytes: n = 2 -> 0x4B
+    assert server.handle(encode_upload_request(0x1400, 2))[:5] == bytes([0x4F, 0, 0x14, 2, 1])
+    assert server.handle(encode_upload_request(0x1017, 0))[:6] == bytes(
+        [0x4B, 0x17, 0x10, 0, 100, 0]
+    )
+
+
+def read(server: SdoServer, index: int, sub: int, fmt: str) -> int:
+    frame = decode_response(server.handle(encode_upload_request(index, sub)))  # type: ignore[arg-type]
+    assert frame.kind is SdoKind.UPLOAD_DATA
+    assert (frame.index, frame.subindex) == (index, sub)
+    assert len(frame.data) == struct.calcsize(fmt)
+    return int(struct.unpack(fmt, frame.data)[0])
+
+
+# (type name, index, sub, struct format, values) — every RW object of that type
+ROUND_TRIPS = [
+    ("U8", 0x1400, 2, "<B", [0, 1, 254, 255]),
+    ("I8", 0x60C2, 2, "<b", [-128, -4, 0, 127]),
+    ("U16", 0x6040, 0, "<H", [0, 0x0F, 0x8000, 0xFFFF]),
+    ("I16", 0x6071, 0, "<h", [-32768, -1, 0, 32767]),
+    ("U32", 0x1006, 0, "<I", [0, 500, 0x80000000, 0xFFFFFFFF]),
+    ("I32", 0x2000, 0, "<i", [-(2**31), -1, 0, 2**31 - 1]),
+]
+
+
+@pytest.mark.parametrize(
+    ("index", "sub", "fmt", "values"), [r[1:] for r in ROUND_TRIPS], ids=[r[0] for r in ROUND_TRIPS]
+)
+def test_expedited_write_read_round_trip(
+    server: SdoServer, od: ObjectDictionary, index: int, sub: int, fmt: str, values: list[int]
+) -> None:
+    if index == 0x2000:  # the drive OD has no writable I32; add a manufacturer one
+        od.add_var(0x2000, "test I32", DataType.INTEGER32)
+    for value in values:
+        response = server.handle(write(index, sub, fmt, value))
+        assert response == bytes([0x60, index & 0xFF, index >> 8, sub, 0, 0, 0, 0])
+        assert od.get(index, sub) == value
+        assert read(server, index, sub, fmt) == value
+    assert server.aborts == 0
+
+
+def test_read_only_i32_reads_device_value(server: SdoServer, od: ObjectDictionary) -> None:
+    od.set(0x6064, 0, -123456789)
+    od.set(0x606C, 0, 2**31 - 1)
+    assert read(server, 0x6064, 0, "<i") == -123456789
+    assert read(server, 0x606C, 0, "<i") == 2**31 - 1
+
+
+def test_write_within_limits(server: SdoServer, od: ObjectDictionary) -> None:
+    for value in range(7):
+        assert server.handle(write(0x605A, 0, "<h", value))[0] == 0x60
+        assert od.get(0x605A) == value
+    for value in range(4):
+        assert server.handle(write(0x6007, 0, "<h", value))[0] == 0x60
+        assert od.get(0x6007) == value
+
+
+def test_download_request_bytes() -> None:
+    # 0x2B: download, expedited, size indicated, 2 bytes
+    assert encode_download(0x6040, 0, b"\x0f\x00") == bytes([0x2B, 0x40, 0x60, 0, 0x0F, 0, 0, 0])
+    frame = decode_request(encode_download(0x6040, 0, b"\x0f\x00"))
+    assert (frame.kind, frame.index, frame.subindex, frame.data) == (
+        SdoKind.DOWNLOAD,
+        0x6040,
+        0,
+        b"\x0f\x00",
+    )
+
+
+@pytest.mark.parametrize("n", [0, 5])
+def test_encode_download_rejects_bad_length(n: int) -> None:
+    with pytest.raises(ValueError, match=f"got {n}"):
+        encode_download(0x1006, 0, bytes(n))
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="BUG: an expedited download without the size bit (command 0x22, CiA 301 e=1 s=0) "
+    "hands all 4 payload bytes to write_bytes, which aborts 0x06070010 for any object "
+    "shorter than 4 bytes; the server should take the object's own size",
+)
+def test_expedited_download_without_size_indicated(server: SdoServer, od: ObjectDictionary) -> None:
+    response = server.handle(bytes([0x22, 0x40, 0x60, 0x00, 0x06, 0x00, 0x00, 0x00]))
+    assert response == bytes([0x60, 0x40, 0x60, 0, 0, 0, 0, 0])
+    assert od.get(0x6040) == 0x06
