@@ -128,7 +128,9 @@ def test_pdo_mappable_flags(imported: canopen.ObjectDictionary) -> None:
 def test_record_objects_are_records(imported: canopen.ObjectDictionary) -> None:
     for index in (0x1016, 0x1018, 0x1400, 0x1600, 0x1800, 0x1A00, 0x60C2):
         assert isinstance(imported[index], canopen.objectdictionary.ODRecord), hex(index)
-    assert sorted(imported[0x1400].subindices) == [0, 1, 2, 5]
+    rpdo_comm = imported[0x1400]
+    assert isinstance(rpdo_comm, canopen.objectdictionary.ODRecord)
+    assert sorted(rpdo_comm.subindices) == [0, 1, 2, 5]
 
 
 @pytest.mark.parametrize("fd", [True, False], ids=["fd", "classic"])

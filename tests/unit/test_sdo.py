@@ -36,6 +36,13 @@ def abort_frame(index: int, sub: int, code: int) -> bytes:
     )
 
 
+def answer(server: SdoServer, request: bytes) -> bytes:
+    """The server's response, which every request but a client abort must get."""
+    response = server.handle(request)
+    assert response is not None
+    return response
+
+
 def write(index: int, sub: int, fmt: str, value: int) -> bytes:
     return encode_download(index, sub, struct.pack(fmt, value))
 
@@ -82,7 +89,7 @@ def test_abort_paths(
     server: SdoServer, od: ObjectDictionary, request_: bytes, index: int, sub: int, code: int
 ) -> None:
     before = {(e.index, e.subindex): e.value for e in od}
-    response = server.handle(request_)
+    response = answer(server, request_)
     assert response == abort_frame(index, sub, code)
     assert response == encode_abort(index, sub, code)
     frame = decode_response(response)
@@ -137,14 +144,14 @@ def test_read_device_type_bytes(server: SdoServer) -> None:
 
 def test_read_u8_and_u16_response_sizes(server: SdoServer) -> None:
     # 1 byte: n = 3 unused -> 0x4F; 2 bytes: n = 2 -> 0x4B
-    assert server.handle(encode_upload_request(0x1400, 2))[:5] == bytes([0x4F, 0, 0x14, 2, 1])
-    assert server.handle(encode_upload_request(0x1017, 0))[:6] == bytes(
+    assert answer(server, encode_upload_request(0x1400, 2))[:5] == bytes([0x4F, 0, 0x14, 2, 1])
+    assert answer(server, encode_upload_request(0x1017, 0))[:6] == bytes(
         [0x4B, 0x17, 0x10, 0, 100, 0]
     )
 
 
 def read(server: SdoServer, index: int, sub: int, fmt: str) -> int:
-    frame = decode_response(server.handle(encode_upload_request(index, sub)))  # type: ignore[arg-type]
+    frame = decode_response(answer(server, encode_upload_request(index, sub)))
     assert frame.kind is SdoKind.UPLOAD_DATA
     assert (frame.index, frame.subindex) == (index, sub)
     assert len(frame.data) == struct.calcsize(fmt)
@@ -187,10 +194,10 @@ def test_read_only_i32_reads_device_value(server: SdoServer, od: ObjectDictionar
 
 def test_write_within_limits(server: SdoServer, od: ObjectDictionary) -> None:
     for value in range(7):
-        assert server.handle(write(0x605A, 0, "<h", value))[0] == 0x60
+        assert answer(server, write(0x605A, 0, "<h", value))[0] == 0x60
         assert od.get(0x605A) == value
     for value in range(4):
-        assert server.handle(write(0x6007, 0, "<h", value))[0] == 0x60
+        assert answer(server, write(0x6007, 0, "<h", value))[0] == 0x60
         assert od.get(0x6007) == value
 
 
