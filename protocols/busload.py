@@ -14,6 +14,8 @@ FD_NOMINAL_BITS = 34  # SOF, 11-bit id, RRS, IDE, FDF, res, BRS, then ACK, EOF, 
 
 def fd_length(n: int) -> int:
     """The CAN FD frame length (a valid DLC size) that carries ``n`` bytes."""
+    if n < 0:
+        raise ValueError(f"a frame cannot carry {n} bytes")
     for size in FD_LENGTHS:
         if n <= size:
             return size

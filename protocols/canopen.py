@@ -48,32 +48,38 @@ def check_node_id(node: int) -> int:
     return node
 
 
+def _check_pdo_number(n: int) -> int:
+    if not isinstance(n, int) or not 1 <= n <= 4:
+        raise ValueError(f"PDO number {n!r} is not allowed: expected 1..4")
+    return n
+
+
 def tpdo_id(n: int, node: int) -> int:
     """COB-ID of TPDO n (1..4) of ``node``."""
-    return TPDO_BASE[n - 1] + node
+    return TPDO_BASE[_check_pdo_number(n) - 1] + check_node_id(node)
 
 
 def rpdo_id(n: int, node: int) -> int:
     """COB-ID of RPDO n (1..4) of ``node``."""
-    return RPDO_BASE[n - 1] + node
+    return RPDO_BASE[_check_pdo_number(n) - 1] + check_node_id(node)
 
 
 def emcy_id(node: int) -> int:
-    return EMCY_BASE + node
+    return EMCY_BASE + check_node_id(node)
 
 
 def heartbeat_id(node: int) -> int:
-    return HEARTBEAT_BASE + node
+    return HEARTBEAT_BASE + check_node_id(node)
 
 
 def sdo_rx_id(node: int) -> int:
     """COB-ID the SDO server of ``node`` listens on (client -> server)."""
-    return SDO_RX_BASE + node
+    return SDO_RX_BASE + check_node_id(node)
 
 
 def sdo_tx_id(node: int) -> int:
     """COB-ID the SDO server of ``node`` answers on (server -> client)."""
-    return SDO_TX_BASE + node
+    return SDO_TX_BASE + check_node_id(node)
 
 
 _RANGES: tuple[tuple[int, Function], ...] = (
@@ -135,6 +141,8 @@ def encode_nmt(command: NmtCommand, node: int = 0) -> bytes:
 def decode_nmt(data: bytes) -> tuple[NmtCommand, int]:
     if len(data) != 2:
         raise ValueError(f"NMT frame must carry 2 bytes, got {len(data)}")
+    if data[1] > MAX_NODE_ID:
+        raise ValueError(f"NMT node id {data[1]} is not allowed: expected 0 (all) or 1..127")
     try:
         return NmtCommand(data[0]), data[1]
     except ValueError:
@@ -169,6 +177,8 @@ def decode_sync(data: bytes) -> int | None:
         return None
     if len(data) != 1:
         raise ValueError(f"SYNC carries 0 or 1 byte, got {len(data)}")
+    if not 1 <= data[0] <= SYNC_COUNTER_MAX:
+        raise ValueError(f"SYNC counter {data[0]} outside 1..{SYNC_COUNTER_MAX}")
     return data[0]
 
 
@@ -234,6 +244,10 @@ _EMCY = struct.Struct("<HB5s")
 def encode_emcy(e: Emcy) -> bytes:
     if len(e.info) > 5:
         raise ValueError("EMCY manufacturer field holds 5 bytes at most")
+    if not 0 <= e.code <= 0xFFFF:
+        raise ValueError(f"EMCY error code {e.code!r} outside 0x0000..0xFFFF")
+    if not 0 <= e.register <= 0xFF:
+        raise ValueError(f"EMCY error register {e.register!r} outside 0x00..0xFF")
     return _EMCY.pack(e.code, e.register, e.info.ljust(5, b"\x00"))
 
 

@@ -252,8 +252,8 @@ class ObjectDictionary:
             "BaudRate_1000=1",
             "SimpleBootUpSlave=1",
             "Granularity=8",
-            "NrOfRXPDO=1",
-            "NrOfTXPDO=2",
+            f"NrOfRXPDO={sum(1 for i in self.indices() if 0x1400 <= i <= 0x15FF)}",
+            f"NrOfTXPDO={sum(1 for i in self.indices() if 0x1800 <= i <= 0x19FF)}",
             "LSS_Supported=0",
             "",
         ]

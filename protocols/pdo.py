@@ -99,7 +99,13 @@ class PdoMap:
 
     def encode(self, *values: int) -> bytes:
         """Pack one value per non-dummy entry, in mapping order."""
-        return self._struct.pack(*values)
+        try:
+            return self._struct.pack(*values)
+        except struct.error as exc:
+            names = ", ".join(f"0x{i:04X}:{s:02X}" for i, s in self.objects)
+            raise ValueError(
+                f"PDO values {values!r} do not fit the mapping ({names}): {exc}"
+            ) from None
 
     def decode(self, data: bytes) -> tuple[int, ...]:
         """Unpack a payload; raises :class:`PdoLengthError` on a wrong length."""

@@ -10,7 +10,7 @@ import struct
 from dataclasses import dataclass
 from enum import IntEnum
 
-from protocols.od import AbortCode, ObjectDictionary, SdoAbortError
+from protocols.od import AbortCode, ObjectDictionary, SdoAbortError, type_size
 
 _HDR = struct.Struct("<BHB4s")
 
@@ -30,6 +30,7 @@ class SdoFrame:
     subindex: int
     data: bytes = b""
     abort_code: int = 0
+    size_indicated: bool = True
 
 
 def _expedited(ccs: int, index: int, subindex: int, data: bytes) -> bytes:
@@ -81,7 +82,7 @@ def decode_request(data: bytes) -> SdoFrame:
             body = _data_of(cmd, payload)
         except SdoAbortError as exc:
             raise SdoAbortError(exc.code, index, sub, "segmented download not supported") from None
-        return SdoFrame(SdoKind.DOWNLOAD, index, sub, body)
+        return SdoFrame(SdoKind.DOWNLOAD, index, sub, body, size_indicated=bool(cmd & 0x01))
     if ccs == 2:
         return SdoFrame(SdoKind.UPLOAD, index, sub)
     if ccs == 4:
@@ -122,7 +123,10 @@ class SdoServer:
                 return None
             if frame.kind is SdoKind.UPLOAD:
                 return encode_upload_response(index, sub, self.od.read_bytes(index, sub))
-            self.od.write_bytes(index, sub, frame.data)
+            data = frame.data
+            if not frame.size_indicated:  # e=1 s=0: the object defines the length
+                data = data[: type_size(self.od.entry(index, sub).dtype)]
+            self.od.write_bytes(index, sub, data)
             return encode_download_response(index, sub)
         except SdoAbortError as exc:
             self.aborts += 1

@@ -85,7 +85,6 @@ def test_fd_length_rejects_more_than_64() -> None:
         fd_length(65)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: fd_length(-1) returns 0 instead of raising")
 def test_fd_length_rejects_negative() -> None:
     with pytest.raises(ValueError, match="-1"):
         fd_length(-1)

@@ -78,12 +78,6 @@ def test_check_node_id_accepts(node: int) -> None:
     assert check_node_id(node) == node
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: tpdo_id/rpdo_id index a tuple with n-1 and never check n or node: "
-    "tpdo_id(0, 1) silently returns 0x481 (TPDO4), tpdo_id(5, 1) raises IndexError, "
-    "rpdo_id(1, 128) returns 0x280 (TPDO2 of node 0)",
-)
 @pytest.mark.parametrize(
     "call",
     [
@@ -100,11 +94,6 @@ def test_pdo_id_rejects_bad_number_or_node(call) -> None:  # type: ignore[no-unt
         call()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: emcy_id/heartbeat_id/sdo_rx_id/sdo_tx_id do not check the node id: "
-    "heartbeat_id(128) returns 0x780, emcy_id(0) returns 0x080 (the SYNC id)",
-)
 @pytest.mark.parametrize("make", [emcy_id, heartbeat_id, sdo_rx_id, sdo_tx_id])
 @pytest.mark.parametrize("node", [0, 128])
 def test_service_id_rejects_bad_node(make, node: int) -> None:  # type: ignore[no-untyped-def]
@@ -141,10 +130,6 @@ def test_decode_nmt_rejects() -> None:
         decode_nmt(b"\x03\x01")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: decode_nmt accepts a node byte > 127 (b'\\x01\\xc8' -> (START, 200))",
-)
 def test_decode_nmt_rejects_node_above_127() -> None:
     with pytest.raises(ValueError, match="200"):
         decode_nmt(b"\x01\xc8")
@@ -204,10 +189,6 @@ def test_decode_sync_rejects_long_frame() -> None:
         decode_sync(b"\x01\x02")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: decode_sync accepts counter bytes outside 1..240 (0 and 241..255)",
-)
 @pytest.mark.parametrize("byte", [0, 241])
 def test_decode_sync_rejects_counter_outside_range(byte: int) -> None:
     with pytest.raises(ValueError, match=str(byte)):
@@ -265,11 +246,6 @@ def test_emcy_rejects() -> None:
         decode_emcy(bytes(7))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: encode_emcy lets struct.error (not a ValueError) escape for a code > 0xFFFF "
-    "or a register > 0xFF, with no mention of which field is wrong",
-)
 @pytest.mark.parametrize("e", [Emcy(0x10000, 0), Emcy(0x1000, 0x100), Emcy(-1, 0)])
 def test_encode_emcy_rejects_out_of_range_fields(e: Emcy) -> None:
     with pytest.raises(ValueError):

@@ -192,11 +192,6 @@ def test_device_info_classic_pdo_counts(tmp_path: Path) -> None:
     assert info.product_name == "emulated CiA 402 drive"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="EDS DEFECT: to_eds() hard-codes NrOfRXPDO=1 / NrOfTXPDO=2 in [DeviceInfo]; the "
-    "CAN FD drive OD has one TPDO (0x1800/0x1A00 only), so canopen reads nr_of_TXPDO=2",
-)
 def test_device_info_fd_pdo_counts(tmp_path: Path) -> None:
     info = import_eds(build_drive_od(1, 2000, fd=True), tmp_path, 1).device_information
     assert (info.nr_of_RXPDO, info.nr_of_TXPDO) == (1, 1)

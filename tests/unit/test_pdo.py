@@ -212,11 +212,6 @@ def test_map_from_od_uses_od_types() -> None:
     assert m.decode(b"\xff\xff\xff\xff") == (0xFFFFFFFF,)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: PdoMap.encode lets struct.error (not ValueError) escape for an out-of-range "
-    "value or a wrong value count, without naming the mapped object",
-)
 @pytest.mark.parametrize("values", [(0x10000, 0), (0, I16_MAX + 1), (0,)])
 def test_encode_rejects_bad_values_with_value_error(values: tuple[int, ...]) -> None:
     rpdo, _ = default_maps()

@@ -219,12 +219,6 @@ def test_encode_download_rejects_bad_length(n: int) -> None:
         encode_download(0x1006, 0, bytes(n))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: an expedited download without the size bit (command 0x22, CiA 301 e=1 s=0) "
-    "hands all 4 payload bytes to write_bytes, which aborts 0x06070010 for any object "
-    "shorter than 4 bytes; the server should take the object's own size",
-)
 def test_expedited_download_without_size_indicated(server: SdoServer, od: ObjectDictionary) -> None:
     response = server.handle(bytes([0x22, 0x40, 0x60, 0x00, 0x06, 0x00, 0x00, 0x00]))
     assert response == bytes([0x60, 0x40, 0x60, 0, 0, 0, 0, 0])
