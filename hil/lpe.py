@@ -63,9 +63,7 @@ def resample(t: np.ndarray, e: np.ndarray, grid: np.ndarray) -> np.ndarray:
     if np.any(np.diff(t) <= 0):
         raise ValueError("sample times must increase strictly")
     if grid[0] < t[0] - 1e-12 or grid[-1] > t[-1] + 1e-12:
-        raise ValueError(
-            f"grid [{grid[0]}, {grid[-1]}] leaves the run's span [{t[0]}, {t[-1]}]"
-        )
+        raise ValueError(f"grid [{grid[0]}, {grid[-1]}] leaves the run's span [{t[0]}, {t[-1]}]")
     return np.column_stack([np.interp(grid, t, e[:, j]) for j in range(e.shape[1])])
 
 
@@ -148,7 +146,10 @@ def lpe_from_runs(
         n_grid = max(int(np.count_nonzero((tau >= lo) & (tau <= hi))) for tau in taus)
     grid = np.linspace(lo, hi, n_grid)
     mapped = np.stack(
-        [resample(tau, np.asarray(e) / error_ratio, grid) for tau, (_, _, e) in zip(taus, runs, strict=True)]
+        [
+            resample(tau, np.asarray(e) / error_ratio, grid)
+            for tau, (_, _, e) in zip(taus, runs, strict=True)
+        ]
     )
     comps = solve_components(A, mapped)
     pred = predict(comps)

@@ -351,12 +351,22 @@ def machine_tool_linear_axis(p: MachineToolParams, axis: int = 0) -> LinearAxis:
 
 
 def _zoh(axis: LinearAxis, T: float) -> tuple[np.ndarray, np.ndarray]:
-    Ac = np.array([[0.0, 1.0], [0.0, -axis.damping / axis.inertia]])
-    Bc = np.array([0.0, 1.0 / axis.inertia])
-    E = scipy.linalg.expm(
-        np.block([[Ac, Bc[:, None]], [np.zeros((1, 3))]]) * T
-    )
-    return E[:2, :2], E[:2, 2]
+    """Exact zero-order-hold discretisation of J θ̈ = τ − b θ̇ (closed form of expm)."""
+    J, b = axis.inertia, axis.damping
+    a = b / J
+    if a * T < 1e-8:  # undamped limit, avoids 0/0
+        Phi = np.array([[1.0, T], [0.0, 1.0]])
+        return Phi, np.array([T * T / (2.0 * J), T / J])
+    x = a * T
+    one_m_ea = -math.expm1(-x)
+    # x − (1 − e^{−x}) cancels for small x: use its series there
+    if x < 1e-2:
+        x_m = x * x * (1 / 2 - x * (1 / 6 - x * (1 / 24 - x * (1 / 120 - x / 720))))
+    else:
+        x_m = x - one_m_ea
+    Phi = np.array([[1.0, one_m_ea / a], [0.0, 1.0 - one_m_ea]])
+    G = np.array([x_m / a / b, one_m_ea / b])
+    return Phi, G
 
 
 def cascade_closed_loop_matrix(axis: LinearAxis, gains: GainSet, T: float) -> np.ndarray:
@@ -408,7 +418,7 @@ def cascade_root_modulus(axis: LinearAxis, gains: GainSet, T: float) -> float:
 
 
 def critical_period(
-    axis: LinearAxis, gains: GainSet, t_min: float = 1e-6, t_max: float = 0.1, n_grid: int = 400
+    axis: LinearAxis, gains: GainSet, t_min: float = 1e-6, t_max: float = 0.1, n_grid: int = 200
 ) -> float:
     """Smallest control period at which the largest root modulus reaches 1.
 

@@ -81,13 +81,13 @@ class CascadePPI(Controller):
         n_b, kt_b, tau0_b = np.broadcast_arrays(
             np.atleast_1d(np.asarray(screw_ratio, dtype=float)),
             np.atleast_1d(np.asarray(torque_constant, dtype=float)),
-            np.atleast_1d(np.asarray(0.0 if initial_torque is None else initial_torque, dtype=float)),
+            np.atleast_1d(
+                np.asarray(0.0 if initial_torque is None else initial_torque, dtype=float)
+            ),
         )
         self.n, self.kt, self.initial_torque = n_b.copy(), kt_b.copy(), tau0_b.copy()
         if np.any(self.n <= 0) or np.any(self.kt <= 0):
-            raise ValueError(
-                f"screw_ratio {self.n} and torque_constant {self.kt} must be positive"
-            )
+            raise ValueError(f"screw_ratio {self.n} and torque_constant {self.kt} must be positive")
         if velocity_source not in ("difference", "measured"):
             raise ValueError(
                 f"velocity_source {velocity_source!r}: expected 'difference' or 'measured'"
@@ -133,7 +133,8 @@ class CascadePPI(Controller):
         if self.velocity_source == "measured":
             omega = self.n * qdot
         elif self._first:
-            omega = np.zeros(self.n_axes)
+            # no previous sample for D(z) yet: start from the drive's velocity
+            omega = self.n * qdot
         else:
             omega = (theta - self._theta_prev) / self.period
         self._first = False

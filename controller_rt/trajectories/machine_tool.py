@@ -97,7 +97,11 @@ class DoubleS:
             s[m] = s0 + v0 * tau + a0 * tau**2 / 2 + j * tau**3 / 6
             v[m] = v0 + a0 * tau + j * tau**2 / 2
             a[m] = a0 + j * tau
-            s0, v0, a0 = s0 + v0 * d + a0 * d**2 / 2 + j * d**3 / 6, v0 + a0 * d + j * d**2 / 2, a0 + j * d
+            s0, v0, a0 = (
+                s0 + v0 * d + a0 * d**2 / 2 + j * d**3 / 6,
+                v0 + a0 * d + j * d**2 / 2,
+                a0 + j * d,
+            )
             t0 += d
         return s, v, a
 
@@ -128,7 +132,9 @@ class PointToPointPath:
             length = float(np.linalg.norm(p1 - p0))
             if length == 0.0:
                 raise ValueError(f"key points {i} and {(i + 1) % len(pts)} coincide")
-            out.append((p0, (p1 - p0) / length, DoubleS(length, self.v_max, self.a_max, self.j_max)))
+            out.append(
+                (p0, (p1 - p0) / length, DoubleS(length, self.v_max, self.a_max, self.j_max))
+            )
         return out
 
     @property
@@ -203,9 +209,7 @@ def reference_table(
         s_i = np.sqrt(robot.link_length**2 - dy**2)
         qd[:, i] = rd[:, 0] + dy * rd[:, 1] / s_i
         qdd[:, i] = (
-            rdd[:, 0]
-            + (rd[:, 1] ** 2 + dy * rdd[:, 1]) / s_i
-            + dy**2 * rd[:, 1] ** 2 / s_i**3
+            rdd[:, 0] + (rd[:, 1] ** 2 + dy * rdd[:, 1]) / s_i + dy**2 * rd[:, 1] ** 2 / s_i**3
         )
     pose = np.zeros((n, 6))
     pose[:, :2] = r

@@ -113,13 +113,18 @@ class MachineToolPlant(Plant):
 
 
 class LiftingAxisPlant(Plant):
-    """One vertical screw axis carrying a constant gravity load (q up, in m)."""
+    """One vertical screw axis carrying a constant gravity load (q up, in m).
+
+    ``q0``, ``v0``: the state :meth:`reset` returns to (an axis already moving at ``v0``
+    lets a test start in the linear regime the root computation describes).
+    """
 
     n_axes = 1
 
-    def __init__(self, params: LiftingAxisParams, q0: float | None = None) -> None:
+    def __init__(self, params: LiftingAxisParams, q0: float | None = None, v0: float = 0.0) -> None:
         self.params = params
         self.q0 = params.home_q if q0 is None else float(q0)
+        self.v0 = float(v0)
         self.k_alpha = np.array([params.n])
         self.rated_torque = np.array([params.rated_torque])
         self.max_torque = np.array([params.max_torque])
@@ -130,7 +135,7 @@ class LiftingAxisPlant(Plant):
 
     def reset(self, seed: int) -> None:
         self._rng = np.random.default_rng(seed)
-        self._q, self._v, self._t = self.q0, 0.0, 0.0
+        self._q, self._v, self._t = self.q0, self.v0, 0.0
 
     def step(self, torques: np.ndarray, dt: float, brake: np.ndarray | None = None) -> None:
         if not dt > 0:

@@ -22,13 +22,22 @@ import pytest
 if __name__ == "__main__":  # run as a script from anywhere: put the repository root first
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
+from controller_rt.controllers.base import ReferenceTable
 from controller_rt.controllers.cascade import CascadeGains, CascadePPI
 from controller_rt.trajectories.machine_tool import path_from_preset, reference_table
 from drive_emulator.plants.machine_tool import LiftingAxisPlant, MachineToolPlant
 from hil.inprocess import run_closed_loop
-from hil.lpe import LpeResult, lpe_from_runs, peak_deviation, resample
+from hil.lpe import LpeResult, lpe_from_runs, peak_deviation, resample, rms_deviation
 from hil.robots.machine_tool import MachineToolParams, gravity_torque, load_preset
-from hil.similitude import GainSet, ScaledSetup, derive_scaled
+from hil.similitude import (
+    GainSet,
+    ScaledSetup,
+    cascade_root_modulus,
+    critical_period,
+    derive_scaled,
+    lifting_linear_axis,
+    machine_tool_linear_axis,
+)
 
 PRESET = load_preset()
 LAM_L = float(PRESET["similitude"]["lambda_l"])
@@ -51,8 +60,14 @@ def run_machine_tool(
     n_periods: float,
     time_scale: float = 1.0,
     length_scale: float = 1.0,
+    noise: float = 0.0,
+    seed: int = 0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One closed-loop run; returns (t, joint tracking error q_d − q)."""
+    """One closed-loop run; returns (t, joint tracking error q_d − q measured).
+
+    ``noise``: standard deviation (m, this machine's units) of white position noise on the
+    measurement, an effect the LPE does not model; seeded by ``seed``.
+    """
     path = path_from_preset(PRESET, trajectory)
     ref = reference_table(path, params, period, n_periods, time_scale, length_scale)
     plant = MachineToolPlant(params, q0=ref.q[0])
@@ -62,11 +77,24 @@ def run_machine_tool(
         CascadeGains(gains.kp, gains.kv, gains.iv, gains.kvff),
         initial_torque=gravity_torque(params, ref.q[0]),
     )
-    log = run_closed_loop(plant, ctl, ref, period)
+    rng = np.random.default_rng(seed)
+
+    def noisy(q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return q + rng.normal(0.0, noise, q.shape), qd
+
+    log = run_closed_loop(plant, ctl, ref, period, measure=noisy if noise > 0 else None)
     return log.t, log.q_d - log.q
 
 
-def run_setup(s: ScaledSetup, trajectory: int, n_periods: float, period: float | None = None):
+def run_setup(
+    s: ScaledSetup,
+    trajectory: int,
+    n_periods: float,
+    period: float | None = None,
+    noise: float = 0.0,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """A scaled run; ``noise`` is given in full-size metres and scaled by λ_l."""
     return run_machine_tool(
         s.machine_tool,
         s.gains,
@@ -75,6 +103,8 @@ def run_setup(s: ScaledSetup, trajectory: int, n_periods: float, period: float |
         n_periods,
         s.time_scale,
         s.length_scale,
+        noise * s.lam_l,
+        seed,
     )
 
 
@@ -88,15 +118,18 @@ class StudyResult:
     period: float  # full-size trajectory period (s)
 
 
-def study(trajectory: int, n_periods: float = 2.0) -> StudyResult:
+def study(trajectory: int, n_periods: float = 2.0, noise: float = 0.0) -> StudyResult:
     """All runs of one trajectory: full size, direct scaled, direct at 0.5 ms, LPE set."""
-    full = run_machine_tool(PRESET["machine_tool"], full_gains(), T_FULL, trajectory, n_periods)
+    full = run_machine_tool(
+        PRESET["machine_tool"], full_gains(), T_FULL, trajectory, n_periods, noise=noise
+    )
     d = derive_scaled(PRESET, LAM_L, LAM_KT)
-    direct = run_setup(d, trajectory, n_periods)
-    direct_mm = run_setup(d, trajectory, n_periods, period=T_MIN)
+    direct = run_setup(d, trajectory, n_periods, noise=noise, seed=1)
+    direct_mm = run_setup(d, trajectory, n_periods, period=T_MIN, noise=noise, seed=2)
     runs = []
-    for lt in LPE_SET:
-        t, e = run_setup(derive_scaled(PRESET, LAM_L, LAM_KT, lam_t=lt), trajectory, n_periods)
+    for k, lt in enumerate(LPE_SET):
+        s = derive_scaled(PRESET, LAM_L, LAM_KT, lam_t=lt)
+        t, e = run_setup(s, trajectory, n_periods, noise=noise, seed=3 + k)
         runs.append((lt, t, e))
     return StudyResult(
         trajectory, full, direct, direct_mm, runs, path_from_preset(PRESET, trajectory).duration
@@ -110,33 +143,183 @@ def lpe_of(res: StudyResult, lam_set: tuple[float, ...], window: tuple[float, fl
     )
 
 
-def main() -> None:
-    n_periods = 2.0
-    window = (1.0, 1.999)
+# ------------------------------------------------------------------ lifting-axis mismatch
+
+
+def lifting_run(s: ScaledSetup, period: float, n_cycles: int) -> tuple[np.ndarray, np.ndarray]:
+    """The scaled lifting axis with the direct gains at ``period``, already rising at its
+    top speed (so the loop is linear: Coulomb friction constant) and 0.1 µm off the ramp."""
+    p = s.lifting_axis
+    v0 = 0.134 * s.lam_t_direct
+    t = np.arange(n_cycles) * period
+    ref = ReferenceTable(
+        t=t,
+        q=(v0 * t)[:, None],
+        qdot=np.full((n_cycles, 1), v0),
+        qddot=np.zeros((n_cycles, 1)),
+    )
+    hold = (
+        p.mass * p.gravity + p.viscous * v0 + p.coulomb * math.tanh(v0 / p.coulomb_velocity)
+    ) / p.n
+    g = s.gains
+    ctl = CascadePPI(p.n, p.torque_constant, CascadeGains(g.kp, g.kv, g.iv, g.kvff), hold)
+    log = run_closed_loop(LiftingAxisPlant(p, q0=-1e-7, v0=v0), ctl, ref, period)
+    return (log.q_d - log.q)[:, 0], log.torque[:, 0]
+
+
+def envelope(e: np.ndarray, w: int) -> np.ndarray:
+    """Peak |e| over consecutive windows of w cycles."""
+    k = (len(e) // w) * w
+    return np.max(np.abs(e[:k]).reshape(-1, w), axis=1)
+
+
+# ------------------------------------------------------------------ tests
+
+
+def test_direct_scaled_run_reproduces_the_full_size_error():
+    n_periods = 0.35  # the first edges of trajectory 1, both axes moving
+    tf, ef = run_machine_tool(PRESET["machine_tool"], full_gains(), T_FULL, 1, n_periods)
+    d = derive_scaled(PRESET, LAM_L, LAM_KT)
+    ts, es = run_setup(d, 1, n_periods)
+    assert len(ts) == len(tf)
+    np.testing.assert_allclose(ts / d.lam_t, tf, rtol=1e-12, atol=1e-12)
+    peak = np.max(np.abs(ef), axis=0)
+    assert np.all(peak > 1e-5)  # a real tracking error, tens of µm
+    dev = np.max(np.abs(es / LAM_L - ef), axis=0) / peak
+    assert np.all(dev < 0.01), dev
+    # the scaled controller at its fastest 0.5 ms period (mismatch 1.118) does not
+    ts5, es5 = run_setup(d, 1, n_periods, period=T_MIN)
+    g = np.linspace(0.0, 0.999 * n_periods, 3000)
+    mm = resample(ts5 / (d.lam_t * path_from_preset(PRESET, 1).duration), es5 / LAM_L, g)
+    ref = resample(tf / path_from_preset(PRESET, 1).duration, ef, g)
+    assert np.all(np.max(np.abs(mm - ref), axis=0) / peak > 0.01)
+
+
+@pytest.mark.slow
+def test_lpe_predicts_the_full_size_peak_error_within_5_percent():
+    n_periods = 0.5  # dwell, two edges and two key points of the rectangle
+    res = study(2, n_periods)
+    window = (0.0, 0.999 * n_periods)
+    lp = lpe_of(res, LPE_SET, window)
+    assert np.all(lp.peak_deviation < 5.0), lp.peak_deviation
+    assert np.all(lp.rms_deviation < 5.0), lp.rms_deviation
+    # better than the best single mismatched run mapped directly
+    lt, t, e = res.runs[0]
+    single = resample(t / (lt * res.period), e / LAM_L, lp.grid)
+    assert np.all(lp.peak_deviation < peak_deviation(single, lp.reference))
+
+
+def test_mismatch_loses_stability_where_the_largest_root_crosses_one():
+    d = derive_scaled(PRESET, LAM_L, LAM_KT)
+    ax = lifting_linear_axis(d.lifting_axis)
+    Tc = critical_period(ax, d.gains)
+    # the direct scaled model cannot run its 0.447 ms period; beyond this one it diverges
+    assert Tc > T_MIN > d.period
+    n, w = 1500, 20  # w spans more than one oscillation of the critical pair (13 cycles)
+    for f in (0.9, 0.97, 1.01, 1.03, 1.1):
+        T = f * Tc
+        rho = cascade_root_modulus(ax, d.gains, T)
+        e, tau = lifting_run(d, T, n)
+        env = envelope(e, w)
+        diverged = env[-1] > env[0]
+        assert diverged == (rho > 1.0), (f, rho, env[[0, -1]])
+        if f in (0.9, 1.1):
+            continue
+        # near the limit, in the linear regime (torque unsaturated, above round-off), the
+        # envelope grows or decays at the rate of the largest root
+        sat = np.nonzero(np.abs(tau) >= 0.999 * d.lifting_axis.max_torque)[0]
+        last = (sat[0] // w if sat.size else len(env)) - 1
+        idx = np.arange(2, last)
+        idx = idx[env[idx] > 1e-13]
+        assert idx.size >= 2
+        slope = np.polyfit(idx * float(w), np.log(env[idx]), 1)[0]
+        assert slope == pytest.approx(math.log(rho), rel=0.1), (f, slope, math.log(rho))
+
+
+def _fmt(v: np.ndarray, digits: int = 2) -> str:
+    return " / ".join(f"{x:.{digits}f}" for x in np.atleast_1d(v))
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Print the LPE study table (the figures of the report)."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--periods", type=float, default=2.0, help="trajectory periods per run")
+    ap.add_argument("--noise", type=float, default=0.0, help="position noise σ, full-size m")
+    args = ap.parse_args(argv)
+    d = derive_scaled(PRESET, LAM_L, LAM_KT)
+    full_ax = machine_tool_linear_axis(PRESET["machine_tool"])
+    small_ax = machine_tool_linear_axis(d.machine_tool)
+    lift_ax = lifting_linear_axis(d.lifting_axis)
+    print(f"λ_l = {LAM_L}, λ_Kt = {LAM_KT}, λ_n = {d.lam_n:g}, direct λ_t = {d.lam_t:.4f}")
+    print(f"scaled direct gains: {d.gains}, period {d.period * 1e3:.4f} ms")
+    print("largest root modulus, machine-tool axis at home:")
+    rho_full = cascade_root_modulus(full_ax, full_gains(), T_FULL)
+    print(f"  full size T = 1 ms:            {rho_full:.5f}")
+    print(
+        f"  scaled, direct period:         {cascade_root_modulus(small_ax, d.gains, d.period):.5f}"
+    )
+    print(
+        f"  scaled, 0.5 ms (mismatch {T_MIN / d.period:.3f}): "
+        f"{cascade_root_modulus(small_ax, d.gains, T_MIN):.5f}"
+    )
+    for name, ax in (("machine-tool axis", small_ax), ("lifting axis", lift_ax)):
+        tc = critical_period(ax, d.gains)
+        print(
+            f"  scaled {name}: stability lost at T = {tc * 1e3:.4f} ms "
+            f"(mismatch {tc / d.period:.3f})"
+        )
+    full_hg = GainSet(
+        float(PRESET["cascade"]["kp_high"]),
+        *[float(PRESET["cascade"][k]) for k in ("kv", "iv", "kvff")],
+    )
+    print(
+        f"  high-gain K_p = {full_hg.kp:g}: full size T = 1 ms ρ = "
+        f"{cascade_root_modulus(full_ax, full_hg, T_FULL):.4f}, "
+        f"critical period {critical_period(full_ax, full_hg) * 1e3:.4f} ms"
+    )
+    window = (
+        (args.periods - 1.0, args.periods - 1e-3)
+        if args.periods >= 1
+        else (0.0, 0.999 * args.periods)
+    )
     for traj in (1, 2):
-        res = study(traj, n_periods)
+        res = study(traj, args.periods, args.noise)
         tf, ef = res.full
-        m = (tf / res.period >= window[0])
-        print(f"\n=== trajectory {traj} (period {res.period:.3f} s, evaluated over the 2nd period)")
-        print(f"full-size peak |e| per axis: {np.max(np.abs(ef[m]), axis=0) * 1e6} µm, "
-              f"RMS {np.sqrt(np.mean(ef[m] ** 2, axis=0)) * 1e6} µm")
-        for name, (t, e) in (("direct 0.447 ms", res.direct), ("direct at 0.5 ms", res.direct_mismatched)):
-            lam_t0 = math.sqrt(LAM_L)
-            g = np.linspace(*window, 4000)
+        g = np.linspace(*window, 4000)
+        ref = resample(tf / res.period, ef, g)
+        print(
+            f"\n=== trajectory {traj}: period {res.period:.3f} s, window {window} periods, "
+            f"noise σ = {args.noise * 1e6:g} µm"
+        )
+        print(
+            f"full-size peak |e| = {_fmt(np.max(np.abs(ref), axis=0) * 1e6)} µm, "
+            f"RMS = {_fmt(np.sqrt(np.mean(ref**2, axis=0)) * 1e6)} µm (axis 1 / axis 2)"
+        )
+        lam_t0 = math.sqrt(LAM_L)
+        for name, (t, e) in (
+            ("direct, 0.447 ms", res.direct),
+            ("direct, 0.5 ms", res.direct_mismatched),
+        ):
             pm = resample(t / (lam_t0 * res.period), e / LAM_L, g)
-            pr = resample(tf / res.period, ef, g)
-            print(f"{name:>18}: peak dev {peak_deviation(pm, pr)} %, "
-                  f"max |Δe|/peak {np.max(np.abs(pm - pr), axis=0) / np.max(np.abs(pr), axis=0) * 100} %")
+            print(
+                f"{name:>22}: peak dev {_fmt(peak_deviation(pm, ref), 4)} %, "
+                f"RMS dev {_fmt(rms_deviation(pm, ref), 4)} %"
+            )
+        for lt, t, e in res.runs:
+            pm = resample(t / (lt * res.period), e / LAM_L, g)
+            print(
+                f"{'single λ_t = ' + str(lt):>22}: peak dev {_fmt(peak_deviation(pm, ref))} %, "
+                f"RMS dev {_fmt(rms_deviation(pm, ref))} %"
+            )
         for r in range(3, len(LPE_SET) + 1):
             for subset in itertools.combinations(LPE_SET, r):
                 lp = lpe_of(res, subset, window)
-                print(f"LPE {subset}: cond {lp.cond:8.1f}  peak dev {np.round(lp.peak_deviation, 3)} %  "
-                      f"RMS dev {np.round(lp.rms_deviation, 2)} %")
-        for lt, t, e in res.runs:
-            g = np.linspace(*window, 4000)
-            pm = resample(t / (lt * res.period), e / LAM_L, g)
-            pr = resample(tf / res.period, ef, g)
-            print(f"  single run λ_t={lt}: peak dev {peak_deviation(pm, pr)} %")
+                print(
+                    f"LPE {subset!s:>28}: cond {lp.cond:6.1f}, peak dev "
+                    f"{_fmt(lp.peak_deviation, 3)} %, RMS dev {_fmt(lp.rms_deviation, 3)} %"
+                )
 
 
 if __name__ == "__main__":
