@@ -104,8 +104,10 @@ class MachineToolPlant(Plant):
 
     def truth(self) -> PlantTruth:
         s = self.measure()
-        r = forward(self.params, s.q)
-        return PlantTruth(t=self._t, q=s.q, qdot=s.qdot, pose=r)
+        # pose as in ReferenceTable: platform centre (x, y) in the first two of six columns
+        pose = np.zeros(6)
+        pose[:2] = forward(self.params, s.q)
+        return PlantTruth(t=self._t, q=s.q, qdot=s.qdot, pose=pose)
 
     @property
     def time(self) -> float:

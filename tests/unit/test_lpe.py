@@ -122,3 +122,24 @@ def test_deviation_measures_by_hand():
             math.sqrt(0.04 / 2) / math.sqrt(5 / 2) * 100,
         ],
     )
+
+
+def test_unmodelled_noise_is_amplified_by_the_pseudo_inverse_and_tracks_cond():
+    # independent noise σ on every run's error reaches the prediction with gain
+    # ‖[1 1 1] A⁺‖; over the published λ_t subsets that gain rises with cond(A_λ)
+    import itertools
+
+    rng = np.random.default_rng(11)
+    sigma, n = 1e-6, 20000
+    gains, conds = [], []
+    for r in (3, 4):
+        for subset in itertools.combinations(LPE_SET, r):
+            A = design_matrix(subset, LAM_T0)
+            theta_e = rng.normal(0.0, sigma, size=(len(subset), n, 1))
+            pred = predict(solve_components(A, theta_e))
+            w = np.ones(3) @ np.linalg.pinv(A)
+            assert np.std(pred) == pytest.approx(sigma * np.linalg.norm(w), rel=0.03)
+            gains.append(np.linalg.norm(w))
+            conds.append(np.linalg.cond(A))
+    order = np.argsort(conds)
+    assert np.all(np.diff(np.asarray(gains)[order]) > 0)
