@@ -1,0 +1,1 @@
+"""Preset data files (TOML): robots, controllers, scenarios."""
