@@ -135,8 +135,10 @@ class HexapodPlant(Plant):
         if self._initial_pose.shape != (6,):
             raise ValueError(f"initial_pose has shape {self._initial_pose.shape}, expected (6,)")
         self._payloads: tuple[Body, ...] = tuple(payloads)
+        # External leg forces (N, joint side, + extends the leg): scenario load steps.
+        self.external_force = np.zeros(6)
         self.track_energy = False
-        self.work_motor = 0.0  # J, ∫ F·q̇ dt of the motor forces (leg side)
+        self.work_motor = 0.0  # J, ∫ F·q̇ dt of the motor (+ external) leg forces
         self.work_friction = 0.0  # J, work of friction, disturbance and brake forces
         self._buf = np.empty(84)  # J rows | [w_i J_i, f_i] rows | C_pẋ + G_p
         self._set_body()
@@ -202,6 +204,7 @@ class HexapodPlant(Plant):
             )
         ]
         self._t = 0.0
+        self.external_force[:] = 0.0
         self._brake_on = [False] * 6
         self._qlock = [0.0] * 6
         self.work_motor = 0.0
@@ -286,10 +289,12 @@ class HexapodPlant(Plant):
         e = self.effects
         n = self.substeps
         h = dt / n
+        if len(torques) != 6:
+            raise ValueError(f"torques has {len(torques)} entries, expected 6")
         ikf = 1.0 / self._kf
-        F = [float(t) * ikf for t in torques]
-        if len(F) != 6:
-            raise ValueError(f"torques has {len(F)} entries, expected 6")
+        F = [float(t) * ikf + x for t, x in zip(torques, self.external_force.tolist(), strict=True)]
+        if not all(math.isfinite(f) for f in F):
+            raise ValueError(f"torques {list(torques)} / external_force: must be finite")
         if brake is None:
             if any(self._brake_on):
                 self._brake_on = [False] * 6

@@ -213,7 +213,7 @@ def _joint_ring(radius: float, half_angle_deg: float) -> np.ndarray:
 # Preset schema: key -> (kind, constraint). Kinds: "pos" (> 0), "nonneg" (>= 0),
 # "frac" ([0, 1]), "vec3pos", "vec3", "int_pos", "bool", "str", "angle" (0 < a < 60).
 _SCHEMA: dict[str, dict[str, str]] = {
-    "": {"name": "str", "gravity": "pos"},
+    "": {"kind": "kind", "name": "str", "description": "str", "gravity": "pos"},
     "platform": {
         "mass": "pos",
         "inertia": "vec3pos",
@@ -273,6 +273,7 @@ _KIND_TEXT = {
     "bool": "true or false",
     "str": "a string",
     "angle": "an angle in degrees, 0 < a < 60",
+    "kind": '"hexapod"',
 }
 
 
@@ -285,6 +286,10 @@ def _check(path: str, value: Any, kind: str) -> Any:
 
     if kind == "str":
         if not isinstance(value, str):
+            raise bad()
+        return value
+    if kind == "kind":
+        if value != "hexapod":
             raise bad()
         return value
     if kind == "bool":

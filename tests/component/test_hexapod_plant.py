@@ -279,3 +279,22 @@ def test_truth_and_measure_agree_with_ik():
     assert plant.time == 0.0
     plant.step(np.zeros(6), T)
     assert plant.time == T
+
+
+def test_external_leg_force_and_bad_torques():
+    p = load_hexapod_preset("foehn")
+    plant = HexapodPlant(p)
+    plant.reset(0)
+    G = _gravity_torque(p)
+    q0 = plant.truth().q
+    # 300 N pushing leg 2 in: more than its stiction margin, so it moves in
+    plant.external_force[2] = -300.0
+    for _ in range(200):
+        plant.step(G, T)
+    assert plant.truth().q[2] - q0[2] < -1e-4
+    plant.reset(0)
+    assert np.all(plant.external_force == 0.0)
+    with pytest.raises(ValueError, match="must be finite"):
+        plant.step(np.array([np.nan, 0, 0, 0, 0, 0]), T)
+    with pytest.raises(ValueError, match="dt="):
+        plant.step(G, 0.0)

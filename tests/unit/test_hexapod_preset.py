@@ -14,6 +14,7 @@ from hil.robots.hexapod import (
     composite_body,
     load_hexapod_preset,
 )
+from hil.robots.presets import preset_kind
 
 
 @pytest.mark.parametrize(
@@ -26,6 +27,7 @@ from hil.robots.hexapod import (
 def test_preset_carries_spec_table(name, mass, inertia, im, fv, fs, cap, rb, rp, h):
     p = load_hexapod_preset(name)
     assert p.name == name
+    assert preset_kind(name) == "hexapod"  # listed by the robot preset registry
     assert p.platform_mass == mass
     assert p.platform_inertia == inertia
     assert p.motor_inertia == im
