@@ -270,6 +270,30 @@ class HexapodPlant(Plant):
             jds.append(jd)
         return rows, qs, qds, jds
 
+    def _joints(self) -> tuple[list[float], list[float]]:
+        """(q, q̇) at the current state: the encoder side of :meth:`_legs`."""
+        r00, r01, _, r10, r11, _, r20, r21, _ = self._R
+        px, py, pz = self._P
+        vx, vy, vz, wx, wy, wz = self._tw
+        qs: list[float] = []
+        qds: list[float] = []
+        for (ax, ay, _), (bx0, by0, _) in zip(self._A, self._B, strict=True):
+            bx = r00 * bx0 + r01 * by0
+            by = r10 * bx0 + r11 * by0
+            bz = r20 * bx0 + r21 * by0
+            lx, ly, lz = px + bx - ax, py + by - ay, pz + bz
+            q = math.sqrt(lx * lx + ly * ly + lz * lz)
+            qs.append(q)
+            qds.append(
+                (
+                    lx * (vx + wy * bz - wz * by)
+                    + ly * (vy + wz * bx - wx * bz)
+                    + lz * (vz + wx * by - wy * bx)
+                )
+                / q
+            )
+        return qs, qds
+
     def _platform(self) -> tuple[np.ndarray, list[float], list[list[float]]]:
         """(M_p, r = R d, I_w = R I_c Rᵀ) of the composite body at the current R."""
         return rigid_body_inertia(self._R, self._m, self._d, self._Ic_l)
@@ -299,7 +323,7 @@ class HexapodPlant(Plant):
             if any(self._brake_on):
                 self._brake_on = [False] * 6
         else:
-            qs = self._legs_cache[1]
+            qs = self._q_true.tolist()
             for i in range(6):
                 on = bool(brake[i])
                 if on and not self._brake_on[i]:
@@ -445,8 +469,7 @@ class HexapodPlant(Plant):
         ]
 
     def _update_measurement(self) -> None:
-        self._legs_cache = self._legs()
-        _, qs, qds, _ = self._legs_cache
+        qs, qds = self._joints()
         self._q_true = np.array(qs)
         self._qd_true = np.array(qds)
         e = self.effects

@@ -685,6 +685,13 @@ class HexapodModel:
         J[:, 3:] = cross_rows(b, S)
         return R, b, S, q, J
 
+    def twist_from_joint_rates(self, X: np.ndarray, qdot: np.ndarray) -> np.ndarray:
+        """ẋ = J⁻¹ q̇ at pose X (e.g. after :meth:`fk` of a measured sample)."""
+        lu, piv, info = _dgetrf(np.array(self._kin(X, None)[1]))
+        if info != 0:
+            raise SingularPoseError(f"twist_from_joint_rates: J is singular at pose {X}")
+        return _dgetrs(lu, piv, np.asarray(qdot, dtype=float))[0]
+
     def jacobian_dot(self, X: np.ndarray, twist: np.ndarray) -> np.ndarray:
         """J̇ (6,6) along the twist: row i = [Ṡ_iᵀ, ((ω×b_i)×S_i + b_i×Ṡ_i)ᵀ]."""
         _, b, S, q, J = self._jacobian_parts(X)

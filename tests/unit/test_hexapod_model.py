@@ -79,6 +79,13 @@ def test_jacobian_matches_finite_differences_of_ik(name):
         np.testing.assert_allclose(qd, qd_fd, rtol=0, atol=1e-9)
 
 
+def test_twist_from_joint_rates_inverts_j():
+    m = _model("foehn")
+    X = m.home_pose() + np.array([0.01, 0.02, -0.03, 0.04, -0.02, 0.01])
+    tw = np.array([0.1, -0.2, 0.05, 0.3, -0.1, 0.2])
+    np.testing.assert_allclose(m.twist_from_joint_rates(X, m.jacobian(X) @ tw), tw, atol=1e-13)
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_jacobian_dot_matches_finite_differences_of_j(name):
     m = _model(name)
