@@ -42,6 +42,11 @@ chord), so it is stable at any stiffness (deflection = leg force / stiffness, e.
 platform down through the legs' friction until the legs reach their mechanical end
 stops (``leg_min`` / ``leg_max``, one-sided spring-dampers integrated the same way).
 
+Cost (``reuse_mass_matrix`` on, 4 substeps): M_p is evaluated once per period (its
+effect on the motion measured at 1.5 nm); ``reuse_kinematics`` also keeps J and J̇ẋ of
+the first substep (2.4 µm on a 31 mm motion, a small saving). Figures and the test that
+measures them: tests/component/test_hexapod_plant.py.
+
 Torque and encoder quantization and the velocity estimate belong to the drive.
 """
 
@@ -340,7 +345,8 @@ class HexapodPlant(Plant):
         stribeck = e.stribeck
         dist = e.screw_disturbance
         ka = self.params.k_alpha
-        reuse = e.reuse_mass_matrix
+        reuse = e.reuse_mass_matrix or e.reuse_kinematics
+        freeze = e.reuse_kinematics
         legs = self._leg_consts
         brake_on, qlock = self._brake_on, self._qlock
         track = self.track_energy
@@ -349,7 +355,11 @@ class HexapodPlant(Plant):
         Zv = buf[36:78].reshape(6, 7)
         bias_v = buf[78:84]
         P = self._P
+        rows_k: list[tuple[float, ...]] = []
+        qs_k: list[float] = []
+        jds_k: list[float] = []
         for k in range(n):
+            frozen = freeze and k > 0
             if k == 0 or not reuse:
                 Mp, r, Iw = self._platform()
             r00, r01, _, r10, r11, _, r20, r21, _ = self._R
@@ -360,23 +370,38 @@ class HexapodPlant(Plant):
             if track:
                 rec: list[tuple[float, float, float, float, float]] = []
             for i, (ax, ay, bx0, by0, fv, fc, fst, ph) in enumerate(legs):
-                # leg kinematics (joints in z = 0 of their frames), as in _legs()
-                bx = r00 * bx0 + r01 * by0
-                by = r10 * bx0 + r11 * by0
-                bz = r20 * bx0 + r21 * by0
-                lx, ly, lz = px + bx - ax, py + by - ay, pz + bz
-                q = math.sqrt(lx * lx + ly * ly + lz * lz)
-                iq = 1.0 / q
-                sx, sy, sz = lx * iq, ly * iq, lz * iq
-                wbx, wby, wbz = wy * bz - wz * by, wz * bx - wx * bz, wx * by - wy * bx
-                ux, uy, uz = vx + wbx, vy + wby, vz + wbz
-                qd = sx * ux + sy * uy + sz * uz
-                jd = (ux * ux + uy * uy + uz * uz - qd * qd) * iq + (
-                    sx * (wy * wbz - wz * wby)
-                    + sy * (wz * wbx - wx * wbz)
-                    + sz * (wx * wby - wy * wbx)
-                )
-                cx, cy, cz = by * sz - bz * sy, bz * sx - bx * sz, bx * sy - by * sx
+                if frozen:
+                    # J and J̇ẋ of the period's first substep; q follows q̇ = J ẋ
+                    row = rows_k[i]
+                    sx, sy, sz, cx, cy, cz = row
+                    qd = sx * vx + sy * vy + sz * vz + cx * wx + cy * wy + cz * wz
+                    q = qs_k[i] + h * qd
+                    qs_k[i] = q
+                    jd = jds_k[i]
+                else:
+                    # leg kinematics (joints in z = 0 of their frames), as in _legs()
+                    bx = r00 * bx0 + r01 * by0
+                    by = r10 * bx0 + r11 * by0
+                    bz = r20 * bx0 + r21 * by0
+                    lx, ly, lz = px + bx - ax, py + by - ay, pz + bz
+                    q = math.sqrt(lx * lx + ly * ly + lz * lz)
+                    iq = 1.0 / q
+                    sx, sy, sz = lx * iq, ly * iq, lz * iq
+                    wbx, wby, wbz = wy * bz - wz * by, wz * bx - wx * bz, wx * by - wy * bx
+                    ux, uy, uz = vx + wbx, vy + wby, vz + wbz
+                    qd = sx * ux + sy * uy + sz * uz
+                    jd = (ux * ux + uy * uy + uz * uz - qd * qd) * iq + (
+                        sx * (wy * wbz - wz * wby)
+                        + sy * (wz * wbx - wx * wbz)
+                        + sz * (wx * wby - wy * wbx)
+                    )
+                    cx, cy, cz = by * sz - bz * sy, bz * sx - bx * sz, bx * sy - by * sx
+                    row = (sx, sy, sz, cx, cy, cz)
+                    flat += row
+                    if freeze:
+                        rows_k.append(row)
+                        qs_k.append(q)
+                        jds_k.append(jd)
                 # friction as a chord: level·tanh(q̇/v_r)/q̇ (→ level/v_r at rest)
                 level = fc
                 if stribeck:
@@ -397,13 +422,15 @@ class HexapodPlant(Plant):
                     c += ksh
                     fi -= ks * (q - qmax)
                 wi = mr + h * c
-                flat += (sx, sy, sz, cx, cy, cz)
                 # Δ-form: A Δẋ = Jᵀ h (f − c q̇) − h (C_pẋ + G_p); the rotor term cancels.
                 zflat += (wi * sx, wi * sy, wi * sz, wi * cx, wi * cy, wi * cz, h * (fi - c * qd))
                 if track:
                     rec.append((c, fi, jd, qd, F[i]))
             bias = self._bias(r, Iw)
-            buf[:] = flat + zflat + bias
+            if frozen:
+                buf[36:] = zflat + bias
+            else:
+                buf[:] = flat + zflat + bias
             Q = Jv.T @ Zv
             _, dtw, info = _dposv(Mp + Q[:, :6], Q[:, 6] - h * bias_v)
             if info != 0:

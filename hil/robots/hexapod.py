@@ -134,6 +134,7 @@ class TruePlantDefaults:
     end_stop_stiffness: float
     end_stop_damping: float
     reuse_mass_matrix: bool
+    reuse_kinematics: bool
 
 
 @dataclass(frozen=True)
@@ -260,6 +261,7 @@ _SCHEMA: dict[str, dict[str, str]] = {
         "end_stop_stiffness": "pos",
         "end_stop_damping": "nonneg",
         "reuse_mass_matrix": "bool",
+        "reuse_kinematics": "bool",
     },
 }
 

@@ -162,7 +162,8 @@ def test_plant_dynamics_match_model_inverse_dynamics(name):
 
 
 def test_substep_and_mass_matrix_reuse_accuracy():
-    """Default integration (4 substeps, M_p once per period) against 32 substeps."""
+    """Default integration (4 substeps, M_p once per period) against 32 substeps, and the
+    cheaper reuse_kinematics option against the default."""
     p = load_hexapod_preset("mistral")
     base = effects_off(p.plant)
 
@@ -188,13 +189,17 @@ def test_substep_and_mass_matrix_reuse_accuracy():
     ref = run(substeps=32, reuse_mass_matrix=False)
     default = run(substeps=4, reuse_mass_matrix=True)
     no_reuse = run(substeps=4, reuse_mass_matrix=False)
+    frozen = run(substeps=4, reuse_kinematics=True)
     amp = np.abs(ref).max()
     assert amp > 5e-3  # legs move by several mm
     err_default = np.abs(default - ref).max()
     err_reuse = np.abs(default - no_reuse).max()
-    # measured: 8.0 µm on a 30.9 mm motion for the default; 1.5 nm from the reuse alone
+    # measured: 8.0 µm on a 30.9 mm motion for the default; 1.5 nm from the M_p reuse
+    # alone; reuse_kinematics moves it by 2.4 µm (5.9 µm from the reference)
     assert err_default < 1e-3 * amp
     assert err_reuse < 1e-6 * amp
+    assert np.abs(frozen - ref).max() < 1e-3 * amp
+    assert np.abs(frozen - default).max() < 2e-4 * amp
 
 
 def test_deterministic_for_a_seed_and_different_for_another():
