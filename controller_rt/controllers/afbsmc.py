@@ -1,0 +1,92 @@
+"""AFbSMC (SPEC §3, the MISTRAL paper's proposed law).
+
+Γ = Γ_ff + K(t) s + K_s(t) tanh(s/φ), s = ė + λ e, with K(t) = Δ₁ ν + K₁,
+K_s(t) = Δ₂ ν + K₂, ν = diag(|σ|) and τ σ̇ = tanh(s/φ) − σ discretised exactly:
+σ_{k+1} = a σ_k + (1 − a) tanh(s_k/φ), a = e^{−T/τ}, so |σ| ≤ 1. The gains at cycle k
+use σ_k; σ is advanced after the torque is computed (causal).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from controller_rt.controllers.base import ReferenceTable
+from controller_rt.controllers.common import (
+    NominalModel,
+    ReferenceController,
+    SigmaFilter,
+    smooth_sign,
+)
+
+
+class AFbSMC(ReferenceController):
+    """Adaptive feedback sliding mode. All gains scalars × I₆ (SI: 1/s, N·m·s/m, N·m)."""
+
+    name = "afbsmc"
+
+    def __init__(
+        self,
+        nominal: NominalModel,
+        period: float,
+        lam: float,
+        k1: float,
+        k2: float,
+        delta1: float,
+        delta2: float,
+        tau: float,
+        phi: float,
+    ) -> None:
+        super().__init__(nominal, period)
+        if phi <= 0.0:
+            raise ValueError(f"boundary layer phi must be positive, got {phi}")
+        self.lam = float(lam)
+        self.k1 = float(k1)
+        self.k2 = float(k2)
+        self.delta1 = float(delta1)
+        self.delta2 = float(delta2)
+        self.tau = float(tau)
+        self.phi = float(phi)
+        self.sigma = SigmaFilter(self.n, tau, period, phi)
+        self.gain_k = np.full(self.n, self.k1)
+        self.gain_ks = np.full(self.n, self.k2)
+        self._nu = np.zeros(self.n)
+        self._ff = np.zeros((1, self.n))
+
+    def _prepare(self, ref: ReferenceTable) -> None:
+        self._ff = self.nominal.feedforward(ref)
+
+    def reset(self) -> None:
+        self.e[:] = 0.0
+        self.edot[:] = 0.0
+        self.s[:] = 0.0
+        self.torque[:] = 0.0
+        self.sigma.reset()
+        self.gain_k[:] = self.k1
+        self.gain_ks[:] = self.k2
+
+    def update(self, k: int, q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
+        """Γ_ff[k] + K(σ_k) s + K_s(σ_k) tanh(s/φ), then σ_{k+1}. Real-time safe."""
+        i = self._errors(k, q, qdot)
+        s, t, b, nu = self.s, self.torque, self._buf, self._nu
+        np.multiply(self.e, self.lam, out=s)
+        s += self.edot
+        np.abs(self.sigma.sigma, out=nu)
+        np.multiply(nu, self.delta1, out=self.gain_k)
+        self.gain_k += self.k1
+        np.multiply(nu, self.delta2, out=self.gain_ks)
+        self.gain_ks += self.k2
+        np.multiply(s, self.gain_k, out=t)
+        smooth_sign(s, self.phi, out=b)
+        b *= self.gain_ks
+        t += b
+        t += self._ff[i]
+        self.sigma.step(s)
+        return t.copy()
+
+    def diagnostics(self) -> dict[str, np.ndarray]:
+        return {
+            "s": self.s.copy(),
+            "sigma": self.sigma.sigma.copy(),
+            "K": self.gain_k.copy(),
+            "K_s": self.gain_ks.copy(),
+        }

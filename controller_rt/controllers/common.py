@@ -1,0 +1,233 @@
+"""Building blocks shared by the hexapod controllers of SPEC §3.
+
+What lives here:
+- :func:`smooth_sign`: the tanh(s/φ) that replaces every sign() of a control law.
+- :func:`lyapunov_p`: P of P D + Dᵀ P + Q = 0 for the MRAC reference error model.
+- :func:`project_frobenius`: the convex projection operator on vec(K) (FF-MRAC).
+- :class:`SigmaFilter`: the exactly discretised first-order filter of AFbSMC.
+- :class:`NominalModel`: the adapter from ``hil.robots.hexapod.HexapodModel`` to what a
+  controller needs (joint-space M, C q̇, G, the nominal friction, the feedforward table
+  and the warm-started forward kinematics). The controllers only ever see the nominal
+  model without payloads: payloads are the unknown disturbance of the experiments.
+- :class:`ReferenceController`: the prepare/reset bookkeeping common to all laws.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+
+from controller_rt.controllers.base import Controller, ReferenceTable
+
+log = logging.getLogger(__name__)
+
+
+def smooth_sign(s: np.ndarray, phi: float, out: np.ndarray | None = None) -> np.ndarray:
+    """tanh(s/φ), the boundary-layer replacement of sign(s). ``out`` avoids allocation."""
+    if out is None:
+        return np.tanh(s / phi)
+    np.divide(s, phi, out=out)
+    return np.tanh(out, out=out)
+
+
+def reference_error_matrix(n: int, omega0: float, xi: float) -> np.ndarray:
+    """D of ë_m + 2ξω₀ ė_m + ω₀² e_m = 0 for ``n`` axes: [[0, I], [−ω₀² I, −2ξω₀ I]]."""
+    eye = np.eye(n)
+    return np.block([[np.zeros((n, n)), eye], [-(omega0**2) * eye, -2.0 * xi * omega0 * eye]])
+
+
+def lyapunov_p(
+    n: int, omega0: float, xi: float, q1: float, q2: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """P (2n×2n) solving P D + Dᵀ P + Q = 0 with Q = diag(2Q₁ I, 2Q₂ I), and D.
+
+    Returns (P, D, Q). Raises ValueError if P is not symmetric positive definite (which
+    happens only for an unstable reference model, ξ ≤ 0 or ω₀ ≤ 0).
+    """
+    if omega0 <= 0.0 or xi <= 0.0:
+        raise ValueError(f"reference model needs omega0 > 0 and xi > 0, got {omega0}, {xi}")
+    D = reference_error_matrix(n, omega0, xi)
+    Q = np.diag(np.concatenate((np.full(n, 2.0 * q1), np.full(n, 2.0 * q2))))
+    # solve_continuous_lyapunov(A, B) solves A X + X Aᴴ = B; with A = Dᵀ this is Dᵀ P + P D = −Q
+    P = scipy.linalg.solve_continuous_lyapunov(D.T, -Q)
+    P = 0.5 * (P + P.T)
+    if np.min(np.linalg.eigvalsh(P)) <= 0.0:
+        raise ValueError("the Lyapunov solution P is not positive definite")
+    return P, D, Q
+
+
+def projection_g(theta: np.ndarray, k_b: float, beta: float) -> float:
+    """Convex bound g(θ) = ((1 + β)‖θ‖² − K_b²) / (β K_b²); g ≤ 1 ⇔ ‖θ‖ ≤ K_b."""
+    n2 = float(np.vdot(theta, theta))
+    return ((1.0 + beta) * n2 - k_b * k_b) / (beta * k_b * k_b)
+
+
+def project_frobenius(
+    theta: np.ndarray, y: np.ndarray, k_b: float, beta: float, out: np.ndarray | None = None
+) -> np.ndarray:
+    """Proj(θ, y) of SPEC §3 on vec(θ) (any shape, Frobenius norm).
+
+    Proj(θ, y) = y − (∇g ∇gᵀ / ‖∇g‖²) y g(θ) when g(θ) > 0 and yᵀ∇g > 0, else y. ∇g is
+    parallel to θ, so the correction is the component of y along θ scaled by g. Inside
+    the inner ball ‖θ‖ ≤ K_b/√(1 + β) it is the identity.
+    """
+    if out is None:
+        out = np.empty_like(y)
+    out[...] = y
+    g = projection_g(theta, k_b, beta)
+    if g <= 0.0:
+        return out
+    ty = float(np.vdot(theta, y))
+    if ty <= 0.0:
+        return out
+    tt = float(np.vdot(theta, theta))
+    # ∇g = 2(1+β)θ/(βK_b²); the scale cancels in ∇g∇gᵀ/‖∇g‖² = θθᵀ/‖θ‖²
+    out -= theta * (g * ty / tt)
+    return out
+
+
+def clamp_frobenius(theta: np.ndarray, k_b: float) -> None:
+    """Radially pull θ back onto ‖θ‖_F = K_b if an explicit Euler step overshot it.
+
+    The continuous projection keeps ‖θ‖ ≤ K_b exactly; the discrete step θ + T·Proj can
+    exceed it by O(T²) because it moves along the tangent of the sphere. In place.
+    """
+    nrm = float(np.sqrt(np.vdot(theta, theta)))
+    if nrm > k_b:
+        theta *= k_b / nrm
+
+
+class SigmaFilter:
+    """τ σ̇ = tanh(s/φ) − σ, discretised exactly for a zero-order-held input.
+
+    σ_{k+1} = a σ_k + (1 − a) tanh(s_k/φ), a = e^{−T/τ}. Since |tanh| < 1 and σ_0 = 0,
+    the convex combination keeps |σ| ≤ 1 for ever.
+    """
+
+    def __init__(self, n: int, tau: float, period: float, phi: float) -> None:
+        if tau <= 0.0 or period <= 0.0 or phi <= 0.0:
+            raise ValueError(f"tau, period, phi must be positive, got {tau}, {period}, {phi}")
+        self.a = float(np.exp(-period / tau))
+        self.phi = phi
+        self.sigma = np.zeros(n)
+        self._buf = np.zeros(n)
+
+    def reset(self) -> None:
+        self.sigma[:] = 0.0
+
+    def step(self, s: np.ndarray) -> None:
+        """Advance σ by one period with input s_k (in place)."""
+        smooth_sign(s, self.phi, out=self._buf)
+        self.sigma *= self.a
+        self._buf *= 1.0 - self.a
+        self.sigma += self._buf
+
+
+class NominalModel:
+    """The controller-side view of the nominal hexapod model (no payloads).
+
+    Wraps ``hil.robots.hexapod.HexapodModel``: joint-space dynamics at a pose and
+    twist, the nominal friction with its sign() replaced by tanh(q̇/φ_f), the pose and
+    twist from a joint sample (warm-started FK), and the feedforward of a reference.
+
+    Args:
+        model: a ``HexapodModel`` built without payloads.
+        phi_friction: boundary layer of the friction sign (m/s).
+    """
+
+    def __init__(self, model: Any, phi_friction: float = 1e-3) -> None:
+        if getattr(model, "payloads", ()):
+            raise ValueError("controllers use the nominal model: build it without payloads")
+        self.model = model
+        p = model.params
+        self.k_f = float(p.k_f)
+        self.f_v = float(p.viscous_friction)
+        self.f_s = float(p.dry_friction)
+        self.phi_friction = phi_friction
+        self.n = 6
+
+    def home(self) -> np.ndarray:
+        return np.asarray(self.model.home_pose(), dtype=float)
+
+    def friction(self, qdot: np.ndarray) -> np.ndarray:
+        """Γ_f = k_f (f_v q̇ + f_s tanh(q̇/φ_f)), motor torque (N·m)."""
+        return self.k_f * (self.f_v * qdot + self.f_s * np.tanh(qdot / self.phi_friction))
+
+    def twist(self, X: np.ndarray, qdot: np.ndarray) -> np.ndarray:
+        """Platform twist [v; ω] with J·twist = q̇."""
+        return np.linalg.solve(self.model.jacobian(X), qdot)
+
+    def dynamics(
+        self, X: np.ndarray, twist: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(M, C q̇, G) in motor torque units at a pose and twist (SPEC §2.1 corrected)."""
+        M, Cqd, G = self.model.joint_dynamics(X, twist)
+        return np.asarray(M), np.asarray(Cqd), np.asarray(G)
+
+    def feedforward(self, ref: ReferenceTable) -> np.ndarray:
+        """Γ_ff = M(q_d) q̈_d + C(q_d, q̇_d) q̇_d + G(q_d) + Γ_f(q̇_d) for every sample, (N, 6)."""
+        if ref.pose is None:
+            raise ValueError("the hexapod feedforward needs the reference pose (ref.pose)")
+        n = len(ref)
+        ff = np.empty((n, ref.q.shape[1]))
+        for k in range(n):
+            X = ref.pose[k]
+            tw = self.twist(X, ref.qdot[k])
+            M, Cqd, G = self.dynamics(X, tw)
+            ff[k] = M @ ref.qddot[k] + Cqd + G
+        ff += self.friction(ref.qdot)
+        return ff
+
+    def forward_kinematics(self, q: np.ndarray, X0: np.ndarray) -> np.ndarray:
+        """Pose from measured leg lengths, Newton warm-started at ``X0``."""
+        return np.asarray(self.model.fk(q, X0), dtype=float)
+
+
+class ReferenceController(Controller):
+    """Holds the reference table and the index bookkeeping every law needs.
+
+    Subclasses implement :meth:`_prepare` (precompute) and :meth:`update`. Past the end
+    of the table the last reference sample is held.
+    """
+
+    def __init__(self, nominal: NominalModel, period: float) -> None:
+        if period <= 0.0:
+            raise ValueError(f"period must be positive, got {period}")
+        self.nominal = nominal
+        self.period = period
+        self.n = nominal.n
+        self._qd = np.zeros((1, self.n))
+        self._qdd = np.zeros((1, self.n))
+        self._qddd = np.zeros((1, self.n))
+        self._last = 0
+        self.e = np.zeros(self.n)
+        self.edot = np.zeros(self.n)
+        self.s = np.zeros(self.n)
+        self.torque = np.zeros(self.n)
+        self._buf = np.zeros(self.n)
+
+    def prepare(self, ref: ReferenceTable, period: float) -> None:
+        if abs(period - self.period) > 1e-12:
+            raise ValueError(
+                f"controller built for period {self.period} s, reference sampled at {period} s"
+            )
+        if ref.q.shape[1] != self.n:
+            raise ValueError(f"reference has {ref.q.shape[1]} axes, controller expects {self.n}")
+        self._qd = np.ascontiguousarray(ref.q, dtype=float)
+        self._qdd = np.ascontiguousarray(ref.qdot, dtype=float)
+        self._qddd = np.ascontiguousarray(ref.qddot, dtype=float)
+        self._last = len(ref) - 1
+        self._prepare(ref)
+
+    def _prepare(self, ref: ReferenceTable) -> None:
+        """Law-specific precomputation (feedforward)."""
+
+    def _errors(self, k: int, q: np.ndarray, qdot: np.ndarray) -> int:
+        """e = q_d − q, ė = q̇_d − q̇ into preallocated arrays; returns the clamped index."""
+        i = k if k < self._last else self._last
+        np.subtract(self._qd[i], q, out=self.e)
+        np.subtract(self._qdd[i], qdot, out=self.edot)
+        return i
