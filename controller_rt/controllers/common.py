@@ -10,6 +10,11 @@ What lives here:
   and the warm-started forward kinematics). The controllers only ever see the nominal
   model without payloads: payloads are the unknown disturbance of the experiments.
 - :class:`ReferenceController`: the prepare/reset bookkeeping common to all laws.
+- :func:`batch_kinematics`, :func:`batch_joint_dynamics`: the model's IK, Jacobian,
+  J̇ẋ and joint-space dynamics vectorised over N samples (an adapter: the model's own
+  methods are per sample at ≈ 0.2–0.5 ms each from Python, which made a 60 s
+  feedforward take minutes). Same closed form as ``HexapodModel.platform_terms_closed_form``
+  for the composite body, checked against the model (Pinocchio) in the unit tests.
 """
 
 from __future__ import annotations
@@ -126,6 +131,114 @@ class SigmaFilter:
         self.sigma += self._buf
 
 
+def _rotations(eta: np.ndarray) -> np.ndarray:
+    """R = Rz(ψ)·Ry(θ)·Rx(φ) for (N, 3) Euler angles, (N, 3, 3)."""
+    cf, sf = np.cos(eta[:, 0]), np.sin(eta[:, 0])
+    ct, st = np.cos(eta[:, 1]), np.sin(eta[:, 1])
+    cp, sp = np.cos(eta[:, 2]), np.sin(eta[:, 2])
+    R = np.empty((eta.shape[0], 3, 3))
+    R[:, 0, 0] = cp * ct
+    R[:, 0, 1] = cp * st * sf - sp * cf
+    R[:, 0, 2] = cp * st * cf + sp * sf
+    R[:, 1, 0] = sp * ct
+    R[:, 1, 1] = sp * st * sf + cp * cf
+    R[:, 1, 2] = sp * st * cf - cp * sf
+    R[:, 2, 0] = -st
+    R[:, 2, 1] = ct * sf
+    R[:, 2, 2] = ct * cf
+    return R
+
+
+def euler_rate_matrices(eta: np.ndarray, eta_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """E(η) and Ė(η, η̇) for (N, 3) angles and rates (ω = E η̇), each (N, 3, 3)."""
+    ct, st = np.cos(eta[:, 1]), np.sin(eta[:, 1])
+    cp, sp = np.cos(eta[:, 2]), np.sin(eta[:, 2])
+    td, pd = eta_dot[:, 1], eta_dot[:, 2]
+    n = eta.shape[0]
+    E = np.zeros((n, 3, 3))
+    E[:, 0, 0], E[:, 0, 1] = cp * ct, -sp
+    E[:, 1, 0], E[:, 1, 1] = sp * ct, cp
+    E[:, 2, 0], E[:, 2, 2] = -st, 1.0
+    Ed = np.zeros((n, 3, 3))
+    Ed[:, 0, 0], Ed[:, 0, 1] = -sp * pd * ct - cp * st * td, -cp * pd
+    Ed[:, 1, 0], Ed[:, 1, 1] = cp * pd * ct - sp * st * td, -sp * pd
+    Ed[:, 2, 0] = -ct * td
+    return E, Ed
+
+
+def batch_kinematics(model: Any, X: np.ndarray) -> dict[str, np.ndarray]:
+    """IK and Jacobian of ``model`` at N poses (N, 6): q (N,6), J (N,6,6), R, b, S."""
+    R = _rotations(X[:, 3:])
+    b = np.einsum("nij,kj->nki", R, np.asarray(model.B))  # R·B_i, (N, 6, 3)
+    L = b + (X[:, None, :3] - np.asarray(model.A)[None])
+    q = np.sqrt(np.einsum("nki,nki->nk", L, L))
+    S = L / q[..., None]
+    J = np.empty((X.shape[0], 6, 6))
+    J[..., :3] = S
+    J[..., 3:] = np.cross(b, S)
+    return {"q": q, "J": J, "R": R, "b": b, "S": S}
+
+
+def batch_jdot_xdot(kin: dict[str, np.ndarray], twist: np.ndarray) -> np.ndarray:
+    """J̇ẋ (N, 6) = (‖u_i‖² − q̇_i²)/q_i + S_i·(ω×(ω×b_i)), u_i = v + ω×b_i."""
+    b, S, q, J = kin["b"], kin["S"], kin["q"], kin["J"]
+    w = np.broadcast_to(twist[:, None, 3:], b.shape)
+    wb = np.cross(w, b)
+    u = twist[:, None, :3] + wb
+    qd = np.einsum("nij,nj->ni", J, twist)
+    wwb = np.cross(w, wb)
+    return (np.einsum("nki,nki->nk", u, u) - qd * qd) / q + np.einsum("nki,nki->nk", S, wwb)
+
+
+def batch_joint_dynamics(
+    model: Any, X: np.ndarray, twist: np.ndarray, kin: dict[str, np.ndarray] | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(M (N,6,6), C q̇ (N,6), G (N,6)) of SPEC §2.1 (corrected) at N poses and twists.
+
+    The platform terms use the closed form for ``model.body`` (platform plus the
+    model's own payloads): M_p = [[m I, −m D], [m D, R I_c Rᵀ − m D D]], D = skew(R d),
+    C_pẋ = [m ω×(ω×r); ω×(I_w ω) + m r×(ω×(ω×r))], G_p = [m V_g; m r × V_g].
+    """
+    kin = batch_kinematics(model, X) if kin is None else kin
+    R, J = kin["R"], kin["J"]
+    body = model.body
+    m = float(body.mass)
+    g = float(model.g)
+    n = X.shape[0]
+    r = R @ np.asarray(body.com, dtype=float)  # (N, 3)
+    D = np.zeros((n, 3, 3))
+    D[:, 0, 1], D[:, 0, 2] = -r[:, 2], r[:, 1]
+    D[:, 1, 0], D[:, 1, 2] = r[:, 2], -r[:, 0]
+    D[:, 2, 0], D[:, 2, 1] = -r[:, 1], r[:, 0]
+    Iw = R @ np.asarray(body.inertia, dtype=float) @ np.transpose(R, (0, 2, 1))
+    Mp = np.zeros((n, 6, 6))
+    Mp[:, 0, 0] = Mp[:, 1, 1] = Mp[:, 2, 2] = m
+    Mp[:, :3, 3:] = -m * D
+    Mp[:, 3:, :3] = m * D
+    Mp[:, 3:, 3:] = Iw - m * (D @ D)
+    w = twist[:, 3:]
+    wwr = np.cross(w, np.cross(w, r))
+    Cp = np.empty((n, 6))
+    Cp[:, :3] = m * wwr
+    Cp[:, 3:] = np.cross(w, np.einsum("nij,nj->ni", Iw, w)) + m * np.cross(r, wwr)
+    Gp = np.zeros((n, 6))
+    Gp[:, 2] = m * g
+    Gp[:, 3] = r[:, 1] * m * g
+    Gp[:, 4] = -r[:, 0] * m * g
+    Ji = np.linalg.inv(J)
+    JiT = np.transpose(Ji, (0, 2, 1))
+    kf = float(model.k_f)
+    JiT_Mp = kf * (JiT @ Mp)
+    M = JiT_Mp @ Ji
+    M[:, np.arange(6), np.arange(6)] += float(model.rotor)
+    jdxd = batch_jdot_xdot(kin, twist)
+    Cqd = kf * np.einsum("nij,nj->ni", JiT, Cp) - np.einsum(
+        "nij,nj->ni", JiT_Mp, np.einsum("nij,nj->ni", Ji, jdxd)
+    )
+    G = kf * np.einsum("nij,nj->ni", JiT, Gp)
+    return M, Cqd, G
+
+
 class NominalModel:
     """The controller-side view of the nominal hexapod model (no payloads).
 
@@ -148,6 +261,7 @@ class NominalModel:
         self.f_s = float(p.dry_friction)
         self.phi_friction = phi_friction
         self.n = 6
+        self._ff_cache: tuple[int, np.ndarray, ReferenceTable] | None = None
 
     def home(self) -> np.ndarray:
         return np.asarray(self.model.home_pose(), dtype=float)
@@ -171,14 +285,22 @@ class NominalModel:
         """Γ_ff = M(q_d) q̈_d + C(q_d, q̇_d) q̇_d + G(q_d) + Γ_f(q̇_d) for every sample, (N, 6)."""
         if ref.pose is None:
             raise ValueError("the hexapod feedforward needs the reference pose (ref.pose)")
-        n = len(ref)
-        ff = np.empty((n, ref.q.shape[1]))
-        for k in range(n):
-            X = ref.pose[k]
-            tw = self.twist(X, ref.qdot[k])
-            M, Cqd, G = self.dynamics(X, tw)
-            ff[k] = M @ ref.qddot[k] + Cqd + G
+        key = id(ref)
+        if self._ff_cache is not None and self._ff_cache[0] == key:
+            return self._ff_cache[1]
+        ff = np.empty((len(ref), ref.q.shape[1]))
+        chunk = 20000  # bounds the (chunk, 6, 6) temporaries
+        for a in range(0, len(ref), chunk):
+            sl = slice(a, a + chunk)
+            X = np.asarray(ref.pose[sl], dtype=float)
+            kin = batch_kinematics(self.model, X)
+            tw = np.linalg.solve(kin["J"], ref.qdot[sl][..., None])[..., 0]
+            M, Cqd, G = batch_joint_dynamics(self.model, X, tw, kin)
+            ff[sl] = np.einsum("nij,nj->ni", M, ref.qddot[sl]) + Cqd + G
         ff += self.friction(ref.qdot)
+        ff.setflags(write=False)
+        # several controllers of one study share the table; id() is safe while it lives
+        self._ff_cache = (key, ff, ref)
         return ff
 
     def forward_kinematics(self, q: np.ndarray, X0: np.ndarray) -> np.ndarray:

@@ -18,9 +18,12 @@ Assumed values (SPEC marks the point coordinates and segment timing as not publi
   0.05 m at C over 3 turns (the only spiral of radius 0.05 m that joins B and C on the
   axis). Segment times 3 + 18 + 4 + 5 = 30 s, the pass repeated twice. Rotation fade
   2 s at the start and at the end of the 60 s.
-- MISTRAL circles: x = r sin 2πft, y = r cos 2πft (centre at the origin) and all
-  components under a 5 s fade-in/out (same as the FOEHN helicoids), so the
-  reference starts at home.
+- MISTRAL circles: x = r cos 2πft, y = r sin 2πft (centre at the origin), φ, θ, ψ =
+  2° sin(2πft + 0, −120°, −240°), and all components under a 5 s fade-in/out (same as
+  the FOEHN helicoids), so the reference starts at home. The phase of the circle
+  against the rotations is not published; this one gives joint maxima 0.342/0.479/
+  0.547 m/s and 2.12/4.15/5.42 m/s² (published 0.35/0.46/0.53 and 2.35/4.55/6.0); the
+  other choice (x = r sin, y = r cos) gives 0.376/0.526/0.602 and 2.32/4.54/5.93.
 - FOEHN path E: segment times 8 + 24 + 8 + 10 = 50 s, rotation fade 2 s.
 """
 
@@ -250,9 +253,9 @@ def _circle_raw(f: float, r: float, z_amp: float, rot_amp: float):
         gd = np.zeros((n, 6))
         gdd = np.zeros((n, 6))
         s, c = np.sin(w * t), np.cos(w * t)
-        g[:, 0], g[:, 1] = r * s, r * c
-        gd[:, 0], gd[:, 1] = r * w * c, -r * w * s
-        gdd[:, 0], gdd[:, 1] = -r * w * w * s, -r * w * w * c
+        g[:, 0], g[:, 1] = r * c, r * s
+        gd[:, 0], gd[:, 1] = -r * w * s, r * w * c
+        gdd[:, 0], gdd[:, 1] = -r * w * w * c, -r * w * w * s
         g[:, 2] = z_amp * np.sin(wz * t)
         gd[:, 2] = z_amp * wz * np.cos(wz * t)
         gdd[:, 2] = -(wz**2) * g[:, 2]

@@ -3,7 +3,8 @@
 For every servo instant t_k = k·T: X_d = home + path(t_k) (absolute pose),
 q_d = IK(X_d), twist ẋ_d = [Ṗ; E(η)η̇], q̇_d = J ẋ_d, and
 q̈_d = J ẍ_d + J̇ ẋ_d with ẍ_d = [P̈; E η̈ + Ė η̇] (exact, no numerical differentiation).
-Not real time: run it before the loop (≈ 0.1 ms per sample here).
+Not real time: run it before the loop. Vectorised over samples (the model's per-sample
+methods give the same numbers, checked in the tests).
 """
 
 from __future__ import annotations
@@ -14,6 +15,11 @@ from typing import Any
 import numpy as np
 
 from controller_rt.controllers.base import ReferenceTable
+from controller_rt.controllers.common import (
+    batch_jdot_xdot,
+    batch_kinematics,
+    euler_rate_matrices,
+)
 from controller_rt.trajectories.hexapod_paths import CartesianPath, make_path
 
 log = logging.getLogger(__name__)
@@ -52,14 +58,23 @@ def build_reference(
     q = np.empty((n, 6))
     qd = np.empty((n, 6))
     qdd = np.empty((n, 6))
-    for k in range(n):
-        X = pose[k]
-        tw = model.pose_rates_to_twist(X, Xdr[k])
-        twd = model.pose_acc_to_twist_dot(X, Xdr[k], Xddr[k])
-        J = model.jacobian(X)
-        q[k] = model.ik(X)
-        qd[k] = J @ tw
-        qdd[k] = J @ twd + model.jdot_xdot(X, tw)
+    chunk = 20000  # bounds the (chunk, 6, 6) temporaries
+    for a in range(0, n, chunk):
+        sl = slice(a, a + chunk)
+        X = pose[sl]
+        E, Ed = euler_rate_matrices(X[:, 3:], Xdr[sl, 3:])
+        tw = np.empty_like(X)
+        tw[:, :3] = Xdr[sl, :3]
+        tw[:, 3:] = np.einsum("nij,nj->ni", E, Xdr[sl, 3:])
+        twd = np.empty_like(X)
+        twd[:, :3] = Xddr[sl, :3]
+        twd[:, 3:] = np.einsum("nij,nj->ni", E, Xddr[sl, 3:]) + np.einsum(
+            "nij,nj->ni", Ed, Xdr[sl, 3:]
+        )
+        kin = batch_kinematics(model, X)
+        q[sl] = kin["q"]
+        qd[sl] = np.einsum("nij,nj->ni", kin["J"], tw)
+        qdd[sl] = np.einsum("nij,nj->ni", kin["J"], twd) + batch_jdot_xdot(kin, tw)
     log.debug("built reference %s: %d samples over %.3f s", p.name, n, t[-1])
     return ReferenceTable(t=t, q=q, qdot=qd, qddot=qdd, pose=pose)
 
