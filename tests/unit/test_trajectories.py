@@ -117,3 +117,25 @@ def test_min_jerk_and_envelope_ends() -> None:
 def test_unknown_path_lists_known_ones() -> None:
     with pytest.raises(ValueError, match="mistral_path_s"):
         make_path("mistral_path_x")
+
+
+def test_reference_builder_matches_the_model_per_sample() -> None:
+    from controller_rt.trajectories.reference import build_reference
+    from hil.robots.hexapod import HexapodModel, load_hexapod_preset
+
+    model = HexapodModel(load_hexapod_preset("foehn"))
+    T = 0.0005
+    ref = build_reference("foehn_helicoid_1.6hz", model, T, duration=6.0)
+    assert len(ref) == 12001 and ref.t[-1] == pytest.approx(6.0)
+    assert ref.pose is not None
+    np.testing.assert_allclose(ref.pose[0], model.home_pose(), atol=1e-15)
+    for k in (0, 3000, 11000, 12000):
+        X = ref.pose[k]
+        np.testing.assert_allclose(ref.q[k], model.ik(X), atol=1e-14)
+    # joint velocity and acceleration are the exact derivatives of q_d(t)
+    fd_v = (ref.q[2:] - ref.q[:-2]) / (2 * T)
+    fd_a = (ref.qdot[2:] - ref.qdot[:-2]) / (2 * T)
+    assert np.max(np.abs(fd_v - ref.qdot[1:-1])) < 1e-5 * np.max(np.abs(ref.qdot))
+    assert np.max(np.abs(fd_a - ref.qddot[1:-1])) < 1e-4 * np.max(np.abs(ref.qddot))
+    with pytest.raises(ValueError, match="duration"):
+        build_reference("foehn_helicoid_1.6hz", model, T, duration=61.0)
