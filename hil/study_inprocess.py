@@ -25,13 +25,13 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from drive_emulator.plants.hexapod import HexapodPlant
 
 from controller_rt.controllers.base import ReferenceTable
 from controller_rt.controllers.common import NominalModel
 from controller_rt.controllers.registry import controller_names, make_controller
 from controller_rt.trajectories.reference import build_reference
 from drive_emulator.plants.base import Plant
+from drive_emulator.plants.hexapod import HexapodPlant
 from hil.inprocess import ClosedLoopLog, run_closed_loop
 from hil.metrics import rmse_joint, rmse_rotation, rmse_translation
 from hil.robots.hexapod import Body, HexapodModel, SingularPoseError, load_hexapod_preset
@@ -233,6 +233,53 @@ def format_table(results: Sequence[CaseResult]) -> str:
     return "\n".join(lines)
 
 
+def time_updates(
+    robot: str = "mistral", n_calls: int = 20000, controllers: Sequence[str] | None = None
+) -> dict[str, tuple[float, float, float]]:
+    """Per-call ``update()`` time of each controller on 6 axes: (median, p99, max) in µs.
+
+    The controller is fed the reference of a high-dynamics path plus deterministic
+    noise (so the adaptive laws and the FK of SMC do real work), with the garbage
+    collector frozen and disabled as in the real-time loop (SPEC §5). A benchmark, not
+    a test: on a shared 2-core VM the tail depends on the neighbours.
+    """
+    import gc
+
+    path = "mistral_circle_1.6hz" if robot == "mistral" else "foehn_helicoid_1.6hz"
+    model = HexapodModel(load_hexapod_preset(robot))
+    ref = build_reference(path, model, PERIOD, duration=n_calls * PERIOD + 1.0)
+    nominal = NominalModel(model)
+    rng = np.random.default_rng(0)
+    noise = rng.normal(scale=1e-5, size=(n_calls, 6))
+    out: dict[str, tuple[float, float, float]] = {}
+    for name in controllers or controller_names():
+        c = make_controller(name, nominal, PERIOD)
+        c.prepare(ref, PERIOD)
+        c.reset()
+        ts = np.empty(n_calls)
+        qs = ref.q[:n_calls] + noise
+        qds = ref.qdot[:n_calls] + 100.0 * noise
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        try:
+            clock = time.perf_counter_ns
+            for k in range(n_calls):
+                q, qd = qs[k], qds[k]
+                t0 = clock()
+                c.update(k, q, qd)
+                ts[k] = clock() - t0
+        finally:
+            gc.enable()
+            gc.unfreeze()
+        out[name] = (
+            float(np.median(ts)) / 1e3,
+            float(np.percentile(ts, 99)) / 1e3,
+            float(np.max(ts)) / 1e3,
+        )
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m hil.study_inprocess", description=__doc__.split("\n")[0]
@@ -242,9 +289,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=10.0, help="s per run (default 10)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quantize", action="store_true", help="encoder quantization")
+    ap.add_argument(
+        "--bench",
+        type=int,
+        metavar="N",
+        default=0,
+        help="instead: time N update() calls of each controller",
+    )
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING)
+    if args.bench:
+        for robot in ("mistral", "foehn"):
+            for name, (med, p99, mx) in time_updates(robot, args.bench, args.controllers).items():
+                print(
+                    f"{robot:8s} {name:7s} update median {med:7.1f} µs  "
+                    f"p99 {p99:7.1f} µs  max {mx:8.1f} µs"
+                )
+        return 0
     scen = args.scenarios or scenario_names()
     ctrls = args.controllers or controller_names()
     res = fidelity_table(scen, ctrls, args.duration, args.seed, args.quantize)
