@@ -94,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.config.endswith(".json")
             else hcfg.load(args.config)
         )
+        cfg = hcfg.resolve(cfg)
         if cfg.mode != "lockstep":
             raise hcfg.ConfigError("mode", cfg.mode, "lockstep (realtime mode is not built yet)")
         setup = build_setup(cfg)

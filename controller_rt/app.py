@@ -52,4 +52,25 @@ def _single_axes(cfg: RunConfig) -> ControlSetup:
     )
 
 
-BUILDERS = {"single_axes": _single_axes}
+def _hexapod(cfg: RunConfig) -> ControlSetup:
+    from controller_rt.controllers.registry import controller_names, make_controller
+    from controller_rt.trajectories.reference import build_reference
+    from hil.robots.hexapod import HexapodModel, load_hexapod_preset
+    from hil.scenarios import resolve_scenario
+
+    params = load_hexapod_preset(cfg.robot)
+    if cfg.controller not in controller_names():
+        raise ValueError(
+            f"configuration field 'controller' = {cfg.controller!r} is not allowed for the "
+            f"{cfg.robot} robot: allowed: {', '.join(controller_names())}"
+        )
+    sc = resolve_scenario(cfg.robot, cfg.scenario)
+    model = HexapodModel(params)  # nominal: the controller knows no payload
+    ref = build_reference(sc.path, model, cfg.period, duration=min(cfg.duration, sc.duration))
+    ctl = make_controller(cfg.controller, model, cfg.period)
+    home = model.home_pose()
+    _, _, g = model.joint_dynamics(home, np.zeros(6))
+    return ControlSetup(ctl, ref, np.full(6, params.k_alpha), g)
+
+
+BUILDERS = {"single_axes": _single_axes, "hexapod": _hexapod}

@@ -18,6 +18,9 @@ from drive_emulator.plants.base import Plant
 from drive_emulator.plants.registry import make_plant
 from hil import config as hcfg
 from hil.bus import BusConfigError, make_bus, parse_bus_spec
+from hil.robots.hexapod import Body
+from hil.robots.presets import preset_kind
+from hil.scenarios import resolve_scenario, to_body
 
 log = logging.getLogger("drive_emulator")
 
@@ -35,6 +38,18 @@ def plant_events(cfg: hcfg.RunConfig) -> list[PlantEvent]:
             ext[step.axis] = step.force
 
         events.append((step.t, apply, f"load step {step.force:+.0f} N on axis {step.axis}"))
+    if preset_kind(cfg.robot) == "hexapod":
+        sc = resolve_scenario(cfg.robot, cfg.scenario)
+        if cfg.duration < sc.duration:
+            sc = sc.shortened(cfg.duration)
+        for ph in sc.phases:
+            bodies = [to_body(b) for b in ph.bodies]
+
+            def put(plant: Plant, bodies: list[Body] = bodies) -> None:
+                plant.set_payloads(bodies)  # type: ignore[attr-defined]
+
+            names = ", ".join(f"{b.name} ({b.mass:g} kg)" for b in ph.bodies) or "none"
+            events.append((ph.t, put, f"payload: {names}"))
     return events
 
 
@@ -75,6 +90,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.config.endswith(".json")
             else hcfg.load(args.config)
         )
+        cfg = hcfg.resolve(cfg)
         group = build_group(cfg)
         specs = [parse_bus_spec(b, fd=cfg.fd) for b in cfg.buses]
         buses = [

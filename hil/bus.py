@@ -56,7 +56,7 @@ class BusSpec:
         return f"{self.interface}:{self.channel}{tail}"
 
 
-def parse_bus_spec(text: str, fd: bool = True) -> BusSpec:
+def parse_bus_spec(text: str, fd: bool = True, fresh: bool = False) -> BusSpec:
     """Parse ``INTERFACE[:CHANNEL[:PORT]]``; ``auto`` resolves to the machine's default."""
     parts = text.strip().split(":")
     iface = parts[0]
@@ -65,7 +65,7 @@ def parse_bus_spec(text: str, fd: bool = True) -> BusSpec:
     if iface == "auto":
         if len(parts) > 1:
             raise BusConfigError(f"bus {text!r}: 'auto' takes no channel")
-        return default_bus_spec(fd=fd)
+        return default_bus_spec(fd=fd, fresh=fresh)
     if iface == "udp_multicast":
         channel = parts[1] if len(parts) > 1 and parts[1] else fresh_multicast_group()
         port = DEFAULT_UDP_PORT
@@ -117,13 +117,17 @@ def fresh_multicast_group(rng: random.Random | None = None) -> str:
     return f"239.255.{r.randrange(1, 255)}.{r.randrange(1, 255)}"
 
 
-def default_bus_spec(fd: bool = True, channel: str = "vcan0") -> BusSpec:
-    """The machine's default bus, with one log line saying which and why."""
+def default_bus_spec(fd: bool = True, channel: str = "vcan0", fresh: bool = False) -> BusSpec:
+    """The machine's default bus, with one log line saying which and why.
+
+    ``fresh`` picks a random multicast group (``hil run`` does, so concurrent runs stay
+    apart); otherwise python-can's default group, so separately started processes meet.
+    """
     ok, why = socketcan_available(channel)
     if ok:
         log.info("bus: socketcan on %s (%s)", channel, why)
         return BusSpec("socketcan", channel, fd=fd)
-    group = fresh_multicast_group()
+    group = fresh_multicast_group() if fresh else UdpMulticastBus.DEFAULT_GROUP_IPv4
     log.info("bus: udp_multicast on %s, loopback only (%s)", group, why)
     return BusSpec("udp_multicast", group, fd=fd, port=DEFAULT_UDP_PORT)
 

@@ -39,14 +39,14 @@ class LoadStep:
 
 @dataclass(frozen=True)
 class RunConfig:
-    robot: str = "demo2"
-    controller: str = "pd"
-    scenario: str = "demo"
-    duration: float = 5.0
+    robot: str = "mistral"
+    controller: str = ""  # "" = the robot's default (afbsmc for a hexapod, pd for demo axes)
+    scenario: str = ""  # "" = the robot's default (nominal for a hexapod)
+    duration: float = 3.0
     rate_hz: float = 2000.0
     mode: str = "lockstep"
     seed: int = 0
-    node_ids: tuple[int, ...] = (1, 2)
+    node_ids: tuple[int, ...] = ()  # () = 1..number of motors
     buses: tuple[str, ...] = ("auto",)
     fd: bool = True
     master_node: int = 127
@@ -124,7 +124,7 @@ def validate(cfg: RunConfig) -> RunConfig:
         raise ConfigError("rate_hz", cfg.rate_hz, "a rate whose period is a whole number of µs")
     if not cfg.duration > 0:
         raise ConfigError("duration", cfg.duration, "a positive number of seconds")
-    if not cfg.node_ids or any(not 1 <= n <= 126 for n in cfg.node_ids):
+    if any(not 1 <= n <= 126 for n in cfg.node_ids):
         raise ConfigError("node_ids", cfg.node_ids, "one or more node ids in 1..126")
     if len(set(cfg.node_ids)) != len(cfg.node_ids):
         raise ConfigError("node_ids", cfg.node_ids, "distinct node ids")
@@ -132,7 +132,7 @@ def validate(cfg: RunConfig) -> RunConfig:
         raise ConfigError("master_node", cfg.master_node, "1..127 and not a drive's node id")
     if not cfg.buses:
         raise ConfigError("buses", cfg.buses, "at least one bus")
-    if len(cfg.node_ids) % len(cfg.buses):
+    if cfg.node_ids and len(cfg.node_ids) % len(cfg.buses):
         raise ConfigError(
             "buses", cfg.buses, f"a count that divides the {len(cfg.node_ids)} drives evenly"
         )
@@ -140,7 +140,8 @@ def validate(cfg: RunConfig) -> RunConfig:
         raise ConfigError("following_error_window", cfg.following_error_window, "> 0 m")
     if cfg.following_error_timeout < 0:
         raise ConfigError("following_error_timeout", cfg.following_error_timeout, ">= 0 s")
-    if cfg.load_step is not None and not 0 <= cfg.load_step.axis < len(cfg.node_ids):
+    n = len(cfg.node_ids)
+    if cfg.load_step is not None and n and not 0 <= cfg.load_step.axis < n:
         raise ConfigError("load_step", cfg.load_step, f"axis in 0..{len(cfg.node_ids) - 1}")
     for name in ("lockstep_watchdog", "reply_timeout"):
         if not getattr(cfg, name) > 0:
@@ -179,3 +180,42 @@ def split_nodes(cfg: RunConfig) -> list[list[int]]:
     """The node ids of each bus: the drives split evenly over the buses in order."""
     per = len(cfg.node_ids) // len(cfg.buses)
     return [list(cfg.node_ids[i * per : (i + 1) * per]) for i in range(len(cfg.buses))]
+
+
+def resolve(cfg: RunConfig) -> RunConfig:
+    """Fill what defaults to the robot (controller, scenario, node ids, bus count).
+
+    Idempotent. The bus count grows from one until every bus's per-cycle load
+    (SPEC §1.6) fits, when a single bus was given and the drives do not fit on it.
+    """
+    from hil.robots.presets import DEFAULTS, axis_count, preset_kind
+    from protocols import busload
+
+    try:
+        kind = preset_kind(cfg.robot)
+        n = axis_count(cfg.robot)
+    except ValueError as exc:
+        raise ConfigError("robot", cfg.robot, str(exc)) from None
+    controller, scenario = DEFAULTS[kind]
+    nodes = cfg.node_ids or tuple(range(1, n + 1))
+    if len(nodes) != n:
+        raise ConfigError(
+            "node_ids", cfg.node_ids, f"{n} node ids for the {n} motors of {cfg.robot}"
+        )
+    buses = cfg.buses
+    if len(buses) == 1 and not cfg.allow_bus_overload:
+        for count in range(1, n + 1):
+            if n % count:
+                continue
+            frames = busload.servo_cycle_frames(n // count, fd=cfg.fd)
+            if busload.budget(frames, 1.0 / cfg.rate_hz).load <= 1.0:
+                break
+        buses = buses * count
+    out = replace(
+        cfg,
+        controller=cfg.controller or controller,
+        scenario=cfg.scenario or scenario,
+        node_ids=nodes,
+        buses=buses,
+    )
+    return validate(out)

@@ -48,14 +48,15 @@ def _children_env() -> dict[str, str]:
     return env
 
 
-def resolve_buses(cfg: hcfg.RunConfig, buses_needed: int | None = None) -> hcfg.RunConfig:
-    """Turn ``auto`` (and a lone spec for several buses) into concrete shared specs."""
-    count = buses_needed or len(cfg.buses)
-    first = parse_bus_spec(cfg.buses[0], fd=cfg.fd)
-    if len(cfg.buses) == count:
-        specs = [first] + [parse_bus_spec(b, fd=cfg.fd) for b in cfg.buses[1:]]
+def resolve_buses(cfg: hcfg.RunConfig) -> hcfg.RunConfig:
+    """Resolve the robot defaults, then turn ``auto`` into concrete shared bus specs
+    (a fresh multicast group per run, so concurrent runs never hear each other)."""
+    cfg = hcfg.resolve(cfg)
+    given = list(dict.fromkeys(cfg.buses))  # "auto,auto" means two buses, too
+    if len(given) == 1 and len(cfg.buses) > 1:
+        specs = derive_specs(parse_bus_spec(given[0], fd=cfg.fd, fresh=True), len(cfg.buses))
     else:
-        specs = derive_specs(first, count)
+        specs = [parse_bus_spec(b, fd=cfg.fd, fresh=True) for b in cfg.buses]
     return hcfg.from_mapping({"buses": [str(s) for s in specs]}, cfg)
 
 
@@ -94,6 +95,7 @@ def _tail(path: Path, lines: int = 5) -> str:
 
 def launch(cfg: hcfg.RunConfig, run_dir: Path, timeout: float | None = None) -> RunOutcome:
     """Run both processes for ``cfg`` with their files in ``run_dir``."""
+    cfg = resolve_buses(cfg)
     run_dir.mkdir(parents=True, exist_ok=True)
     cfg_path = run_dir / "run.json"
     cfg_path.write_text(cfg.to_json())

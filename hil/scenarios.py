@@ -15,6 +15,10 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from hil.robots.hexapod import Body
+
 log = logging.getLogger(__name__)
 
 PRESET_FILE = Path(__file__).resolve().parent / "presets" / "scenarios.toml"
@@ -80,6 +84,27 @@ class Scenario:
         r = duration / self.duration
         phases = tuple(replace(ph, t=ph.t * r) for ph in self.phases)
         return replace(self, duration=duration, phases=phases)
+
+
+def to_body(p: PayloadBody) -> Body:
+    """A scenario payload as the model's rigid body (principal moments on the diagonal)."""
+    return Body(p.mass, np.asarray(p.com, dtype=float), np.diag(np.asarray(p.inertia, dtype=float)))
+
+
+def resolve_scenario(robot: str, name: str) -> Scenario:
+    """``name`` as given (``mistral_payload_480``) or short for the robot (``payload_480``)."""
+    scenarios = _all()
+    for candidate in (name, f"{robot}_{name}"):
+        if candidate in scenarios:
+            sc = scenarios[candidate]
+            if sc.robot != robot:
+                raise ValueError(f"scenario {name!r} is for robot {sc.robot!r}, not {robot!r}")
+            return sc
+    known = ", ".join(n.removeprefix(f"{robot}_") for n in scenario_names(robot))
+    raise ValueError(
+        f"configuration field 'scenario' = {name!r} is not allowed for robot {robot!r}: "
+        f"allowed: {known}"
+    )
 
 
 def _vec3(v: Any, what: str) -> tuple[float, float, float]:

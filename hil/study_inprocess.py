@@ -34,17 +34,12 @@ from drive_emulator.plants.base import Plant
 from drive_emulator.plants.hexapod import HexapodPlant
 from hil.inprocess import ClosedLoopLog, run_closed_loop
 from hil.metrics import rmse_joint, rmse_rotation, rmse_translation
-from hil.robots.hexapod import Body, HexapodModel, SingularPoseError, load_hexapod_preset
-from hil.scenarios import PayloadBody, Scenario, load_scenario, scenario_names
+from hil.robots.hexapod import HexapodModel, SingularPoseError, load_hexapod_preset
+from hil.scenarios import Scenario, load_scenario, scenario_names, to_body
 
 log = logging.getLogger(__name__)
 
 PERIOD = 0.0005  # s, the 2 kHz servo cycle of both hexapods
-
-
-def to_body(p: PayloadBody) -> Body:
-    """A scenario payload as the model's rigid body (principal moments on the diagonal)."""
-    return Body(p.mass, np.asarray(p.com, dtype=float), np.diag(np.asarray(p.inertia, dtype=float)))
 
 
 def payload_switcher(scenario: Scenario, period: float) -> Callable[[int, Plant], None]:

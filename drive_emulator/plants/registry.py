@@ -15,7 +15,14 @@ def _single_axes(name: str) -> Plant:
     return SingleAxesPlant(load_single_axes(name))
 
 
-BUILDERS: dict[str, Callable[[str], Plant]] = {"single_axes": _single_axes}
+def _hexapod(name: str) -> Plant:
+    from drive_emulator.plants.hexapod import HexapodPlant
+    from hil.robots.hexapod import load_hexapod_preset
+
+    return HexapodPlant(load_hexapod_preset(name))
+
+
+BUILDERS: dict[str, Callable[[str], Plant]] = {"single_axes": _single_axes, "hexapod": _hexapod}
 
 
 def make_plant(name: str) -> Plant:

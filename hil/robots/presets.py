@@ -34,3 +34,23 @@ def known_robots() -> list[str]:
         except tomllib.TOMLDecodeError:
             continue
     return out
+
+
+DEFAULTS: dict[str, tuple[str, str]] = {  # kind -> (default controller, default scenario)
+    "single_axes": ("pd", "demo"),
+    "hexapod": ("afbsmc", "nominal"),
+    "machine_tool": ("cascade", "trajectory1"),
+    "lifting_axis": ("cascade", "lift"),
+}
+
+
+def axis_count(name: str | Path) -> int:
+    """Number of motors (drives) of robot ``name``."""
+    data = tomllib.loads(preset_path(name).read_text())
+    kind = data.get("kind")
+    if kind == "single_axes":
+        return len(data.get("axis", []))
+    counts = {"hexapod": 6, "machine_tool": 2, "lifting_axis": 1}
+    if kind not in counts:
+        raise ValueError(f"robot {str(name)!r}: kind {kind!r} is not one of {ROBOT_KINDS}")
+    return counts[str(kind)]

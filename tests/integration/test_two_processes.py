@@ -14,7 +14,7 @@ from hil.run import launch
 
 
 def cfg_for(spec: BusSpec, **kw: object) -> RunConfig:
-    return RunConfig(buses=(str(spec),), **kw)  # type: ignore[arg-type]
+    return RunConfig(robot="demo2", buses=(str(spec),), **kw)  # type: ignore[arg-type]
 
 
 def test_2000_cycles_reach_operation_enabled_and_track(udp_spec: BusSpec, tmp_path: Path) -> None:
@@ -69,7 +69,18 @@ def test_two_lockstep_runs_with_the_same_seed_are_identical(
 
 def test_bad_configuration_stops_start_up_naming_the_field(tmp_path: Path) -> None:
     r = subprocess.run(
-        [sys.executable, "-m", "hil.cli", "run", "--set", "rate_hz=3", "--out", str(tmp_path)],
+        [
+            sys.executable,
+            "-m",
+            "hil.cli",
+            "run",
+            "--robot",
+            "demo2",
+            "--set",
+            "rate_hz=3",
+            "--out",
+            str(tmp_path),
+        ],
         capture_output=True,
         text=True,
         timeout=60,
