@@ -19,6 +19,7 @@ import os
 import random
 import socket
 import struct
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -26,7 +27,7 @@ from typing import Any
 import can
 from can.interfaces.udp_multicast import UdpMulticastBus
 from can.interfaces.udp_multicast.bus import GeneralPurposeUdpMulticastBus
-from can.interfaces.udp_multicast.utils import is_msgpack_installed
+from can.interfaces.udp_multicast.utils import is_msgpack_installed, pack_message, unpack_message
 
 log = logging.getLogger(__name__)
 
@@ -180,15 +181,51 @@ class _LoopbackGroup(GeneralPurposeUdpMulticastBus):
 
 
 class LoopbackUdpMulticastBus(UdpMulticastBus):
-    """python-can's ``udp_multicast`` bus kept on loopback. Note that, like the stock
-    interface, it delivers a process's own frames back to it; nodes ignore the COB-IDs
-    they produce themselves."""
+    """python-can's ``udp_multicast`` bus kept on loopback, wire-compatible with the
+    stock interface (same msgpack datagrams), without its echo: the stock bus delivers
+    every frame a process sends back to that process. Here each sent datagram is
+    remembered until its loopback copy arrives and that copy is dropped before it is
+    unpacked (multicast loopback delivers a socket's own datagrams in order), so a node
+    receives only what others sent, as ``receive_own_messages=False`` means on CAN."""
 
     def __init__(self, channel: str, port: int = DEFAULT_UDP_PORT, fd: bool = True, **kw: Any):
         is_msgpack_installed()
         can.BusABC.__init__(self, channel, **kw)
         self._multicast = _LoopbackGroup(channel, port, 0)
         self._can_protocol = can.CanProtocol.CAN_FD if fd else can.CanProtocol.CAN_20
+        self._echoes: dict[bytes, int] = {}
+        self.echoes_dropped = 0
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self._can_protocol is not can.CanProtocol.CAN_FD and msg.is_fd:
+            raise can.CanOperationError("cannot send FD message over bus with CAN FD disabled")
+        data = pack_message(msg)
+        self._echoes[data] = self._echoes.get(data, 0) + 1
+        self._multicast.send(data, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        end = None if timeout is None else time.monotonic() + timeout
+        while True:
+            left = None if end is None else max(0.0, end - time.monotonic())
+            result = self._multicast.recv(left)
+            if not result:
+                return None, False
+            data, _, timestamp = result
+            pending = self._echoes.get(data)
+            if pending:
+                if pending == 1:
+                    del self._echoes[data]
+                else:
+                    self._echoes[data] = pending - 1
+                self.echoes_dropped += 1
+                continue
+            try:
+                msg = unpack_message(data, replace={"timestamp": timestamp}, check=True)
+            except Exception as exc:
+                raise can.CanOperationError("could not unpack received message") from exc
+            if self._can_protocol is not can.CanProtocol.CAN_FD and msg.is_fd:
+                continue
+            return msg, False
 
 
 def make_bus(spec: BusSpec, can_filters: Sequence[dict[str, int]] | None = None) -> can.BusABC:
