@@ -137,17 +137,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.samples:
         lg = res.log
         n = lg.cycles
-        np.savez_compressed(
-            args.samples,
-            t=lg.t[:n],
-            q_d=lg.q_d[:n],
-            q=lg.q[:n],
-            qdot=lg.qdot[:n],
-            torque=lg.torque[:n],
-            statusword=lg.statusword[:n],
-        )
-    if args.samples:
-        lg = res.log
+        arrays = {
+            "t": lg.t[:n],
+            "q_d": lg.q_d[:n],
+            "q": lg.q[:n],
+            "qdot": lg.qdot[:n],
+            "torque": lg.torque[:n],
+            "statusword": lg.statusword[:n],
+        }
+        if setup.reference.pose is not None:
+            arrays["pose_d"] = setup.reference.pose[:n]
+        np.savez_compressed(args.samples, **arrays)  # type: ignore[arg-type]
         np.savez(
             str(Path(args.samples).with_name("timing.npz")),
             wait=lg.wait_ns[1 : lg.cycles],

@@ -13,6 +13,8 @@ import logging
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from drive_emulator.emulator import DriveGroup, EmulatorLoop, PlantEvent
 from drive_emulator.plants.base import Plant
 from drive_emulator.plants.registry import make_plant
@@ -77,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
         "--config", required=True, help="run configuration (.json from hil run, or .toml)"
     )
     ap.add_argument("--report", help="write the final drive report (JSON) here")
+    ap.add_argument("--truth", help="write the plant's ground truth per cycle (.npz) here")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(
@@ -119,6 +122,8 @@ def main(argv: list[str] | None = None) -> int:
     report["sync_losses"] = loop.sync_losses
     if args.report:
         Path(args.report).write_text(json.dumps(report, indent=1))
+    if args.truth:
+        np.savez_compressed(args.truth, **group.truth_arrays())  # type: ignore[arg-type]
     log.info("stopped (%s) after %d cycles", reason, group.cycle)
     return 1 if reason.startswith("no frame") else 0
 

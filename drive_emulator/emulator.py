@@ -87,6 +87,10 @@ class DriveGroup:
         self._events = sorted(events, key=lambda e: e[0])
         self.events_fired: list[tuple[float, str]] = []
         self.ever_operational = False
+        # ground truth per cycle (time, true q, and the pose where the plant has one)
+        self.truth_t: list[float] = []
+        self.truth_q: list[np.ndarray] = []
+        self.truth_pose: list[np.ndarray] = []
         # COB-IDs this process produces itself: heard back on multicast, never "unknown"
         self._own = set()
         for n in nodes:
@@ -149,6 +153,11 @@ class DriveGroup:
         if self._sample is None:
             s = self.plant.measure()
             self._sample = (s.q, s.qdot)
+            truth = self.plant.truth()
+            self.truth_t.append(t)
+            self.truth_q.append(truth.q)
+            if truth.pose is not None:
+                self.truth_pose.append(truth.pose)
         q, qdot = self._sample
         out: list[Frame] = []
         for n in self.bus_nodes[bus_index]:
@@ -157,6 +166,12 @@ class DriveGroup:
         self._synced[bus_index] = True
         if all(self._synced):
             self._advance()
+        return out
+
+    def truth_arrays(self) -> dict[str, np.ndarray]:
+        out = {"t": np.array(self.truth_t), "q": np.array(self.truth_q)}
+        if self.truth_pose:
+            out["pose"] = np.array(self.truth_pose)
         return out
 
     def _advance(self) -> None:

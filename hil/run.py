@@ -115,6 +115,8 @@ def launch(cfg: hcfg.RunConfig, run_dir: Path, timeout: float | None = None) -> 
                 str(cfg_path),
                 "--report",
                 str(run_dir / "drives.json"),
+                "--truth",
+                str(run_dir / "truth.npz"),
             ],
             stdout=drv_log,
             stderr=subprocess.STDOUT,

@@ -113,13 +113,7 @@ def build_case(
 def pose_errors(model: HexapodModel, ref: ReferenceTable, q: np.ndarray) -> np.ndarray:
     """X_d − FK(q_measured) per sample, FK warm-started along the run (N, 6)."""
     assert ref.pose is not None
-    n = q.shape[0]
-    out = np.empty((n, 6))
-    X = ref.pose[0].copy()
-    for k in range(n):
-        X = model.fk(q[k], X)
-        out[k] = ref.pose[k] - X
-    return out
+    return ref.pose[: q.shape[0]] - model.fk_series(q, ref.pose[0])
 
 
 def run_case(

@@ -763,6 +763,16 @@ class HexapodModel:
         )
         return out
 
+    def fk_series(self, q: np.ndarray, X0: np.ndarray) -> np.ndarray:
+        """Forward kinematics of a joint series (N, 6), each sample warm-started from the
+        previous pose as on the hardware; ``X0`` seeds the first (e.g. the desired pose)."""
+        out = np.empty((q.shape[0], 6))
+        X = np.asarray(X0, dtype=float).copy()
+        for k in range(q.shape[0]):
+            X = self.fk(q[k], X)
+            out[k] = X
+        return out
+
     def fk(
         self,
         q: np.ndarray,
