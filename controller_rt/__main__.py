@@ -114,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         master.wait_bootup()
-        master.configure(cfg.period)
+        master.configure(cfg.period, heartbeat_ms=cfg.heartbeat_consumer_ms)
         master.nmt(co.NmtCommand.START)
         nodes = [n for g in bus_nodes for n in g]
         sup = Supervisor(nodes, cfg.following_error_window, cfg.following_error_timeout, cfg.period)

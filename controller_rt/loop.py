@@ -172,6 +172,7 @@ class LockstepLoop:
         )
         t0 = time.perf_counter()
         enable_cycles = self.enable()
+        log.info("all drives operation enabled after %d cycles: cyclic loop started", enable_cycles)
         ctl.reset()
         self.supervisor.reset()
         trip: Trip | None = None

@@ -196,6 +196,13 @@ class EmulatedDrive:
         log.debug("node %d: %s -> %s (transition %d)", self.node, old.name, new.name, transition)
         if new not in TORQUE_STATES:
             self._applied_torque = 0.0
+        # the holding brake closes when the drive leaves Operation Enabled (and its
+        # quick-stop ramp), after the brake delay; it opens on entering them
+        ramping = new is State.FAULT_REACTION_ACTIVE and self.od.get(0x605E) == 2
+        if new in (State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE) or ramping:
+            self._brake_since = None
+        elif self._brake_since is None:
+            self._brake_since = self.t
 
     def _apply_controlword(self, cw: int) -> None:
         cmd = decode_command(cw, self._cw_prev)
@@ -375,10 +382,6 @@ class EmulatedDrive:
                     self._flags |= _TARGET_REACHED
         else:
             self._applied_torque = 0.0
-        if self.state is State.OPERATION_ENABLED or self.state is State.QUICK_STOP_ACTIVE:
-            self._brake_since = None
-        elif self._brake_since is None:
-            self._brake_since = self.t
 
     def _tpdos(self, counts: int) -> list[Frame]:
         vel = max(-(1 << 31), min((1 << 31) - 1, self._velocity_counts))

@@ -199,6 +199,15 @@ class DriveGroup:
                     out += [(b, f) for f in d.comm_loss(code)]
         return out
 
+    def heartbeat_timeout(self, bus_index: int) -> float:
+        """Consumer heartbeat time of the master (0x1016:1, node id << 16 | ms) in s; 0 = off."""
+        worst = 0
+        for n in self.bus_nodes[bus_index]:
+            word = self.drives[n].od.get(0x1016, 1)
+            if (word >> 16) & 0x7F == self.master_node:
+                worst = max(worst, word & 0xFFFF)
+        return worst * 1e-3
+
     def all_stopped(self) -> bool:
         return self.ever_operational and all(
             d.nmt is co.NmtState.STOPPED for d in self.drives.values()
@@ -242,7 +251,7 @@ class EmulatorLoop:
         group: DriveGroup,
         buses: Sequence[can.BusABC],
         sync_timeout: float,
-        heartbeat_consumer_timeout: float = 0.0,
+        heartbeat_consumer_timeout: float = 0.0,  # s; 0 = as each drive's 0x1016 says
         idle_timeout: float = 30.0,
         exit_on_stop: bool = True,
     ) -> None:
@@ -336,11 +345,8 @@ class EmulatorLoop:
                     log.warning("bus %d: no SYNC for %.3f s: SYNC timeout", b, now - last_sync[b])
                     for bb, f in g.comm_loss(co.EmcyCode.SYNC_TIMEOUT, b):
                         self._send(bb, [f])
-                if (
-                    self.hb_timeout > 0
-                    and not hb_lost[b]
-                    and now - last_master_hb[b] > self.hb_timeout
-                ):
+                hb_timeout = self.hb_timeout or g.heartbeat_timeout(b)
+                if hb_timeout > 0 and not hb_lost[b] and now - last_master_hb[b] > hb_timeout:
                     hb_lost[b] = True
                     self.heartbeat_losses += 1
                     log.warning("bus %d: master heartbeat lost", b)

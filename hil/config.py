@@ -56,6 +56,7 @@ class RunConfig:
     allow_bus_overload: bool = False
     lockstep_watchdog: float = 2.0  # s of wall time without SYNC before the drives react
     reply_timeout: float = 2.0  # s of wall time the master waits for a cycle's TPDOs
+    heartbeat_consumer_ms: int = 1000  # master heartbeat timeout set in each drive (0x1016)
     has_brake: bool = True
     brake_delay: float = 0.0
     run_id: str = field(default_factory=lambda: uuid.uuid4().hex[:8])
@@ -146,6 +147,8 @@ def validate(cfg: RunConfig) -> RunConfig:
     for name in ("lockstep_watchdog", "reply_timeout"):
         if not getattr(cfg, name) > 0:
             raise ConfigError(name, getattr(cfg, name), "> 0 s")
+    if not 0 <= cfg.heartbeat_consumer_ms <= 65535:
+        raise ConfigError("heartbeat_consumer_ms", cfg.heartbeat_consumer_ms, "0 (off) .. 65535 ms")
     if cfg.brake_delay < 0:
         raise ConfigError("brake_delay", cfg.brake_delay, ">= 0 s")
     return cfg
