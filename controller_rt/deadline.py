@@ -1,0 +1,327 @@
+"""Deadline monitoring of the cyclic loop and its timing statistics (SPEC §5).
+
+This module owns the per-cycle timing record and the overrun policy:
+
+- :class:`DeadlineMonitor` records, per cycle, the wake latency, the compute time, the
+  end-to-end time (SYNC sent → last RPDO sent), the slack before the next SYNC and the
+  miss flag into preallocated arrays, and trips fault-stop by the leaky counter
+  (+1 per miss, −1 per on-time cycle, floored at 0, trips past ``leaky_limit``) or at
+  once when one cycle is later than ``hard_limit_periods`` periods.
+- :func:`timing_stats` is the pure statistics function over such arrays (live or read
+  back from a recording).
+
+Definitions (all integer ns; "deadline" is the time SYNC_k was due):
+
+- realtime mode: wake latency = wake − deadline; slack = deadline + period − end, the
+  time left before SYNC_{k+1} is due; the cycle *missed* if slack ≤ 0 (the command was
+  not sent before the next SYNC); lateness = −slack.
+- lockstep mode (``lockstep=True``): SYNC_{k+1} follows RPDO_k, so there is no wall
+  deadline to miss and no wake latency (recorded as 0, left out of the statistics).
+  The cycle is judged on its measured time against the budget of one period: the
+  end-to-end time, which contains the compute time, must be shorter than the period;
+  slack = period − e2e, missed if slack ≤ 0, lateness = e2e − period.
+- hard limit: a cycle with lateness > ``hard_limit_periods`` × period trips at once.
+
+The statistics use the definitions of the telemetry side's pure timing function
+(``hil.analysis.timing``): percentiles by ``numpy.percentile`` with its default linear
+interpolation at 50 / 99 / 99.9, the arithmetic mean, the longest run of consecutive
+misses, and the time of the last miss as ``t`` of that cycle with ``t`` the cycle
+deadline in seconds from the first recorded cycle. A unit test checks that the two agree
+on the same arrays when both are importable.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+FIGURES = ("wake_latency_ns", "compute_ns", "end_to_end_ns", "slack_ns")
+"""Names of the recorded figures (the same field names as the telemetry TimingSample)."""
+
+
+def longest_run(flags: np.ndarray) -> int:
+    """Length of the longest run of consecutive true values (0 if none)."""
+    f = np.asarray(flags, dtype=bool)
+    if not f.any():
+        return 0
+    d = np.diff(np.concatenate(([0], f.astype(np.int8), [0])))
+    return int((np.flatnonzero(d == -1) - np.flatnonzero(d == 1)).max())
+
+
+def histogram_ns(x: np.ndarray, period_ns: int, bin_ns: int = 10_000) -> dict[str, Any]:
+    """Fixed-width histogram of ``x`` (ns) from 0 to 2 periods, plus under/overflow.
+
+    Returns:
+        ``{"edges_us": [...], "counts": [...], "underflow": n(<0), "overflow": n(≥2T)}``;
+        ``counts[i]`` counts ``edges[i] ≤ x < edges[i+1]``.
+    """
+    if bin_ns <= 0:
+        raise ValueError(f"bin_ns = {bin_ns}; expected a positive width in ns")
+    top = 2 * int(period_ns)
+    edges = np.arange(0, top + bin_ns, bin_ns, dtype=np.int64)
+    if edges[-1] > top:  # a width that does not divide 2T: the last bin is narrower
+        edges[-1] = top
+    a = np.asarray(x, dtype=np.int64)
+    inside = a[(a >= 0) & (a < top)]
+    idx = np.minimum(inside // bin_ns, len(edges) - 2)
+    counts = np.bincount(idx, minlength=len(edges) - 1)
+    return {
+        "edges_us": (edges / 1e3).tolist(),
+        "counts": counts.astype(int).tolist(),
+        "underflow": int((a < 0).sum()),
+        "overflow": int((a >= top).sum()),
+    }
+
+
+def _distribution_us(x: np.ndarray) -> dict[str, float]:
+    a = np.asarray(x, dtype=float)
+    p50, p99, p999 = np.percentile(a, [50.0, 99.0, 99.9])
+    return {
+        "min": float(a.min()) / 1e3,
+        "mean": float(a.mean()) / 1e3,
+        "p50": float(p50) / 1e3,
+        "p99": float(p99) / 1e3,
+        "p999": float(p999) / 1e3,
+        "max": float(a.max()) / 1e3,
+    }
+
+
+def timing_stats(
+    quantities: dict[str, np.ndarray],
+    missed: np.ndarray,
+    t: np.ndarray,
+    period_ns: int,
+    cycle: np.ndarray | None = None,
+    bin_ns: int = 10_000,
+) -> dict[str, Any]:
+    """Timing statistics of one run, from per-cycle arrays (pure).
+
+    Args:
+        quantities: figure name → per-cycle values in ns (e.g. the :data:`FIGURES`).
+        missed: per-cycle miss flags.
+        t: per-cycle time in s (the cycle deadline from the first cycle), for the time of
+            the last miss.
+        period_ns: the cycle period (sets the histogram range, 2 periods).
+        cycle: per-cycle index k (default ``0..n−1``), for the cycle of the last miss.
+        bin_ns: histogram bin width.
+
+    Returns:
+        ``{"cycles", "misses", "miss_fraction", "longest_miss_run", "last_miss_cycle",
+        "last_miss_time_s", "figures": {name: {min, mean, p50, p99, p999, max}} (µs),
+        "histograms": {name: histogram_ns(...)}}``; the last-miss entries are None
+        without a miss, and the figures and histograms are empty for zero cycles.
+
+    Raises:
+        ValueError: arrays whose lengths differ.
+    """
+    m = np.asarray(missed, dtype=bool)
+    n = m.size
+    tt = np.asarray(t, dtype=float)
+    k = np.arange(n) if cycle is None else np.asarray(cycle)
+    for name, arr in [("t", tt), ("cycle", k), *quantities.items()]:
+        if np.shape(arr) != m.shape:
+            raise ValueError(
+                f"{name} has shape {np.shape(arr)} but missed has {m.shape}; expected equal"
+            )
+    idx = np.flatnonzero(m)
+    last = int(idx[-1]) if idx.size else None
+    return {
+        "cycles": int(n),
+        "misses": int(idx.size),
+        "miss_fraction": float(idx.size / n) if n else 0.0,
+        "longest_miss_run": longest_run(m),
+        "last_miss_cycle": None if last is None else int(k[last]),
+        "last_miss_time_s": None if last is None else float(tt[last]),
+        "figures": {q: _distribution_us(v) for q, v in quantities.items()} if n else {},
+        "histograms": (
+            {q: histogram_ns(v, period_ns, bin_ns) for q, v in quantities.items()} if n else {}
+        ),
+    }
+
+
+class DeadlineMonitor:
+    """Per-cycle deadline record and fault-stop trip (see the module docstring).
+
+    Args:
+        period_ns: cycle period.
+        n_cycles_capacity: cycles the arrays hold (preallocated). Past it the counters
+            and trips still run but the cycle is not stored; :attr:`dropped` counts those
+            and one warning is logged at the first.
+        leaky_limit: the leaky counter trips when it exceeds this (so ``leaky_limit + 1``
+            misses in a row trip).
+        hard_limit_periods: a cycle later than this many periods trips at once.
+        lockstep: judge cycles against the budget instead of the wall deadline.
+
+    :meth:`record` is real-time safe: it writes into the preallocated arrays and does
+    integer arithmetic; it formats a string only on the cycle that trips (and logs once
+    on the first dropped cycle).
+    """
+
+    def __init__(
+        self,
+        period_ns: int,
+        n_cycles_capacity: int,
+        leaky_limit: int,
+        hard_limit_periods: float = 2,
+        lockstep: bool = False,
+    ) -> None:
+        if period_ns <= 0:
+            raise ValueError(f"period_ns = {period_ns}; expected a positive number of ns")
+        if n_cycles_capacity < 0:
+            raise ValueError(f"n_cycles_capacity = {n_cycles_capacity}; expected ≥ 0")
+        if leaky_limit < 0:
+            raise ValueError(f"leaky_limit = {leaky_limit}; expected ≥ 0")
+        if hard_limit_periods <= 0:
+            raise ValueError(f"hard_limit_periods = {hard_limit_periods}; expected > 0")
+        self.period_ns = int(period_ns)
+        self.capacity = int(n_cycles_capacity)
+        self.leaky_limit = int(leaky_limit)
+        self.hard_limit_periods = hard_limit_periods
+        self.hard_limit_ns = round(hard_limit_periods * period_ns)
+        self.lockstep = lockstep
+        c = self.capacity
+        self.cycle = np.zeros(c, dtype=np.int64)
+        self.deadline_ns = np.zeros(c, dtype=np.int64)
+        self.wake_latency_ns = np.zeros(c, dtype=np.int64)
+        self.compute_ns = np.zeros(c, dtype=np.int64)
+        self.end_to_end_ns = np.zeros(c, dtype=np.int64)
+        self.slack_ns = np.zeros(c, dtype=np.int64)
+        self.missed = np.zeros(c, dtype=bool)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every record and trip (the arrays are kept)."""
+        self.n = 0
+        self.dropped = 0
+        self.leaky = 0
+        self.misses_total = 0
+        self.skipped_total = 0
+        self._trip: str | None = None
+        self.trip_cycle: int | None = None
+
+    @property
+    def trip(self) -> str | None:
+        """Why the monitor tripped (the first reason, naming the cycle, the figure and the
+        limit), or None while it has not."""
+        return self._trip
+
+    def _set_trip(self, k: int, reason: str) -> None:
+        if self._trip is None:
+            self._trip = reason
+            self.trip_cycle = k
+            log.error("deadline monitor tripped: %s", reason)
+
+    def record(
+        self,
+        k: int,
+        deadline_ns: int,
+        wake_ns: int,
+        compute_ns: int,
+        e2e_ns: int,
+        end_ns: int,
+    ) -> bool:
+        """Record cycle ``k`` and update the trips.
+
+        Args:
+            k: cycle index.
+            deadline_ns: when SYNC_k was due (realtime) or sent (lockstep).
+            wake_ns: when the loop woke for it (ignored in lockstep).
+            compute_ns: controller compute time.
+            e2e_ns: SYNC_k sent → last RPDO_k sent.
+            end_ns: when the last RPDO_k was sent (ignored in lockstep).
+
+        Returns:
+            True if the cycle missed.
+        """
+        if self.lockstep:
+            wake_lat = 0
+            slack = self.period_ns - e2e_ns
+        else:
+            wake_lat = wake_ns - deadline_ns
+            slack = deadline_ns + self.period_ns - end_ns
+        miss = slack <= 0
+        i = self.n
+        if i < self.capacity:
+            self.cycle[i] = k
+            self.deadline_ns[i] = deadline_ns
+            self.wake_latency_ns[i] = wake_lat
+            self.compute_ns[i] = compute_ns
+            self.end_to_end_ns[i] = e2e_ns
+            self.slack_ns[i] = slack
+            self.missed[i] = miss
+            self.n = i + 1
+        else:
+            if self.dropped == 0:
+                log.warning(
+                    "deadline monitor full (%d cycles): cycle %d and later are counted "
+                    "but not stored",
+                    self.capacity,
+                    k,
+                )
+            self.dropped += 1
+        if miss:
+            self.misses_total += 1
+            self.leaky += 1
+            if self.leaky > self.leaky_limit:
+                self._set_trip(
+                    k,
+                    f"cycle {k}: leaky miss counter {self.leaky} > limit {self.leaky_limit} "
+                    f"(slack {slack / 1e3:.1f} µs)",
+                )
+            if -slack > self.hard_limit_ns:
+                what = "end-to-end" if self.lockstep else "command"
+                self._set_trip(
+                    k,
+                    f"cycle {k}: {what} late by {-slack / 1e3:.1f} µs > hard limit "
+                    f"{self.hard_limit_ns / 1e3:.1f} µs ({self.hard_limit_periods} periods "
+                    f"of {self.period_ns / 1e3:.1f} µs)",
+                )
+        elif self.leaky > 0:
+            self.leaky -= 1
+        return miss
+
+    def note_skipped(self, k: int, skipped: int) -> None:
+        """Count ``skipped`` SYNC slots the clock skipped after cycle ``k``
+        (:meth:`~controller_rt.rt.AbsoluteClock.next_deadline`), for the report.
+
+        They do not feed the leaky counter: a skip follows from a cycle that ended late,
+        and that cycle is already counted once, as a miss or, if it woke late but still
+        met its deadline, in its wake latency.
+        """
+        if skipped > 0:
+            self.skipped_total += skipped
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Views of the recorded part of the arrays (cycle, deadline, figures, missed)."""
+        n = self.n
+        return {
+            "cycle": self.cycle[:n],
+            "deadline_ns": self.deadline_ns[:n],
+            **{f: getattr(self, f)[:n] for f in FIGURES},
+            "missed": self.missed[:n],
+        }
+
+    def stats(self, bin_ns: int = 10_000) -> dict[str, Any]:
+        """:func:`timing_stats` of the recorded cycles, plus the monitor's own counters
+        (``trip``, ``trip_cycle``, ``skipped``, ``dropped``, ``mode``). Wake latency is
+        left out in lockstep mode. Not real-time safe (allocates)."""
+        a = self.arrays()
+        figures = FIGURES[1:] if self.lockstep else FIGURES
+        d = a["deadline_ns"]
+        t = (d - d[0]) * 1e-9 if d.size else np.zeros(0)
+        s = timing_stats(
+            {f: a[f] for f in figures}, a["missed"], t, self.period_ns, a["cycle"], bin_ns
+        )
+        s.update(
+            mode="lockstep" if self.lockstep else "realtime",
+            period_us=self.period_ns / 1e3,
+            trip=self._trip,
+            trip_cycle=self.trip_cycle,
+            skipped=self.skipped_total,
+            dropped=self.dropped,
+        )
+        return s
