@@ -276,7 +276,7 @@ class DeadlineMonitor:
                 what = "end-to-end" if self.lockstep else "command"
                 self._set_trip(
                     k,
-                    f"cycle {k}: {what} late by {-slack / 1e3:.1f} µs > hard limit "
+                    f"cycle {k}: {what} late by {-slack / 1e3:.3f} µs > hard limit "
                     f"{self.hard_limit_ns / 1e3:.1f} µs ({self.hard_limit_periods} periods "
                     f"of {self.period_ns / 1e3:.1f} µs)",
                 )

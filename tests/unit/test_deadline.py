@@ -83,9 +83,10 @@ def test_hard_limit_trips_on_one_cycle_later_than_two_periods():
     assert mon.trip is None
     on_time(mon, 1)
     late(mon, 2, lateness=2 * T + 1)
+    reason = mon.trip
+    assert reason is not None
     assert mon.trip_cycle == 2
-    assert "cycle 2" in mon.trip
-    assert "late by 1000.0 µs > hard limit 1000.0 µs" in mon.trip
+    assert "cycle 2: command late by 1000.001 µs > hard limit 1000.0 µs" in reason
 
 
 def test_first_trip_reason_is_kept(caplog):
@@ -94,7 +95,7 @@ def test_first_trip_reason_is_kept(caplog):
         late(mon, 0)
         late(mon, 1, lateness=5 * T)
     assert mon.trip_cycle == 0
-    assert "leaky" in mon.trip
+    assert "leaky" in str(mon.trip)
     assert len(caplog.records) == 1
 
 
