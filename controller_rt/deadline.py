@@ -17,9 +17,12 @@ Definitions (all integer ns; "deadline" is the time SYNC_k was due):
   not sent before the next SYNC); lateness = −slack.
 - lockstep mode (``lockstep=True``): SYNC_{k+1} follows RPDO_k, so there is no wall
   deadline to miss and no wake latency (recorded as 0, left out of the statistics).
-  The cycle is judged on its measured time against the budget of one period: the
-  end-to-end time, which contains the compute time, must be shorter than the period;
-  slack = period − e2e, missed if slack ≤ 0, lateness = e2e − period.
+  The cycle is judged on its measured time against the budget of one period: by
+  default the end-to-end time, which contains the compute time (what a real bus at
+  this period would have to fit); with ``lockstep_figure="compute"`` the compute time
+  alone (SPEC §1.4 wording; leaves out the TPDO wait, which in lockstep includes the
+  emulator's plant step and the transport). slack = period − judged time, missed if
+  slack ≤ 0, lateness = −slack.
 - hard limit: a cycle with lateness > ``hard_limit_periods`` × period trips at once.
 
 The statistics use the definitions of the telemetry side's pure timing function
@@ -33,7 +36,7 @@ on the same arrays when both are importable.
 from __future__ import annotations
 
 import logging
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -155,6 +158,8 @@ class DeadlineMonitor:
             misses in a row trip).
         hard_limit_periods: a cycle later than this many periods trips at once.
         lockstep: judge cycles against the budget instead of the wall deadline.
+        lockstep_figure: in lockstep, ``"end_to_end"`` (default) or ``"compute"``: the
+            measured time judged against the period.
 
     :meth:`record` is real-time safe: it writes into the preallocated arrays and does
     integer arithmetic; it formats a string only on the cycle that trips (and logs once
@@ -168,6 +173,7 @@ class DeadlineMonitor:
         leaky_limit: int,
         hard_limit_periods: float = 2,
         lockstep: bool = False,
+        lockstep_figure: Literal["end_to_end", "compute"] = "end_to_end",
     ) -> None:
         if period_ns <= 0:
             raise ValueError(f"period_ns = {period_ns}; expected a positive number of ns")
@@ -182,7 +188,14 @@ class DeadlineMonitor:
         self.leaky_limit = int(leaky_limit)
         self.hard_limit_periods = hard_limit_periods
         self.hard_limit_ns = round(hard_limit_periods * period_ns)
+        if lockstep_figure not in ("end_to_end", "compute"):
+            raise ValueError(
+                f"lockstep_figure = {lockstep_figure!r}; expected 'end_to_end' or 'compute'"
+            )
         self.lockstep = lockstep
+        self._judge_compute = lockstep and lockstep_figure == "compute"
+        self.lockstep_figure = lockstep_figure
+        self._what = ("compute" if self._judge_compute else "end-to-end") if lockstep else "command"
         c = self.capacity
         self.cycle = np.zeros(c, dtype=np.int64)
         self.deadline_ns = np.zeros(c, dtype=np.int64)
@@ -239,7 +252,7 @@ class DeadlineMonitor:
         """
         if self.lockstep:
             wake_lat = 0
-            slack = self.period_ns - e2e_ns
+            slack = self.period_ns - (compute_ns if self._judge_compute else e2e_ns)
         else:
             wake_lat = wake_ns - deadline_ns
             slack = deadline_ns + self.period_ns - end_ns
@@ -270,13 +283,12 @@ class DeadlineMonitor:
                 self._set_trip(
                     k,
                     f"cycle {k}: leaky miss counter {self.leaky} > limit {self.leaky_limit} "
-                    f"(slack {slack / 1e3:.1f} µs)",
+                    f"({self._what} late by {-slack / 1e3:.3f} µs)",
                 )
             if -slack > self.hard_limit_ns:
-                what = "end-to-end" if self.lockstep else "command"
                 self._set_trip(
                     k,
-                    f"cycle {k}: {what} late by {-slack / 1e3:.3f} µs > hard limit "
+                    f"cycle {k}: {self._what} late by {-slack / 1e3:.3f} µs > hard limit "
                     f"{self.hard_limit_ns / 1e3:.1f} µs ({self.hard_limit_periods} periods "
                     f"of {self.period_ns / 1e3:.1f} µs)",
                 )
@@ -317,7 +329,7 @@ class DeadlineMonitor:
             {f: a[f] for f in figures}, a["missed"], t, self.period_ns, a["cycle"], bin_ns
         )
         s.update(
-            mode="lockstep" if self.lockstep else "realtime",
+            mode=f"lockstep ({self.lockstep_figure})" if self.lockstep else "realtime",
             period_us=self.period_ns / 1e3,
             trip=self._trip,
             trip_cycle=self.trip_cycle,

@@ -116,6 +116,18 @@ def test_lockstep_judges_end_to_end_against_the_period():
     assert "wake_latency_ns" not in hard.stats()["figures"]
 
 
+def test_lockstep_can_judge_compute_time_alone():
+    mon = DeadlineMonitor(T, 10, leaky_limit=0, lockstep=True, lockstep_figure="compute")
+    # a long TPDO wait (emulator and transport) is not the controller's miss here
+    assert mon.record(0, 0, 0, 40_000, 900_000, 0) is False
+    assert mon.record(1, 0, 0, 510_000, 900_000, 0) is True
+    assert mon.arrays()["slack_ns"].tolist() == [460_000, -10_000]
+    assert mon.trip == "cycle 1: leaky miss counter 1 > limit 0 (compute late by 10.000 µs)"
+    assert mon.stats()["mode"] == "lockstep (compute)"
+    with pytest.raises(ValueError, match="lockstep_figure = 'wait'"):
+        DeadlineMonitor(T, 1, 0, lockstep=True, lockstep_figure="wait")  # type: ignore[arg-type]
+
+
 def test_capacity_overflow_keeps_counting(caplog):
     mon = DeadlineMonitor(T, 3, leaky_limit=10)
     with caplog.at_level(logging.WARNING, logger="controller_rt.deadline"):
