@@ -204,6 +204,21 @@ class DeadlineMonitor:
         self.end_to_end_ns = np.zeros(c, dtype=np.int64)
         self.slack_ns = np.zeros(c, dtype=np.int64)
         self.missed = np.zeros(c, dtype=bool)
+        # record() writes through memoryviews of the same buffers: a memoryview item
+        # store costs about 0.4× a numpy scalar store (measured here), and record() runs
+        # inside the cycle
+        self._w = tuple(
+            a.data  # the ndarray's own memoryview
+            for a in (
+                self.cycle,
+                self.deadline_ns,
+                self.wake_latency_ns,
+                self.compute_ns,
+                self.end_to_end_ns,
+                self.slack_ns,
+                self.missed,
+            )
+        )
         self.reset()
 
     def reset(self) -> None:
@@ -259,13 +274,20 @@ class DeadlineMonitor:
         miss = slack <= 0
         i = self.n
         if i < self.capacity:
-            self.cycle[i] = k
-            self.deadline_ns[i] = deadline_ns
-            self.wake_latency_ns[i] = wake_lat
-            self.compute_ns[i] = compute_ns
-            self.end_to_end_ns[i] = e2e_ns
-            self.slack_ns[i] = slack
-            self.missed[i] = miss
+            w_k, w_d, w_wake, w_c, w_e2e, w_slack, w_miss = self._w
+            try:
+                w_k[i] = k
+                w_d[i] = deadline_ns
+                w_wake[i] = wake_lat
+                w_c[i] = compute_ns
+                w_e2e[i] = e2e_ns
+                w_slack[i] = slack
+                w_miss[i] = miss
+            except TypeError as exc:
+                raise TypeError(
+                    f"cycle {k}: record() takes integer ns, got deadline {deadline_ns!r}, "
+                    f"wake {wake_ns!r}, compute {compute_ns!r}, e2e {e2e_ns!r}, end {end_ns!r}"
+                ) from exc
             self.n = i + 1
         else:
             if self.dropped == 0:

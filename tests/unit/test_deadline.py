@@ -140,6 +140,20 @@ def test_capacity_overflow_keeps_counting(caplog):
     assert len([r for r in caplog.records if r.levelno == logging.WARNING]) == 1
 
 
+def test_float_times_are_a_clear_error():
+    mon = DeadlineMonitor(T, 3, leaky_limit=10)
+    with pytest.raises(TypeError, match=r"cycle 0: record\(\) takes integer ns.*compute 1\.5e-05"):
+        mon.record(0, 0, 10, 15e-6, 100, 200)  # type: ignore[arg-type]
+
+
+def test_numpy_integers_are_accepted():
+    mon = DeadlineMonitor(T, 3, leaky_limit=10)
+    d = int(7 * T)
+    k, c, e = np.int64(7), np.int64(10), np.int64(20)  # e.g. read from an int64 array
+    assert not mon.record(k, d, d + 5, c, e, d + 30)  # type: ignore[arg-type]
+    assert mon.arrays()["slack_ns"].tolist() == [T - 30]
+
+
 def test_skipped_cycles_are_counted_in_the_report():
     mon = DeadlineMonitor(T, 10, leaky_limit=0)
     mon.note_skipped(4, 3)
