@@ -26,21 +26,21 @@ def test_paced_loop_keeps_the_grid_and_accounts_for_every_slot():
     k = 0
     for _ in range(n):
         wake = clock.wait_until(deadline)
-        a = mono()
+        t0 = mono()
         end = mono()
-        mon.record(k, deadline, wake, end - a, end - wake, end)
+        mon.record(k, deadline, wake, end - t0, end - wake, end)
         deadline, skipped = clock.next_deadline(mono())
         mon.note_skipped(k, skipped)
         k += 1 + skipped
-    a = mon.arrays()
+    rec = mon.arrays()
     assert mon.n == n
-    assert np.all((a["deadline_ns"] - first) % T == 0)
-    assert np.all(a["wake_latency_ns"] >= 0)
+    assert np.all((rec["deadline_ns"] - first) % T == 0)
+    assert np.all(rec["wake_latency_ns"] >= 0)
     # cycle index k is the slot on the grid: recorded + skipped slots = all slots
-    assert np.array_equal(a["cycle"], (a["deadline_ns"] - first) // T)
-    assert int(a["cycle"][-1]) + 1 == n + clock.skipped_total == n + mon.skipped_total
-    assert np.all(a["end_to_end_ns"] >= a["compute_ns"])
-    assert np.array_equal(a["missed"], a["slack_ns"] <= 0)
+    assert np.array_equal(rec["cycle"], (rec["deadline_ns"] - first) // T)
+    assert int(rec["cycle"][-1]) + 1 == n + clock.skipped_total == n + mon.skipped_total
+    assert np.all(rec["end_to_end_ns"] >= rec["compute_ns"])
+    assert np.array_equal(rec["missed"], rec["slack_ns"] <= 0)
     s = mon.stats()
     assert s["cycles"] == n
-    assert s["misses"] == int(a["missed"].sum())
+    assert s["misses"] == int(rec["missed"].sum())
