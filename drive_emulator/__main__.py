@@ -13,11 +13,16 @@ import logging
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from drive_emulator.emulator import DriveGroup, EmulatorLoop, PlantEvent
 from drive_emulator.plants.base import Plant
 from drive_emulator.plants.registry import make_plant
 from hil import config as hcfg
 from hil.bus import BusConfigError, make_bus, parse_bus_spec
+from hil.robots.hexapod import Body
+from hil.robots.presets import preset_kind
+from hil.scenarios import resolve_scenario, to_body
 
 log = logging.getLogger("drive_emulator")
 
@@ -35,6 +40,18 @@ def plant_events(cfg: hcfg.RunConfig) -> list[PlantEvent]:
             ext[step.axis] = step.force
 
         events.append((step.t, apply, f"load step {step.force:+.0f} N on axis {step.axis}"))
+    if preset_kind(cfg.robot) == "hexapod":
+        sc = resolve_scenario(cfg.robot, cfg.scenario)
+        if cfg.duration < sc.duration:
+            sc = sc.shortened(cfg.duration)
+        for ph in sc.phases:
+            bodies = [to_body(b) for b in ph.bodies]
+
+            def put(plant: Plant, bodies: list[Body] = bodies) -> None:
+                plant.set_payloads(bodies)  # type: ignore[attr-defined]
+
+            names = ", ".join(f"{b.name} ({b.mass:g} kg)" for b in ph.bodies) or "none"
+            events.append((ph.t, put, f"payload: {names}"))
     return events
 
 
@@ -62,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
         "--config", required=True, help="run configuration (.json from hil run, or .toml)"
     )
     ap.add_argument("--report", help="write the final drive report (JSON) here")
+    ap.add_argument("--truth", help="write the plant's ground truth per cycle (.npz) here")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(
@@ -75,6 +93,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.config.endswith(".json")
             else hcfg.load(args.config)
         )
+        cfg = hcfg.resolve(cfg)
         group = build_group(cfg)
         specs = [parse_bus_spec(b, fd=cfg.fd) for b in cfg.buses]
         buses = [
@@ -103,6 +122,8 @@ def main(argv: list[str] | None = None) -> int:
     report["sync_losses"] = loop.sync_losses
     if args.report:
         Path(args.report).write_text(json.dumps(report, indent=1))
+    if args.truth:
+        np.savez_compressed(args.truth, **group.truth_arrays())  # type: ignore[arg-type]
     log.info("stopped (%s) after %d cycles", reason, group.cycle)
     return 1 if reason.startswith("no frame") else 0
 
