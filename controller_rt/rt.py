@@ -193,7 +193,10 @@ class RtSettings:
     Attributes:
         sched_fifo: switch the calling thread to SCHED_FIFO at ``priority``.
         priority: SCHED_FIFO priority (1..99 on Linux); ignored without ``sched_fifo``.
-        cpu: pin the process to this CPU (None: leave the affinity alone).
+        cpu: pin the calling thread to this CPU (None: leave the affinity alone). On
+            Linux both this and SCHED_FIFO apply to the calling thread, which is why
+            the loop must run in the thread that calls :func:`apply_rt_settings`;
+            threads started later inherit both.
         mlockall: lock current and future memory (``MCL_CURRENT | MCL_FUTURE``) so a
             page fault cannot stall a cycle.
         gc_freeze: ``gc.freeze()`` then ``gc.disable()`` (call after start-up, when the

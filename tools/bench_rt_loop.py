@@ -4,9 +4,10 @@
 A loop at ``--rate`` Hz does ``--work-us`` of synthetic work per cycle (small numpy
 operations on 6-vectors, as a controller would) paced by
 :class:`controller_rt.rt.AbsoluteClock`, judged by
-:class:`controller_rt.deadline.DeadlineMonitor`, in four configurations:
+:class:`controller_rt.deadline.DeadlineMonitor`, in five configurations:
 
-- ``off``: default scheduler, absolute sleep, no busy-wait tail
+- ``sleep``: default scheduler, ``time.sleep`` to each deadline (the clock's fallback)
+- ``off``: default scheduler, absolute ``clock_nanosleep``, no busy-wait tail
 - ``off+tail``: the same with the busy-wait tail (``--tail-us``)
 - ``rt``: SCHED_FIFO + CPU affinity + mlockall + gc frozen/disabled, no tail
 - ``rt+tail``: the same with the tail
@@ -18,7 +19,7 @@ and whether the monitor would have tripped. The machine is shared: compare the r
 one run, not across runs.
 
     python3 tools/bench_rt_loop.py [--seconds 10] [--rate 2000] [--work-us 15]
-        [--tail-us 50] [--cpu N] [--priority 80] [--configs off,rt+tail]
+        [--tail-us 50] [--cpu N] [--priority 80] [--configs sleep,off,rt+tail]
 """
 
 from __future__ import annotations
@@ -39,20 +40,25 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from controller_rt.deadline import DeadlineMonitor
 from controller_rt.rt import AbsoluteClock, RtSettings, apply_rt_settings, revert_rt_settings
 
-CONFIGS = {
-    "off": (False, False),  # (rt settings, busy tail)
-    "off+tail": (False, True),
-    "rt": (True, False),
-    "rt+tail": (True, True),
+CONFIGS = {  # name: (rt settings, busy tail, clock_nanosleep)
+    "sleep": (False, False, False),
+    "off": (False, False, True),
+    "off+tail": (False, True, True),
+    "rt": (True, False, True),
+    "rt+tail": (True, True, True),
 }
 
 
 def run_one(args: argparse.Namespace, name: str) -> dict[str, Any]:
-    use_rt, tail = CONFIGS[name]
+    use_rt, tail, nanosleep = CONFIGS[name]
     period_ns = round(1e9 / args.rate)
     n = int(args.seconds * args.rate)
     work_ns = round(args.work_us * 1e3)
-    clock = AbsoluteClock(period_ns, busy_tail_ns=round(args.tail_us * 1e3) if tail else 0)
+    clock = AbsoluteClock(
+        period_ns,
+        busy_tail_ns=round(args.tail_us * 1e3) if tail else 0,
+        use_clock_nanosleep=nanosleep,
+    )
     mon = DeadlineMonitor(period_ns, n, leaky_limit=args.leaky_limit)
     A = np.random.default_rng(0).standard_normal((6, 6))
     v = np.ones(6)
