@@ -240,7 +240,7 @@ class _Previous:
     sched: tuple[int, int] | None = None  # (policy, priority)
     affinity: set[int] | None = None
     mlocked: bool = False
-    gc: tuple[bool, bool] | None = None  # (was enabled, froze)
+    gc_was_enabled: bool | None = None  # None: gc not touched
 
 
 _previous = _Previous()
@@ -316,8 +316,8 @@ def apply_rt_settings(settings: RtSettings) -> list[str]:
             _previous.mlocked = True
             applied.append("mlockall")
     if settings.gc_freeze:
-        if _previous.gc is None:
-            _previous.gc = (gc.isenabled(), True)
+        if _previous.gc_was_enabled is None:
+            _previous.gc_was_enabled = gc.isenabled()
         gc.freeze()
         gc.disable()
         applied.append("gc frozen and disabled")
@@ -329,7 +329,7 @@ def restore_gc() -> None:
     """Undo ``gc.freeze()`` / ``gc.disable()``: re-enable collection, unfreeze objects."""
     gc.enable()
     gc.unfreeze()
-    _previous.gc = None
+    _previous.gc_was_enabled = None
 
 
 def revert_rt_settings() -> None:
@@ -345,9 +345,8 @@ def revert_rt_settings() -> None:
         rc = _munlockall()
         if rc != 0:
             raise OSError(rc, f"munlockall: {os.strerror(rc)}")
-    if p.gc is not None:
-        was_enabled, _ = p.gc
+    if p.gc_was_enabled is not None:
         gc.unfreeze()
-        if was_enabled:
+        if p.gc_was_enabled:
             gc.enable()
     _previous = _Previous()
