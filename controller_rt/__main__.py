@@ -13,14 +13,17 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from controller_rt.app import build_setup
+from controller_rt.deadline import DeadlineMonitor
 from controller_rt.loop import LockstepLoop, LoopResult
 from controller_rt.master import Master, MasterError
+from controller_rt.rt import RtSettings, apply_rt_settings, revert_rt_settings
 from controller_rt.supervisor import Supervisor
 from hil import config as hcfg
 from hil.bus import BusConfigError, make_bus, parse_bus_spec
@@ -32,7 +35,12 @@ log = logging.getLogger("controller_rt")
 EXIT_OK, EXIT_PROTOCOL, EXIT_CONFIG, EXIT_FAULT_STOP = 0, 1, 2, 3
 
 
-def summarize(cfg: hcfg.RunConfig, res: LoopResult, k_alpha: np.ndarray) -> dict[str, object]:
+def summarize(
+    cfg: hcfg.RunConfig,
+    res: LoopResult,
+    k_alpha: np.ndarray,
+    deadline: dict[str, object] | None = None,
+) -> dict[str, object]:
     lg = res.log
     n = lg.cycles
     m = tracking_metrics(lg.q_d[:n], lg.q[:n], lg.torque[:n], lg.qdot[:n], k_alpha, cfg.period)
@@ -65,6 +73,7 @@ def summarize(cfg: hcfg.RunConfig, res: LoopResult, k_alpha: np.ndarray) -> dict
             "compute_p99": pct(lg.compute_ns[active], 99),
             "send_p50": pct(lg.send_ns[active], 50),
         },
+        "deadline": deadline,
         "trip": None if res.trip is None else res.trip.__dict__,
         "final_states": {str(k): v for k, v in res.final_states.items()},
         "emcy": [{"cycle": c, "node": nd, "code": f"0x{code:04X}"} for c, nd, code in res.emcy],
@@ -95,8 +104,6 @@ def main(argv: list[str] | None = None) -> int:
             else hcfg.load(args.config)
         )
         cfg = hcfg.resolve(cfg)
-        if cfg.mode != "lockstep":
-            raise hcfg.ConfigError("mode", cfg.mode, "lockstep (realtime mode is not built yet)")
         setup = build_setup(cfg)
         specs = [parse_bus_spec(b, fd=cfg.fd) for b in cfg.buses]
         buses = [make_bus(s) for s in specs]
@@ -119,10 +126,39 @@ def main(argv: list[str] | None = None) -> int:
         nodes = [n for g in bus_nodes for n in g]
         sup = Supervisor(nodes, cfg.following_error_window, cfg.following_error_timeout, cfg.period)
         setup.controller.prepare(setup.reference, cfg.period)
-        loop = LockstepLoop(
-            master, setup.controller, setup.reference, cfg.period, sup, setup.hold_torque
+        realtime = cfg.mode == "realtime"
+        monitor = DeadlineMonitor(
+            round(cfg.period * 1e9),
+            len(setup.reference),
+            cfg.deadline_leaky_limit,
+            cfg.deadline_hard_periods,
+            lockstep=not realtime,
+            lockstep_figure="compute",
         )
-        res = loop.run()
+        loop = LockstepLoop(
+            master,
+            setup.controller,
+            setup.reference,
+            cfg.period,
+            sup,
+            setup.hold_torque,
+            realtime=realtime,
+            monitor=monitor,
+            busy_tail_ns=cfg.busy_tail_us * 1000,
+            overrun=hcfg.overrun_spec(cfg),
+        )
+        if realtime and cfg.rt_settings:
+            cpu = cfg.rt_cpu if cfg.rt_cpu >= 0 else (os.cpu_count() or 1) - 1
+            log.info(
+                "real-time settings: %s", ", ".join(apply_rt_settings(RtSettings.full(cpu=cpu)))
+            )
+        elif realtime:
+            log.info("real-time settings off (rt_settings = false)")
+        try:
+            res = loop.run()
+        finally:
+            if realtime and cfg.rt_settings:
+                revert_rt_settings()
     except MasterError as exc:
         print(f"controller_rt: {exc}", file=sys.stderr)
         try:
@@ -131,7 +167,9 @@ def main(argv: list[str] | None = None) -> int:
             master.shutdown()
         return EXIT_PROTOCOL
     master.shutdown()
-    summary = summarize(cfg, res, setup.k_alpha)
+    dstats = monitor.stats()
+    dstats.pop("histograms", None)
+    summary = summarize(cfg, res, setup.k_alpha, dstats)
     if args.result:
         Path(args.result).write_text(json.dumps(summary, indent=1))
     if args.samples:

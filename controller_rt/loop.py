@@ -1,9 +1,11 @@
 """The cyclic loop: enable the drives, track the reference, stop (orderly or fault-stop).
 
 Lockstep (SPEC §1.4): SYNC_{k+1} goes out as soon as RPDO_k is sent, so emulated time
-advances by exactly T per cycle and a run is bit-for-bit reproducible for a seed. Each
-cycle records where its wall time went: waiting for the TPDOs (bus and drive side),
-computing, sending.
+advances by exactly T per cycle and a run is bit-for-bit reproducible for a seed; its
+deadline monitor judges the controller's compute time against the period. Realtime:
+SYNC on absolute CLOCK_MONOTONIC deadlines, judged on when the last RPDO went out.
+Each cycle records where its wall time went: waiting for the TPDOs (bus and drive
+side), computing, sending.
 """
 
 from __future__ import annotations
@@ -15,7 +17,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from controller_rt.controllers.base import Controller, ReferenceTable
+from controller_rt.deadline import DeadlineMonitor
 from controller_rt.master import Master, MasterError
+from controller_rt.rt import AbsoluteClock
 from controller_rt.supervisor import Supervisor, Trip
 from protocols import canopen as co
 from protocols.cia402 import (
@@ -78,6 +82,11 @@ class LockstepLoop:
         hold_torque: np.ndarray | None = None,
         max_enable_cycles: int = 200,
         max_stop_cycles: int = 400,
+        realtime: bool = False,
+        monitor: DeadlineMonitor | None = None,
+        busy_tail_ns: int = 50_000,
+        max_stale: int = 3,
+        overrun: tuple[int, int, int] | None = None,
     ) -> None:
         self.m = master
         self.controller = controller
@@ -88,6 +97,13 @@ class LockstepLoop:
         self.hold = np.zeros(n) if hold_torque is None else np.asarray(hold_torque, float)
         self.max_enable = max_enable_cycles
         self.max_stop = max_stop_cycles
+        self.realtime = realtime
+        self.monitor = monitor
+        self.busy_tail_ns = busy_tail_ns
+        self.max_stale = max_stale
+        self.stale_cycles = 0
+        # (first cycle, cycles, extra ns): compute made late on purpose (fault injection)
+        self.overrun = overrun
 
     def _cycle(self, cw: list[int] | int, torque: np.ndarray) -> None:
         n = len(self.m.nodes)
@@ -101,6 +117,18 @@ class LockstepLoop:
                 f"cycle {self.m.cycle}: no TPDO from node(s) {self.m.missing_nodes()} within "
                 f"{self.m.reply_timeout:.1f} s"
             )
+
+    def make_monitor(
+        self, period_ns: int, n: int, leaky_limit: int, hard_periods: float
+    ) -> DeadlineMonitor:
+        return DeadlineMonitor(
+            period_ns,
+            n,
+            leaky_limit,
+            hard_periods,
+            lockstep=not self.realtime,
+            lockstep_figure="compute",
+        )
 
     def enable(self) -> int:
         """Bring every drive to Operation Enabled through the 402 state machine."""
@@ -156,6 +184,13 @@ class LockstepLoop:
         return cycles
 
     def run(self) -> LoopResult:
+        """Enable, track the reference to its end (or a trip), stop.
+
+        Lockstep: SYNC_{k+1} right after RPDO_k. Realtime: SYNC_k at the absolute
+        deadline t0 + kT; TPDOs missing when the command must be computed leave that
+        axis's previous feedback in use (counted; ``max_stale`` cycles in a row trip);
+        late cycles are skipped, never caught up, and the reference follows the clock.
+        """
         m, ref, ctl = self.m, self.ref, self.controller
         n_axes = len(m.nodes)
         N = len(ref)
@@ -170,44 +205,127 @@ class LockstepLoop:
             compute_ns=np.zeros(N, dtype=np.int64),
             send_ns=np.zeros(N, dtype=np.int64),
         )
+        period_ns = round(self.period * 1e9)
+        if self.monitor is None:
+            self.monitor = self.make_monitor(period_ns, N, 10, 2.0)
+        mon = self.monitor
+        # Lockstep timing is measured and reported, but a trip on measured wall time would
+        # make a lockstep run depend on the machine's load; there the deadline policy
+        # judges the modelled compute time, which only an injected overrun makes late.
+        policy = (
+            mon
+            if self.realtime
+            else self.make_monitor(period_ns, N, mon.leaky_limit, mon.hard_limit_periods)
+        )
+        if not self.realtime:
+            mon.leaky_limit, mon.hard_limit_ns = 1 << 62, 1 << 62
         t0 = time.perf_counter()
         enable_cycles = self.enable()
         log.info("all drives operation enabled after %d cycles: cyclic loop started", enable_cycles)
+        # one warm-up call (first numpy paths, caches), then a clean controller state
+        ctl.update(0, m.fb.q.copy(), m.fb.qdot.copy())
         ctl.reset()
         self.supervisor.reset()
+        mon.reset()
+        policy.reset()
         trip: Trip | None = None
         words = [CW_ENABLE_OPERATION] * n_axes
-        clock = time.perf_counter_ns
+        clock = time.monotonic_ns
+        limit = m.max_torque
+        pace = AbsoluteClock(period_ns, self.busy_tail_ns) if self.realtime else None
+        deadline = pace.start() if pace is not None else 0
+        reserve_ns = min(period_ns // 3, 150_000)  # left for compute and send after collect
+        stale_run = 0
+        overrun = self.overrun
+        k = 0
         # the first command of the run goes out now, computed from the last enable TPDO
-        for k in range(N):
+        while k < N:
             if k > 0:
+                wake = pace.wait_until(deadline) if pace is not None else 0
                 a = clock()
                 m.sync()
-                ok = m.collect()
+                if pace is None:
+                    ok = m.collect()
+                    if not ok:
+                        raise MasterError(
+                            f"cycle {m.cycle}: no TPDO from node(s) {m.missing_nodes()} within "
+                            f"{m.reply_timeout:.1f} s"
+                        )
+                else:
+                    ok = m.collect(deadline=(deadline + period_ns - reserve_ns) / 1e9)
+                    if ok:
+                        stale_run = 0
+                    else:
+                        self.stale_cycles += 1
+                        stale_run += 1
+                        if stale_run > self.max_stale:
+                            nodes = m.missing_nodes()
+                            trip = Trip(
+                                k,
+                                k * self.period,
+                                "no_reply",
+                                None,
+                                nodes[0] if nodes else None,
+                                float(stale_run),
+                                float(self.max_stale),
+                                f"no TPDO from node(s) {nodes} for {stale_run} cycles in a row "
+                                f"(limit {self.max_stale}) at t = {k * self.period:.4f} s",
+                            )
+                            lg.cycles = k
+                            break
                 lg.wait_ns[k] = clock() - a
-                if not ok:
-                    raise MasterError(
-                        f"cycle {m.cycle}: no TPDO from node(s) {m.missing_nodes()} within "
-                        f"{m.reply_timeout:.1f} s"
-                    )
-            a = clock()
+            else:
+                a = wake = clock()
+                if pace is not None:
+                    deadline = a
+            c0 = clock()
             fb = m.fb
             lg.q[k] = fb.q
             lg.qdot[k] = fb.qdot
             lg.statusword[k] = fb.statusword
             torque = ctl.update(k, fb.q, fb.qdot)
-            trip = self.supervisor.check(k, ref.q[k] - fb.q, torque, m.states())
+            trip = self.supervisor.check(k, ref.q[k] - fb.q, torque, m.states(), limit)
+            injected = 0
+            if overrun is not None and overrun[0] <= k < overrun[0] + overrun[1]:
+                injected = overrun[2]
+                if pace is not None:
+                    spin_until = clock() + injected
+                    while clock() < spin_until:  # injected overrun: compute really late
+                        pass
             b = clock()
-            lg.compute_ns[k] = b - a
+            lg.compute_ns[k] = b - c0
             if trip is not None:
                 lg.cycles = k + 1
-                log.error("fault-stop: %s", trip.message)
                 break
+            np.clip(torque, -limit, limit, out=torque)
             lg.torque[k] = torque
             m.send_rpdos(words, torque)
-            lg.send_ns[k] = clock() - b
+            end = clock()
+            lg.send_ns[k] = end - b
             lg.cycles = k + 1
+            if pace is not None:
+                if k > 0:  # cycle 0 was not paced: its command answers the enable TPDO
+                    mon.record(k, deadline, wake, b - c0, end - a, end)
+            else:
+                mon.record(k, a, a, b - c0, end - a, end)
+                policy.record(k, a, a, injected, injected, a)
+            if policy.trip is not None:
+                msg = f"deadline policy: {policy.trip}"
+                trip = Trip(k, k * self.period, "deadline", None, None, 0.0, 0.0, msg)
+                break
+            k += 1
+            if pace is not None:
+                deadline, skipped = pace.next_deadline(clock())
+                if skipped:
+                    mon.note_skipped(k, skipped)
+                    k += skipped  # skip, never catch up: the reference follows the clock
+        if trip is not None:
+            log.error("fault-stop: %s", trip.message)
         stop_cycles = self.stop(quick=trip is not None)
         wall = time.perf_counter() - t0
         final = {n: s.name for n, s in zip(m.nodes, m.states(), strict=True)}
         return LoopResult(lg, trip, enable_cycles, stop_cycles, final, wall, list(m.counters.emcy))
+
+
+# the lockstep loop is the cyclic loop with its default pacing
+CyclicLoop = LockstepLoop

@@ -98,6 +98,7 @@ class Master:
         self.bus_of = {n: b for b, g in enumerate(self.bus_nodes) for n in g}
         self.counts_per_m = np.array([k * COUNTS_PER_REV / (2 * math.pi) for k in k_alpha])
         self.rated_torque = np.ones(len(self.nodes))
+        self.max_torque = np.full(len(self.nodes), np.inf)  # N·m, read from 0x6072
         self.rpdo_map, self.tpdo_maps = default_maps(fd)
         self._tpdo_of: dict[int, tuple[int, int]] = {}  # cob -> (axis, tpdo index)
         for n in self.nodes:
@@ -234,6 +235,8 @@ class Master:
                 self.sdo_write(n, 0x1016, 1, DataType.UNSIGNED32, word)
             rated = self.sdo_read(n, 0x6076, 0, DataType.UNSIGNED32)
             self.rated_torque[self.axis_of[n]] = rated * 1e-3
+            permille = self.sdo_read(n, 0x6072, 0, DataType.UNSIGNED16)
+            self.max_torque[self.axis_of[n]] = permille * 1e-3 * rated * 1e-3
 
     # -- cyclic exchange -------------------------------------------------------------
     def sync(self) -> None:

@@ -28,19 +28,36 @@ class Supervisor:
     """Following-error window/timeout per axis (0x6065/0x6066 semantics, checked in the
     controller because a CST drive has no position demand) and the NaN/Inf guard."""
 
-    def __init__(self, nodes: list[int], window: float, timeout: float, period: float) -> None:
+    def __init__(
+        self,
+        nodes: list[int],
+        window: float,
+        timeout: float,
+        period: float,
+        saturation_timeout: float = 0.1,
+    ) -> None:
         self.nodes = nodes
         self.window = window
         self.timeout_cycles = max(1, round(timeout / period))
+        self.saturation_cycles = max(1, round(saturation_timeout / period))
         self.period = period
         self._over = np.zeros(len(nodes), dtype=int)
+        self._sat = np.zeros(len(nodes), dtype=int)
 
     def reset(self) -> None:
         self._over[:] = 0
+        self._sat[:] = 0
 
     def check(
-        self, cycle: int, e: np.ndarray, torque: np.ndarray, states: list[State]
+        self,
+        cycle: int,
+        e: np.ndarray,
+        torque: np.ndarray,
+        states: list[State],
+        max_torque: np.ndarray | None = None,
     ) -> Trip | None:
+        """The first trip this cycle, or None. ``max_torque`` enables the persistent
+        torque-saturation check (commands at the drive's limit for the timeout)."""
         t = cycle * self.period
         if not np.all(np.isfinite(torque)):
             a = int(np.flatnonzero(~np.isfinite(torque))[0])
@@ -65,6 +82,24 @@ class Supervisor:
                     0.0,
                     0.0,
                     f"axis {a} (node {self.nodes[a]}): drive reports {st.name}",
+                )
+        if max_torque is not None:
+            sat = np.abs(torque) >= max_torque
+            self._sat = np.where(sat, self._sat + 1, 0)
+            hit = np.flatnonzero(self._sat >= self.saturation_cycles)
+            if hit.size:
+                a = int(hit[0])
+                return Trip(
+                    cycle,
+                    t,
+                    "torque_saturation",
+                    a,
+                    self.nodes[a],
+                    float(torque[a]),
+                    float(max_torque[a]),
+                    f"axis {a} (node {self.nodes[a]}): torque command {torque[a]:+.3f} N·m held "
+                    f"at the limit ±{max_torque[a]:.3f} N·m for {self.saturation_cycles} cycles "
+                    f"({self.saturation_cycles * self.period * 1e3:.1f} ms) at t = {t:.4f} s",
                 )
         over = np.abs(e) > self.window
         self._over = np.where(over, self._over + 1, 0)

@@ -93,6 +93,7 @@ class EmulatedDrive:
         brake_delay: float = 0.0,
         quick_stop_gain: float | None = None,
         standstill_velocity: float = 1e-3,
+        ramp_time: float = 0.1,
     ) -> None:
         co.check_node_id(node)
         self.node = node
@@ -101,6 +102,8 @@ class EmulatedDrive:
         self.has_brake = has_brake
         self.brake_delay = brake_delay
         self.standstill_velocity = standstill_velocity
+        self.ramp_time = ramp_time
+        self._ramp_since = 0.0
         # damping (N·m per m/s of joint velocity) used to ramp down on quick stop / fault
         self.quick_stop_gain = quick_stop_gain
         max_pm = min(65535, round(max_torque / units.rated_torque * 1e3))
@@ -198,6 +201,8 @@ class EmulatedDrive:
             self._applied_torque = 0.0
         # the holding brake closes when the drive leaves Operation Enabled (and its
         # quick-stop ramp), after the brake delay; it opens on entering them
+        if new in (State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE):
+            self._ramp_since = self.t
         ramping = new is State.FAULT_REACTION_ACTIVE and self.od.get(0x605E) == 2
         if new in (State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE) or ramping:
             self._brake_since = None
@@ -372,7 +377,9 @@ class EmulatedDrive:
             # ramp down: brake the axis with the drive's own velocity damping
             gain = self.quick_stop_gain or 0.0
             self._applied_torque = max(-limit, min(limit, -gain * qdot))
-            if abs(qdot) < self.standstill_velocity:
+            # done at standstill, or when the ramp has run its time (a vertical axis that
+            # the damping alone only lowers slowly): the brake takes over from there
+            if abs(qdot) < self.standstill_velocity or self.t - self._ramp_since >= self.ramp_time:
                 self._applied_torque = 0.0
                 if self.state is State.FAULT_REACTION_ACTIVE:
                     self._enter(State.FAULT, 14)

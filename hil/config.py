@@ -57,6 +57,12 @@ class RunConfig:
     lockstep_watchdog: float = 2.0  # s of wall time without SYNC before the drives react
     reply_timeout: float = 2.0  # s of wall time the master waits for a cycle's TPDOs
     heartbeat_consumer_ms: int = 1000  # master heartbeat timeout set in each drive (0x1016)
+    deadline_leaky_limit: int = 10  # misses (net of on-time cycles) before fault-stop
+    deadline_hard_periods: float = 2.0  # a command later than this many periods trips at once
+    rt_settings: bool = False  # realtime: SCHED_FIFO, CPU affinity, mlockall (fall back if refused)
+    rt_cpu: int = -1  # CPU for the controller with rt_settings (-1: the last one)
+    busy_tail_us: int = 50  # realtime: busy-wait this long before each deadline
+    inject_overrun: str = ""  # fault injection "CYCLE:COUNT:EXTRA_US": compute made late
     has_brake: bool = True
     brake_delay: float = 0.0
     run_id: str = field(default_factory=lambda: uuid.uuid4().hex[:8])
@@ -149,6 +155,14 @@ def validate(cfg: RunConfig) -> RunConfig:
             raise ConfigError(name, getattr(cfg, name), "> 0 s")
     if not 0 <= cfg.heartbeat_consumer_ms <= 65535:
         raise ConfigError("heartbeat_consumer_ms", cfg.heartbeat_consumer_ms, "0 (off) .. 65535 ms")
+    if cfg.deadline_leaky_limit < 0:
+        raise ConfigError("deadline_leaky_limit", cfg.deadline_leaky_limit, ">= 0")
+    if not cfg.deadline_hard_periods > 0:
+        raise ConfigError("deadline_hard_periods", cfg.deadline_hard_periods, "> 0 periods")
+    if not 0 <= cfg.busy_tail_us < 1e6 / cfg.rate_hz:
+        raise ConfigError("busy_tail_us", cfg.busy_tail_us, "0 .. one period in µs")
+    if cfg.inject_overrun:
+        overrun_spec(cfg)
     if cfg.brake_delay < 0:
         raise ConfigError("brake_delay", cfg.brake_delay, ">= 0 s")
     return cfg
@@ -222,3 +236,20 @@ def resolve(cfg: RunConfig) -> RunConfig:
         buses=buses,
     )
     return validate(out)
+
+
+def overrun_spec(cfg: RunConfig) -> tuple[int, int, int] | None:
+    """(first cycle, cycles, extra ns) of ``inject_overrun``, or None."""
+    if not cfg.inject_overrun:
+        return None
+    try:
+        first, count, extra_us = (float(x) for x in cfg.inject_overrun.split(":"))
+    except ValueError:
+        raise ConfigError(
+            "inject_overrun", cfg.inject_overrun, "CYCLE:COUNT:EXTRA_US, e.g. 1000:20:800"
+        ) from None
+    if first < 0 or count < 1 or extra_us <= 0:
+        raise ConfigError(
+            "inject_overrun", cfg.inject_overrun, "CYCLE >= 0, COUNT >= 1, EXTRA_US > 0"
+        )
+    return int(first), int(count), round(extra_us * 1e3)
