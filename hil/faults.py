@@ -298,9 +298,10 @@ class FaultInjector:
             return None
         m = r.matches
         r.matches += 1
-        if r.burst_left > 0:
+        if r.burst_left > 0:  # a burst runs to its end whatever the window says
             r.burst_left -= 1
             r.burst_index += 1
+            r.in_window += 1
             return m
         if f.start_frame is not None and m < f.start_frame:
             return None
