@@ -618,8 +618,12 @@ class FaultyBus(can.BusABC):
         try:
             while True:
                 self._service()
-                if self._ready:
-                    return self._ready.popleft(), False
+                while self._ready:
+                    # filtered here, not by BusABC.recv, which gives up on a filtered-out
+                    # frame when the timeout is 0 even though more are queued
+                    m = self._ready.popleft()
+                    if self._matches_filters(m):
+                        return m, True
                 left = None if end is None else max(0.0, end - time.monotonic())
                 msg = self.inner.recv(self._wait_bound(left))
                 if msg is not None:
@@ -627,7 +631,11 @@ class FaultyBus(can.BusABC):
                     continue
                 if end is not None and time.monotonic() >= end:
                     self._service()
-                    return (self._ready.popleft() if self._ready else None), False
+                    while self._ready:
+                        m = self._ready.popleft()
+                        if self._matches_filters(m):
+                            return m, True
+                    return None, True
         finally:
             self._rearm()
 
