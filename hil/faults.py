@@ -186,6 +186,8 @@ class FaultInjector:
         self._by_dir = {
             d: [r for r in self._rules if r.rule.direction in (d, "both")] for d in (TX, RX)
         }
+        # rules that select a (direction, COB-ID), built as COB-IDs are first seen
+        self._rules_for: dict[tuple[str, int], list[_RuleState]] = {}
         self.injections: list[Injection] = []
         self.releases: list[Release] = []
         self.frames = {TX: 0, RX: 0}
@@ -257,11 +259,11 @@ class FaultInjector:
                     self.origin_ns = now
         cycle = self.syncs - 1
         t_s = None if self.origin_ns is None else (now - self.origin_ns) * 1e-9
-        fired = [
-            (r, m)
-            for r in self._by_dir[direction]
-            if (m := self._decide(r, cob, cycle, t_s)) is not None
-        ]
+        rules = self._rules_for.get((direction, cob))
+        if rules is None:
+            rules = [r for r in self._by_dir[direction] if r.rule.matches_cob(cob)]
+            self._rules_for[(direction, cob)] = rules
+        fired = [(r, m) for r in rules if (m := self._decide(r, cycle, t_s)) is not None]
         previous = self._remember(direction, msg) if self._need_history else None
         if fired:
             out += self._apply(direction, msg, fired, index, cycle, now, previous)
@@ -291,11 +293,10 @@ class FaultInjector:
         hist.append(bytes(msg.data))
         return hist
 
-    def _decide(self, r: _RuleState, cob: int, cycle: int, t_s: float | None) -> int | None:
-        """The rule's match index if it fires on this frame, else None."""
+    def _decide(self, r: _RuleState, cycle: int, t_s: float | None) -> int | None:
+        """The rule's match index if it fires on this frame (whose COB-ID it selects),
+        else None."""
         f = r.rule
-        if not f.matches_cob(cob):
-            return None
         m = r.matches
         r.matches += 1
         if r.burst_left > 0:  # a burst runs to its end whatever the window says

@@ -64,6 +64,7 @@ List values are separated by ``/`` (``cob_ids=0x201/0x202``), a range by ``..``.
 from __future__ import annotations
 
 import logging
+import sys
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
@@ -557,3 +558,86 @@ def schedule_from_specs(specs: list[str], seed: int | None = None) -> FaultSched
     faults = tuple(parse_fault_spec(s, i) for i, s in enumerate(specs))
     _check_unique(faults, "--fault")
     return FaultSchedule(faults, seed, {}, "--fault")
+
+
+def describe(f: Fault) -> str:
+    """One line saying what a fault does, where and when (for listings and logs)."""
+    if isinstance(f, OtherFault):
+        params = ", ".join(f"{k}={v!r}" for k, v in f.params.items())
+        what = f"{f.kind}({params})"
+    else:
+        if f.cob_ids is not None:
+            sel = "/".join(f"0x{c:03X}" for c in sorted(f.cob_ids))
+        elif f.cob_range is not None:
+            sel = f"0x{f.cob_range[0]:03X}..0x{f.cob_range[1]:03X}"
+        else:
+            sel = "any"
+        bus = "all buses" if f.bus is None else f"bus {f.bus}"
+        when = []
+        for lo, hi, unit in (
+            (f.start_frame, f.end_frame, "frame"),
+            (f.start_cycle, f.end_cycle, "cycle"),
+            (f.start_s, f.end_s, "s"),
+        ):
+            if lo is not None or hi is not None:
+                when.append(f"{unit} [{'' if lo is None else lo}, {'' if hi is None else hi})")
+        if f.frames is not None:
+            when.append(f"frames {sorted(f.frames)}")
+        if f.every > 1:
+            when.append(f"every {f.every}")
+        if f.probability < 1.0:
+            when.append(f"p={f.probability:g}")
+        if f.count is not None:
+            when.append(f"count {f.count}")
+        what = f"{f.kind} {f.direction} {sel} at {f.at} {bus}" + (
+            f", {', '.join(when)}" if when else ""
+        )
+    e = f.expect
+    if e.detected is None:
+        exp = ""
+    elif e.detected:
+        exp = " -> detected" + (
+            f" within {e.within_cycles} cycles" if e.within_cycles is not None else ""
+        )
+        if e.emcy:
+            exp += " (EMCY " + ", ".join(f"0x{c:04X}" for c in e.emcy) + ")"
+    else:
+        exp = " -> not detected"
+    return f"{f.name}: {what}{exp}"
+
+
+def register(subparsers: Any) -> None:
+    """``hil faults``: validate a fault schedule (or --fault specs) and list its entries."""
+    p = subparsers.add_parser(
+        "faults",
+        help="validate and list a fault schedule",
+        description="Validate a fault schedule TOML (default: the shipped campaign) or "
+        "compact --fault specs, and list what each entry injects.",
+    )
+    p.add_argument("schedule", nargs="?", help="schedule TOML (default: faults_default.toml)")
+    p.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="compact fault KIND[@AT]:FIELD=VALUE,... (repeatable; instead of a file)",
+    )
+    p.set_defaults(func=_cli)
+
+
+def _cli(args: Any) -> int:
+    try:
+        if args.fault:
+            if args.schedule:
+                raise FaultScheduleError("--fault", "schedule", args.schedule, "a file or --fault")
+            sched = schedule_from_specs(args.fault)
+        else:
+            sched = load_schedule(args.schedule or default_campaign_path())
+    except (OSError, FaultScheduleError) as exc:
+        print(f"hil faults: {exc}", file=sys.stderr)
+        return 2
+    seed = "run seed" if sched.seed is None else str(sched.seed)
+    print(f"{sched.source}: {len(sched.faults)} fault(s), seed {seed}")
+    for f in sched.faults:
+        print("  " + describe(f))
+    return 0

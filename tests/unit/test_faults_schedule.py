@@ -187,3 +187,23 @@ def test_default_campaign_covers_the_spec_fault_classes_with_expectations() -> N
     assert one.wire_for("drive_emulator", 0) == ()
     with pytest.raises(FaultScheduleError):
         s.single("no_such_entry")
+
+
+def test_the_faults_subcommand_lists_the_campaign_and_refuses_a_bad_spec(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    import argparse
+
+    from hil import faults_schedule
+
+    parser = argparse.ArgumentParser()
+    faults_schedule.register(parser.add_subparsers())
+    args = parser.parse_args(["faults"])
+    assert args.func(args) == 0
+    out = capsys.readouterr().out
+    for name in load_schedule(default_campaign_path()).names():
+        assert f"  {name}: " in out
+    assert "rpdo_burst_loss: burst_loss tx 0x201 at controller" in out
+    args = parser.parse_args(["faults", "--fault", "loss:probability=2"])
+    assert args.func(args) == 2
+    assert "probability = 2" in capsys.readouterr().err
