@@ -8,7 +8,12 @@ real bus (from :func:`hil.bus.make_bus`) that runs every frame it sends or recei
 through an injector. It starts no thread: frames held back (delay, jitter, reorder) are
 released by the wrapper's own later ``send``/``recv`` calls once they are due, which is
 what a single-threaded master or emulator loop does anyway; ``recv`` never waits past
-the next release.
+the next release. A held frame is thus released at the wrapper's first call after it is
+due: a loop that sleeps between cycles without touching the bus (clock_nanosleep)
+releases it only when it next sends or receives, unless it wakes at
+:meth:`FaultyBus.next_due_ns` and calls :meth:`FaultyBus.service`. Frames held when
+nothing calls the wrapper again stay held (``flush`` delivers them; ``shutdown`` counts
+them in ``discarded``).
 
 ``fileno()``: on Linux the wrapper returns an epoll descriptor that is readable when the
 inner bus is readable *or* a held frame is due or an output frame is queued (a timerfd
@@ -22,6 +27,12 @@ position and name), and every rule sees every frame whatever the other rules did
 adding a rule does not change what another one does. Where several rules fire on the
 same frame they are applied in schedule order; a loss ends the chain (later rules that
 fired on that frame are not applied and not logged).
+
+In a lockstep run the frames of the cyclic exchange come in a fixed order, but the
+master's heartbeat and start-up retries are paced by the wall clock: a rule whose COB-ID
+filter excludes them (any PDO or SYNC filter does) decides the same way in every run,
+while the ``frame`` index of a log entry (among all frames of that direction) may differ
+by the heartbeats that happened to interleave.
 
 Cycles: the wrapper counts SYNC (0x080) frames as they are offered, before any fault,
 so a dropped SYNC still ends a cycle: the first SYNC starts cycle 0, frames before it
@@ -600,6 +611,17 @@ class FaultyBus(can.BusABC):
                 self.inner.send(m)
         if inj.pending(RX):
             self._ready.extend(inj.release_due(RX))
+
+    def service(self) -> None:
+        """Release what is due without sending or receiving anything new: for a loop
+        that sleeps between cycles without touching the bus (see :meth:`next_due_ns`)."""
+        self._service()
+        self._rearm()
+
+    def next_due_ns(self) -> int | None:
+        """When the next held frame falls due (wrapper clock, ns), or None: a loop that
+        sleeps between cycles can wake then and call :meth:`service`."""
+        return self.injector.next_due_ns()
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._service()

@@ -211,3 +211,19 @@ def test_select_on_the_wrapper_wakes_for_queued_and_due_frames(udp_spec: BusSpec
     finally:
         fb.shutdown()
         a.shutdown()
+
+
+def test_service_releases_due_tx_frames_for_a_loop_that_sleeps(
+    pair: tuple[can.BusABC, can.BusABC],
+) -> None:
+    a, b = pair
+    clock = Clock()
+    fa = FaultyBus(a, [rule(kind="delay", frames=[0], delay_s=0.00075)], 0, clock)
+    fa.send(msg(0x201, 9))
+    assert fa.next_due_ns() == clock.ns + 750_000
+    fa.service()
+    assert drain(b) == []
+    clock.ns = fa.next_due_ns() or 0
+    fa.service()
+    assert drain(b) == [(0x201, 9)]
+    assert fa.next_due_ns() is None and fa.pending() == 0

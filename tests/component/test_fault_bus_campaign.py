@@ -22,7 +22,13 @@ from drive_emulator.emulator import DriveGroup, EmulatorLoop
 from drive_emulator.plants.single_axis import SingleAxesPlant
 from hil.bus import BusSpec, make_bus
 from hil.faults import FaultyBus
-from hil.faults_schedule import FaultSchedule, WireFault, default_campaign_path, load_schedule
+from hil.faults_schedule import (
+    FaultSchedule,
+    WireFault,
+    default_campaign_path,
+    load_schedule,
+    schedule_from_specs,
+)
 from hil.robots.single_axis import load_single_axes
 from protocols import canopen as co
 from protocols.od import DataType
@@ -51,19 +57,27 @@ class Outcome:
 def campaign_run() -> Iterator:
     started: list[tuple[EmulatorLoop, threading.Thread, Master]] = []
 
-    def run(entry: str, duration: float = 0.2, reply_timeout: float = 2.0) -> Outcome:
-        sched: FaultSchedule = CAMPAIGN.single(entry)
+    def run(
+        entry: str | FaultSchedule,
+        duration: float = 0.2,
+        reply_timeout: float = 2.0,
+        sync_timeout: float = 1.0,
+        seed: int | None = None,
+    ) -> Outcome:
+        sched = CAMPAIGN.single(entry) if isinstance(entry, str) else entry
         spec = BusSpec("virtual", f"camp-{uuid.uuid4().hex[:8]}")
         params = load_single_axes("demo2")
         plant = SingleAxesPlant(params)
         plant.reset(0)
         group = DriveGroup(plant, [NODES], PERIOD)
-        loop = EmulatorLoop(group, [make_bus(spec)], sync_timeout=0.3)
+        # lockstep: the drives' SYNC watchdog is on wall time, long enough that a slow
+        # cycle on a loaded machine never trips it by itself
+        loop = EmulatorLoop(group, [make_bus(spec)], sync_timeout=sync_timeout)
         th = threading.Thread(target=loop.run, daemon=True)
         th.start()
         rules = sched.wire_for("controller", 0)
         assert rules, entry
-        bus = FaultyBus(make_bus(spec), rules, seed=CAMPAIGN.seed or 0)
+        bus = FaultyBus(make_bus(spec), rules, seed=CAMPAIGN.seed if seed is None else seed)
         master = Master([bus], [NODES], plant.k_alpha, reply_timeout=reply_timeout)
         started.append((loop, th, master))
         master.wait_bootup(timeout=5.0)
@@ -163,10 +177,10 @@ def test_tpdo_loss_stops_the_lockstep_master_in_the_cycle_it_happens(campaign_ru
 
 
 def test_sync_loss_is_seen_by_the_drives_and_the_master(campaign_run) -> None:
-    out = campaign_run("sync_loss", reply_timeout=2.0)
+    out = campaign_run("sync_loss", reply_timeout=2.0, sync_timeout=0.5)
     assert out.error is not None  # no SYNC, no TPDO
     assert out.master.cycle - out.first_injection_cycle() <= within("sync_loss")
-    # the drives' wall-clock watchdog (0.3 s here, lockstep) sent the SYNC timeout EMCY
+    # the drives' wall-clock watchdog (0.5 s here, lockstep) sent the SYNC timeout EMCY
     assert {n for _, n, _ in out.emcy(co.EmcyCode.SYNC_TIMEOUT)} == set(NODES)
 
 
@@ -177,3 +191,24 @@ def test_stale_rpdo_data_delays_the_command_and_is_not_detected(campaign_run) ->
     assert len(inj) == 10 and all(i.details["data_after"] != "" for i in inj)
     assert out.master.counters.emcy == []
     assert np.isfinite(out.result.log.q).all()
+
+
+def test_a_closed_loop_run_repeats_its_injection_log_for_the_seed(campaign_run) -> None:
+    sched = schedule_from_specs(
+        ["loss:cob_ids=0x201/0x202,probability=0.05,start_cycle=100,end_cycle=300"]
+    )
+
+    def log(seed: int) -> list[tuple]:
+        out = campaign_run(sched, seed=seed)
+        assert out.result is not None and out.result.trip is None
+        lost = out.group.drives[1].counters.missed_rpdos + out.group.drives[2].counters.missed_rpdos
+        assert lost == len(out.bus.injections)  # every loss reached the drives as a miss
+        # not i.frame: the master's heartbeat is paced by the wall clock, so the index
+        # among all frames sent varies from run to run; the rule's own match index and
+        # the cycle do not
+        return [(i.match, i.cycle, i.cob_id, i.kind) for i in out.bus.injections]
+
+    a = log(5)
+    assert 0 < len(a) < 100 and all(100 <= c < 300 for _, c, _, _ in a)
+    assert log(5) == a
+    assert log(6) != a
