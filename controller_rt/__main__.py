@@ -94,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.config.endswith(".json")
             else hcfg.load(args.config)
         )
+        cfg = hcfg.resolve(cfg)
         if cfg.mode != "lockstep":
             raise hcfg.ConfigError("mode", cfg.mode, "lockstep (realtime mode is not built yet)")
         setup = build_setup(cfg)
@@ -113,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         master.wait_bootup()
-        master.configure(cfg.period)
+        master.configure(cfg.period, heartbeat_ms=cfg.heartbeat_consumer_ms)
         master.nmt(co.NmtCommand.START)
         nodes = [n for g in bus_nodes for n in g]
         sup = Supervisor(nodes, cfg.following_error_window, cfg.following_error_timeout, cfg.period)
@@ -136,17 +137,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.samples:
         lg = res.log
         n = lg.cycles
-        np.savez_compressed(
-            args.samples,
-            t=lg.t[:n],
-            q_d=lg.q_d[:n],
-            q=lg.q[:n],
-            qdot=lg.qdot[:n],
-            torque=lg.torque[:n],
-            statusword=lg.statusword[:n],
-        )
-    if args.samples:
-        lg = res.log
+        arrays = {
+            "t": lg.t[:n],
+            "q_d": lg.q_d[:n],
+            "q": lg.q[:n],
+            "qdot": lg.qdot[:n],
+            "torque": lg.torque[:n],
+            "statusword": lg.statusword[:n],
+        }
+        if setup.reference.pose is not None:
+            arrays["pose_d"] = setup.reference.pose[:n]
+        np.savez_compressed(args.samples, **arrays)  # type: ignore[arg-type]
         np.savez(
             str(Path(args.samples).with_name("timing.npz")),
             wait=lg.wait_ns[1 : lg.cycles],

@@ -87,6 +87,10 @@ class DriveGroup:
         self._events = sorted(events, key=lambda e: e[0])
         self.events_fired: list[tuple[float, str]] = []
         self.ever_operational = False
+        # ground truth per cycle (time, true q, and the pose where the plant has one)
+        self.truth_t: list[float] = []
+        self.truth_q: list[np.ndarray] = []
+        self.truth_pose: list[np.ndarray] = []
         # COB-IDs this process produces itself: heard back on multicast, never "unknown"
         self._own = set()
         for n in nodes:
@@ -149,6 +153,11 @@ class DriveGroup:
         if self._sample is None:
             s = self.plant.measure()
             self._sample = (s.q, s.qdot)
+            truth = self.plant.truth()
+            self.truth_t.append(t)
+            self.truth_q.append(truth.q)
+            if truth.pose is not None:
+                self.truth_pose.append(truth.pose)
         q, qdot = self._sample
         out: list[Frame] = []
         for n in self.bus_nodes[bus_index]:
@@ -157,6 +166,12 @@ class DriveGroup:
         self._synced[bus_index] = True
         if all(self._synced):
             self._advance()
+        return out
+
+    def truth_arrays(self) -> dict[str, np.ndarray]:
+        out = {"t": np.array(self.truth_t), "q": np.array(self.truth_q)}
+        if self.truth_pose:
+            out["pose"] = np.array(self.truth_pose)
         return out
 
     def _advance(self) -> None:
@@ -183,6 +198,15 @@ class DriveGroup:
                 if d.nmt is co.NmtState.OPERATIONAL and d.state is not State.SWITCH_ON_DISABLED:
                     out += [(b, f) for f in d.comm_loss(code)]
         return out
+
+    def heartbeat_timeout(self, bus_index: int) -> float:
+        """Consumer heartbeat time of the master (0x1016:1, node id << 16 | ms) in s; 0 = off."""
+        worst = 0
+        for n in self.bus_nodes[bus_index]:
+            word = self.drives[n].od.get(0x1016, 1)
+            if (word >> 16) & 0x7F == self.master_node:
+                worst = max(worst, word & 0xFFFF)
+        return worst * 1e-3
 
     def all_stopped(self) -> bool:
         return self.ever_operational and all(
@@ -227,7 +251,7 @@ class EmulatorLoop:
         group: DriveGroup,
         buses: Sequence[can.BusABC],
         sync_timeout: float,
-        heartbeat_consumer_timeout: float = 0.0,
+        heartbeat_consumer_timeout: float = 0.0,  # s; 0 = as each drive's 0x1016 says
         idle_timeout: float = 30.0,
         exit_on_stop: bool = True,
     ) -> None:
@@ -321,11 +345,8 @@ class EmulatorLoop:
                     log.warning("bus %d: no SYNC for %.3f s: SYNC timeout", b, now - last_sync[b])
                     for bb, f in g.comm_loss(co.EmcyCode.SYNC_TIMEOUT, b):
                         self._send(bb, [f])
-                if (
-                    self.hb_timeout > 0
-                    and not hb_lost[b]
-                    and now - last_master_hb[b] > self.hb_timeout
-                ):
+                hb_timeout = self.hb_timeout or g.heartbeat_timeout(b)
+                if hb_timeout > 0 and not hb_lost[b] and now - last_master_hb[b] > hb_timeout:
                     hb_lost[b] = True
                     self.heartbeat_losses += 1
                     log.warning("bus %d: master heartbeat lost", b)
