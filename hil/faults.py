@@ -229,14 +229,14 @@ class FaultInjector:
     # -- the pipeline ----------------------------------------------------------------
     def release_due(self, direction: str, now_ns: int | None = None) -> list[can.Message]:
         """Held frames whose time has come, in due order."""
-        heap = self._held[direction]
-        if not heap:
+        held = self._held[direction]
+        if not held:
             return []
         now = self.clock() if now_ns is None else now_ns
-        due = sorted((h for h in heap if h.due_ns <= now), key=lambda h: (h.due_ns, h.seq))
+        due = sorted((h for h in held if h.due_ns <= now), key=lambda h: (h.due_ns, h.seq))
         if not due:
             return []
-        self._held[direction] = [h for h in heap if h.due_ns > now]
+        self._held[direction] = [h for h in held if h.due_ns > now]
         return [self._release(direction, h, now) for h in due]
 
     def flush(self, direction: str) -> list[can.Message]:
@@ -571,7 +571,8 @@ class FaultyBus(can.BusABC):
     ``msg`` (nothing, one or several frames). ``recv`` releases the due held frames of
     both directions, returns queued RX frames first and never blocks past the next
     release. Held frames left at ``shutdown`` are discarded and counted in
-    ``discarded``; call :meth:`flush` first to deliver them.
+    ``discarded``; call :meth:`flush` first to deliver them. Like the buses it wraps,
+    one thread uses it (no locking).
     """
 
     def __init__(
