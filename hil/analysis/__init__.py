@@ -1,0 +1,1 @@
+"""Analysis of telemetry recordings: reading MCAP, metrics, timing, plots, layouts."""
