@@ -15,7 +15,7 @@ import sys
 from collections.abc import Sequence
 
 # module path of each feature that registers a subcommand, in --help order
-FEATURES: tuple[str, ...] = ("hil.run",)
+FEATURES: tuple[str, ...] = ("hil.run", "hil.telemetry_cli")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -42,6 +42,17 @@ class TelemetrySink(ABC):
         Real-time safe: never blocks, never waits for the network.
         """
 
+    def skip(self, topic: str) -> int:
+        """Consume the next sequence number of ``topic`` without sending anything.
+
+        For loss injection (telemetry fault campaigns, tests): downstream sees exactly
+        one missing sample, and it is counted as dropped at the source.
+        """
+        seq = self._seq.get(topic, 0)
+        self._seq[topic] = seq + 1
+        self._dropped[topic] = self._dropped.get(topic, 0) + 1
+        return seq
+
     def close(self) -> None:  # noqa: B027 - sinks without resources need no close
         """Flush what is pending and release resources; publish is invalid afterwards."""
 

@@ -71,3 +71,13 @@ def key_expr(run_id: str, topic: str) -> str:
 
 EOS_PREFIX = "_eos"  # hil/<run>/_eos/<publisher>: end-of-stream handshake
 CONTROL_PREFIX = "_"  # topics starting with "_" are control, not recorded as channels
+
+
+def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
+    """A ``tcp/<host>:<port>`` endpoint on a port free right now (tests, parallel runs)."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        port = s.getsockname()[1]
+    return f"tcp/{host}:{port}"
