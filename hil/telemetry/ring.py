@@ -21,7 +21,6 @@ import os
 import struct
 
 HEADER = 64
-_U64 = struct.Struct("<Q")
 
 # Telemetry frames in the ring: header (payload length, topic id, pad, t_ns, seq), then
 # the serialized sample. Two topic ids are control frames.
@@ -52,15 +51,20 @@ class ShmRing:
         self.capacity = capacity
         self._mm = mmap.mmap(fd, HEADER + capacity)
         os.close(fd)
-        self._w = _U64.unpack_from(self._mm, 0)[0]
-        self._r = _U64.unpack_from(self._mm, 8)[0]
+        # The positions are read and written through a memoryview of native u64: that
+        # is one aligned 8-byte load or store. Not struct.pack_into: CPython zeroes the
+        # target before packing, and a concurrent reader then sees a position of 0
+        # (observed here as re-read, duplicated frames).
+        self._pos = memoryview(self._mm)[:24].cast("Q")
+        self._w = self._pos[0]
+        self._r = self._pos[1]
 
     # -- writer side ------------------------------------------------------------------
     def write(self, frame: bytes) -> bool:
         """Copy ``frame`` in if it fits entirely; False (nothing written) if it does not."""
         n = len(frame)
         w = self._w
-        r = _U64.unpack_from(self._mm, 8)[0]
+        r = self._pos[1]
         cap = self.capacity
         if n > cap - (w - r):
             return False
@@ -74,21 +78,23 @@ class ShmRing:
             mm[HEADER + pos : HEADER + cap] = frame[:k]
             mm[HEADER : HEADER + n - k] = frame[k:]
         w += n
-        _U64.pack_into(mm, 0, w)
+        self._pos[0] = w
         self._w = w
         return True
 
     def mark_closed(self) -> None:
         """Tell the reader that no more frames will come."""
-        _U64.pack_into(self._mm, 16, 1)
+        self._pos[2] = 1
 
     # -- reader side ------------------------------------------------------------------
     def read(self) -> bytes:
         """All bytes written and not yet read (possibly empty), and consume them."""
-        w = _U64.unpack_from(self._mm, 0)[0]
+        w = self._pos[0]
         r = self._r
         if w == r:
             return b""
+        if w < r or w - r > self.capacity:
+            raise RuntimeError(f"telemetry ring {self.path} is corrupt: write {w}, read {r}")
         cap = self.capacity
         pos = r % cap
         n = w - r
@@ -99,20 +105,21 @@ class ShmRing:
         else:
             data = mm[HEADER + pos : HEADER + cap] + mm[HEADER : HEADER + end - cap]
         self._r = w
-        _U64.pack_into(mm, 8, w)
+        self._pos[1] = w
         return data
 
     @property
     def closed(self) -> bool:
         """True once the writer called :meth:`mark_closed`."""
-        return _U64.unpack_from(self._mm, 16)[0] == 1
+        return self._pos[2] == 1
 
     def used(self) -> int:
         """Bytes written and not yet read."""
-        return _U64.unpack_from(self._mm, 0)[0] - _U64.unpack_from(self._mm, 8)[0]
+        return self._pos[0] - self._pos[1]
 
     def close(self) -> None:
         """Unmap (the file stays until :meth:`unlink`)."""
+        self._pos.release()
         self._mm.close()
 
     def unlink(self) -> None:

@@ -56,8 +56,11 @@ class ZenohSink(TelemetrySink):
         batch_size: samples per Zenoh message per topic.
         offload: do the batching and puts in a forwarder process (see module doc).
         max_delay_s: a partial batch leaves after this long.
-        congestion: Zenoh congestion policy of the data puts, ``drop`` or ``block``
-            (``block`` only ever blocks the forwarder, never an offloaded caller).
+        congestion: Zenoh congestion policy of the data puts, ``drop`` or ``block``.
+            Default: ``block`` when offloaded (only the forwarder waits; back-pressure
+            fills the ring, whose overflow is counted exactly at the source), ``drop``
+            inline (the caller must not wait). Measured here with ``drop`` and a loaded
+            machine, a 2 kHz stream lost ~0.7 % of its samples in Zenoh at 2× real time.
         ring_bytes: shared-memory ring size (offload); 8 MiB holds ~2 s of a 2 kHz
             6-axis stream with every topic.
     """
@@ -70,11 +73,13 @@ class ZenohSink(TelemetrySink):
         batch_size: int = 10,
         offload: bool = True,
         max_delay_s: float = 0.05,
-        congestion: str = "drop",
+        congestion: str | None = None,
         ring_bytes: int = 8 << 20,
         start_timeout_s: float = 10.0,
     ) -> None:
         super().__init__()
+        if congestion is None:
+            congestion = "block" if offload else "drop"
         self.run_id = run_id
         self.publisher = publisher
         self.options = options or ZenohOptions(connect=(DEFAULT_ENDPOINT,))

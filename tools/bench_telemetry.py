@@ -1,0 +1,294 @@
+#!/usr/bin/env python3
+"""Telemetry benchmark: publish cost in a servo-like loop, a 2 kHz 6-axis stream through
+Zenoh into a real recorder with zero loss, the recorder's sustained rate, exact drops.
+
+    python3 tools/bench_telemetry.py [--seconds-equivalent 60] [--quick]
+
+Stages (each prints its figures; ``--json`` writes them all):
+1. cost: a 2 kHz loop paced like the real one (sleep to 60 µs before the deadline, then
+   busy-wait; ~15 µs of numpy work per cycle), publishing every topic of a 6-axis
+   machine (controller, timing, truth, drive/1..6 = 9 samples per cycle) through
+   ``ZenohSink`` offloaded (shared-memory ring + forwarder) and inline; per-call
+   median / p99 / p99.9 of ``publish`` and the per-cycle total.
+2. stream: ``--seconds-equivalent`` of 2 kHz cycles (120 000 cycles for 60 s) published
+   at ``--speed`` × real time (paced in 1 ms steps), into a recorder process; the
+   recorder's report must show zero loss and the file must hold every sample.
+3. capacity: the same stream at rising speed until the recorder loses samples; reports
+   the highest sample rate with zero loss and its ratio to the nominal 18 000 samples/s.
+4. exact drops: known sequence numbers skipped before publishing, at a load with no
+   transport loss; the recorder must report exactly those, and under overload its
+   "lost" must equal published minus what the file holds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from hil.analysis.reader import read_recording  # noqa: E402
+from hil.recorder import RecorderProcess  # noqa: E402
+from hil.telemetry import ZenohOptions, ZenohSink  # noqa: E402
+from hil.telemetry.sink import TelemetrySink  # noqa: E402
+from hil.telemetry.synthetic import SyntheticRun  # noqa: E402
+from hil.telemetry.zenoh_config import free_tcp_endpoint  # noqa: E402
+
+PERIOD_NS = 500_000
+NOMINAL = 2000 * 9  # samples/s of a 2 kHz 6-axis loop with every topic
+
+
+class TimedSink(TelemetrySink):
+    """Wraps a sink and records the duration of every publish call."""
+
+    def __init__(self, inner: TelemetrySink, n: int) -> None:
+        super().__init__()
+        self.inner = inner
+        self.durations = np.zeros(n, dtype=np.int64)
+        self.i = 0
+
+    def publish(self, topic, sample, t_ns):  # type: ignore[no-untyped-def]
+        t0 = time.perf_counter_ns()
+        self.inner.publish(topic, sample, t_ns)
+        self.durations[self.i] = time.perf_counter_ns() - t0
+        self.i += 1
+
+
+def _pct(a: np.ndarray) -> dict[str, float]:
+    return {
+        "median_us": float(np.median(a)) / 1e3,
+        "p99_us": float(np.percentile(a, 99)) / 1e3,
+        "p999_us": float(np.percentile(a, 99.9)) / 1e3,
+        "max_us": float(a.max()) / 1e3,
+    }
+
+
+def stage_cost(seconds: float, offload: bool, tmp: str) -> dict[str, object]:
+    n = int(seconds * 2000)
+    run = SyntheticRun(n_cycles=n, seed=0)
+    ep = free_tcp_endpoint()
+    rec = RecorderProcess(f"cost{int(offload)}", tmp, "--expect-publishers", "1", listen=ep)
+    rec.wait_ready()
+    sink = ZenohSink(f"cost{int(offload)}", ZenohOptions(connect=(ep,)), publisher="loop",
+                     offload=offload)
+    assert sink.wait_matched(20)
+    timed = TimedSink(sink, n * 9)
+    cycle = np.zeros(n, dtype=np.int64)
+    overruns = 0
+    work = np.random.default_rng(0).standard_normal((6, 6))
+    nxt = time.perf_counter_ns() + PERIOD_NS
+    for k in range(n):
+        d = nxt - time.perf_counter_ns() - 60_000
+        if d > 0:
+            time.sleep(d / 1e9)
+        while time.perf_counter_ns() < nxt:
+            pass
+        nxt += PERIOD_NS
+        for _ in range(3):  # ~15 µs of controller-like numpy work
+            work = np.tanh(work @ work.T * 0.01)
+        t0 = time.perf_counter_ns()
+        run.publish_cycle(timed, k)
+        cycle[k] = time.perf_counter_ns() - t0
+        if time.perf_counter_ns() > nxt:
+            overruns += 1
+            nxt = time.perf_counter_ns() + PERIOD_NS  # skip, never catch up
+    sink.close()
+    report = rec.wait_report(60)
+    rec.close()
+    per_call = timed.durations[: timed.i]
+    return {
+        "mode": "offload (shm ring + forwarder)" if offload else "inline zenoh put",
+        "cycles": n,
+        "publish_per_call": _pct(per_call),
+        "publish_per_cycle_9_topics_incl_fill": _pct(cycle),
+        "overrun_cycles": overruns,
+        "recorder_lost": report["lost"],
+    }
+
+
+def _stream(cycles: int, speed: float, tmp: str, run_id: str,
+            skip: dict[str, set[int]] | None = None) -> dict[str, object]:
+    """Publish ``cycles`` cycles at ``speed`` × real time into a recorder process."""
+    run = SyntheticRun(n_cycles=min(cycles, 20_000), seed=1)
+    ep = free_tcp_endpoint()
+    rec = RecorderProcess(run_id, tmp, "--expect-publishers", "1", listen=ep)
+    rec.wait_ready()
+    sink = ZenohSink(run_id, ZenohOptions(connect=(ep,)), publisher="loop", ring_bytes=64 << 20)
+    assert sink.wait_matched(20)
+    skip = skip or {}
+    t_start = time.perf_counter()
+    step = 0.001
+    done = 0
+    while done < cycles:
+        due = min(cycles, int((time.perf_counter() - t_start) * 2000 * speed) + 1)
+        while done < due:
+            k = done % run.n_cycles
+            if skip:
+                # publish topic by topic so that single samples can be left out
+                for topic in ("controller",):
+                    if done in skip.get(topic, ()):
+                        sink.skip(topic)
+                        run._c.cycle = k  # keep the reused message consistent
+                    else:
+                        run._c.cycle = k
+                        sink.publish(topic, run._c, done * PERIOD_NS)
+                for j, dmsg in enumerate(run._d):
+                    sink.publish(f"drive/{j + 1}", dmsg, done * PERIOD_NS)
+            else:
+                run.publish_cycle(sink, k)
+            done += 1
+        time.sleep(step)
+    elapsed = time.perf_counter() - t_start
+    sink.close()
+    report = rec.wait_report(120)
+    rec.close()
+    published = sum(sink.published().values())
+    return {
+        "cycles": cycles,
+        "speed": speed,
+        "elapsed_s": elapsed,
+        "samples": published,
+        "rate_samples_per_s": published / elapsed,
+        "x_nominal": published / elapsed / NOMINAL,
+        "report": report,
+        "source_dropped": sum(sink.dropped().values()),
+        "file": report["files"][0],
+    }
+
+
+def _generate(cycles: int, speed: float, tmp: str, run_id: str) -> dict[str, object]:
+    """Offer a 9-topic stream at ``speed`` × nominal straight to Zenoh (pre-serialized
+    samples, so the producer is not the bottleneck) and see whether the recorder keeps up."""
+    import zenoh
+
+    from hil.telemetry.publisher import BatchPublisher
+
+    run = SyntheticRun(n_cycles=1, seed=2)
+    mem = __import__("hil.telemetry", fromlist=["MemorySink"]).MemorySink()
+    run.publish_cycle(mem, 0)
+    payloads = {t: mem.messages(t)[0] for t in run.topics()}
+    ep = free_tcp_endpoint()
+    rec = RecorderProcess(run_id, tmp, "--expect-publishers", "1", "--max-backlog", "1000000",
+                          listen=ep)
+    rec.wait_ready()
+    session = zenoh.open(ZenohOptions(connect=(ep,)).build())
+    pub = BatchPublisher(session, run_id, "gen", batch_size=10, congestion="block")
+    t_wait = time.monotonic() + 20
+    while not pub.matched() and time.monotonic() < t_wait:
+        time.sleep(0.001)
+    schema = {t: m.DESCRIPTOR.full_name for t, m in payloads.items()}
+    data = {}
+    for t, m in payloads.items():
+        data[t] = m.SerializeToString()
+    add = pub.add
+    t_start = time.perf_counter()
+    done = 0
+    while done < cycles:
+        due = min(cycles, int((time.perf_counter() - t_start) * 2000 * speed) + 1)
+        while done < due:
+            t_ns = done * PERIOD_NS
+            for t in data:
+                add(t, schema[t], t_ns, done, data[t])
+            done += 1
+        time.sleep(0.001)
+    pub.end_of_stream({t: cycles for t in data}, {})
+    t_end = time.perf_counter()
+    elapsed = t_end - t_start
+    report = rec.wait_report(300)
+    lag = time.perf_counter() - t_end
+    rec.close()
+    pub.undeclare()
+    session.close()
+    samples = cycles * len(data)
+    in_file = sum(_file_counts(report["files"][0]).values())
+    return {
+        "cycles": cycles, "speed": speed, "elapsed_s": elapsed, "samples": samples,
+        "rate_samples_per_s": samples / elapsed, "x_nominal": samples / elapsed / NOMINAL,
+        "lost": report["lost"], "lag_s": lag, "in_file": in_file,
+        "exact": report["lost"] == samples - in_file,
+    }
+
+
+def _file_counts(path: str) -> dict[str, int]:
+    r = read_recording(path)
+    return {t[1:]: len(v) for t, v in r.topics.items() if t != "/recorder/stats"}
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--cost-seconds", type=float, default=10.0)
+    p.add_argument("--seconds-equivalent", type=float, default=60.0)
+    p.add_argument("--speed", type=float, default=2.0, help="stream stage, × real time")
+    p.add_argument("--speeds", default="3,5,7,10,14", help="capacity stage, × real time")
+    p.add_argument("--quick", action="store_true", help="short stages (smoke test)")
+    p.add_argument("--json", help="write all figures to this file")
+    args = p.parse_args()
+    if args.quick:
+        args.cost_seconds, args.seconds_equivalent, args.speeds = 2.0, 5.0, "5"
+    out: dict[str, object] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for offload in (True, False):
+            r = stage_cost(args.cost_seconds, offload, tmp)
+            out[f"cost_{'offload' if offload else 'inline'}"] = r
+            c, cy = r["publish_per_call"], r["publish_per_cycle_9_topics_incl_fill"]
+            print(f"[cost] {r['mode']}: publish per call median {c['median_us']:.1f} µs, "
+                  f"p99 {c['p99_us']:.1f} µs, p99.9 {c['p999_us']:.1f} µs, max {c['max_us']:.0f} µs;"
+                  f" per cycle (9 topics, with message filling) median {cy['median_us']:.1f} µs, "
+                  f"p99 {cy['p99_us']:.1f} µs; overruns {r['overrun_cycles']}/{r['cycles']}; "
+                  f"recorder lost {r['recorder_lost']}", flush=True)
+
+        cycles = int(args.seconds_equivalent * 2000)
+        s = _stream(cycles, args.speed, tmp, "stream")
+        counts = _file_counts(s["file"])  # type: ignore[arg-type]
+        rep = s["report"]
+        in_file = sum(counts.values())
+        print(f"[stream] {cycles} cycles (= {args.seconds_equivalent:.0f} s at 2 kHz) × 9 topics "
+              f"= {s['samples']} samples at {args.speed}× real time in {s['elapsed_s']:.1f} s: "
+              f"recorder lost {rep['lost']}, gaps {rep['gaps']}, file holds {in_file}",  # type: ignore[index]
+              flush=True)
+        out["stream"] = {k: v for k, v in s.items() if k != "report"} | {
+            "lost": rep["lost"], "in_file": in_file}  # type: ignore[index]
+
+        best = None
+        for speed in [float(x) for x in args.speeds.split(",")]:
+            cyc = int(min(20.0, args.seconds_equivalent) * 2000 * max(1.0, speed / 5))
+            g = _generate(cyc, speed, tmp, f"cap{speed:g}")
+            print(f"[capacity] {speed:g}× nominal offered ({g['rate_samples_per_s']:.0f} samples/s "
+                  f"achieved over {g['elapsed_s']:.1f} s): recorder lost {g['lost']}, "
+                  f"finished {g['lag_s']:.2f} s after the last put, file {g['in_file']}/"
+                  f"{g['samples']}, reported loss exact: {g['exact']}", flush=True)
+            out[f"capacity_{speed:g}"] = g
+            kept_up = g["lost"] == 0 and g["lag_s"] < 1.0 and g["x_nominal"] > 0.9 * speed
+            if kept_up:
+                best = g
+            else:
+                break
+        if best is not None:
+            print(f"[capacity] highest rate the recorder kept up with, zero loss: "
+                  f"{best['rate_samples_per_s']:.0f} samples/s = {best['x_nominal']:.2f}× nominal",
+                  flush=True)
+
+        skip = {"controller": {10, 11, 12, 500, 501, 7777, 19_999}}
+        s = _stream(20_000, 1.0 if args.quick else 2.0, tmp, "skip", skip=skip)
+        rep = s["report"]
+        ctl = next(x for x in rep["streams"] if x["topic"] == "controller")  # type: ignore[index]
+        print(f"[exact] skipped 7 controller samples (holes 3+2+1, plus the last): recorder "
+              f"gaps {ctl['gaps']}, dropped-in-holes {ctl['dropped']}, lost {ctl['lost']} "
+              f"(expected 3, 6, 7); other topics lost "
+              f"{sum(x.get('lost', 0) for x in rep['streams'] if x['topic'] != 'controller')}",  # type: ignore[index]
+              flush=True)
+        out["exact"] = {"gaps": ctl["gaps"], "dropped": ctl["dropped"], "lost": ctl["lost"]}
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=2, default=str)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
