@@ -28,6 +28,7 @@ from controller_rt.supervisor import Supervisor
 from hil import config as hcfg
 from hil.bus import BusConfigError, make_bus, parse_bus_spec
 from hil.metrics import tracking_metrics
+from hil.telemetry.loop_publish import ControllerTelemetry, make_sink
 from protocols import canopen as co
 
 log = logging.getLogger("controller_rt")
@@ -78,6 +79,11 @@ def summarize(
         "final_states": {str(k): v for k, v in res.final_states.items()},
         "emcy": [{"cycle": c, "node": nd, "code": f"0x{code:04X}"} for c, nd, code in res.emcy],
     }
+
+
+def res_end_ns(loop: LockstepLoop, cfg: hcfg.RunConfig) -> int:
+    """Cycle time (ns) of the last cycle the loop ran."""
+    return round(loop.m.cycle * cfg.period * 1e9)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -135,6 +141,10 @@ def main(argv: list[str] | None = None) -> int:
             lockstep=not realtime,
             lockstep_figure="compute",
         )
+        sink = make_sink(cfg.run_id, cfg.telemetry_endpoint, "controller")
+        if cfg.telemetry_endpoint and not sink.wait_matched(10.0):  # type: ignore[attr-defined]
+            log.warning("no recorder matched %s within 10 s", cfg.telemetry_endpoint)
+        tel = ControllerTelemetry(sink)
         loop = LockstepLoop(
             master,
             setup.controller,
@@ -146,6 +156,7 @@ def main(argv: list[str] | None = None) -> int:
             monitor=monitor,
             busy_tail_ns=cfg.busy_tail_us * 1000,
             overrun=hcfg.overrun_spec(cfg),
+            telemetry=tel,
         )
         if realtime and cfg.rt_settings:
             cpu = cfg.rt_cpu if cfg.rt_cpu >= 0 else (os.cpu_count() or 1) - 1
@@ -159,6 +170,8 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             if realtime and cfg.rt_settings:
                 revert_rt_settings()
+            tel.event(res_end_ns(loop, cfg), "RUN_END", "controller done")
+            sink.close()
     except MasterError as exc:
         print(f"controller_rt: {exc}", file=sys.stderr)
         try:

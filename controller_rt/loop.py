@@ -21,6 +21,7 @@ from controller_rt.deadline import DeadlineMonitor
 from controller_rt.master import Master, MasterError
 from controller_rt.rt import AbsoluteClock
 from controller_rt.supervisor import Supervisor, Trip
+from hil.telemetry.loop_publish import ControllerTelemetry
 from protocols import canopen as co
 from protocols.cia402 import (
     CW_DISABLE_VOLTAGE,
@@ -87,6 +88,7 @@ class LockstepLoop:
         busy_tail_ns: int = 50_000,
         max_stale: int = 3,
         overrun: tuple[int, int, int] | None = None,
+        telemetry: ControllerTelemetry | None = None,
     ) -> None:
         self.m = master
         self.controller = controller
@@ -104,6 +106,7 @@ class LockstepLoop:
         self.stale_cycles = 0
         # (first cycle, cycles, extra ns): compute made late on purpose (fault injection)
         self.overrun = overrun
+        self.telemetry = telemetry
 
     def _cycle(self, cw: list[int] | int, torque: np.ndarray) -> None:
         n = len(self.m.nodes)
@@ -237,6 +240,16 @@ class LockstepLoop:
         reserve_ns = min(period_ns // 3, 150_000)  # left for compute and send after collect
         stale_run = 0
         overrun = self.overrun
+        tel = self.telemetry
+        pose_d = ref.pose
+        if tel is not None:
+            diag = ctl.diagnostics()
+            tel.gain_names = [f"{key}{i}" for key, v in diag.items() for i in range(np.size(v))]
+            tel.event(
+                enable_cycles * period_ns,
+                "RUN_START",
+                f"cyclic loop started after {enable_cycles} enable cycles",
+            )
         k = 0
         # the first command of the run goes out now, computed from the last enable TPDO
         while k < N:
@@ -309,6 +322,35 @@ class LockstepLoop:
             else:
                 mon.record(k, a, a, b - c0, end - a, end)
                 policy.record(k, a, a, injected, injected, a)
+            if tel is not None:
+                t_ns = (enable_cycles + k) * period_ns  # SYNC count time, as the drives stamp
+                diag = ctl.diagnostics()
+                gains = np.concatenate([np.ravel(v) for v in diag.values()]) if diag else None
+                tel.cycle(
+                    k,
+                    t_ns,
+                    ref.q[k],
+                    fb.q,
+                    fb.qdot,
+                    ref.qdot[k],
+                    torque,
+                    gains,
+                    pose_d[k] if pose_d is not None else None,
+                )
+                if pace is not None:
+                    tel.timing(
+                        k,
+                        t_ns,
+                        wake - deadline,
+                        b - c0,
+                        end - a,
+                        deadline + period_ns - end,
+                        end > deadline + period_ns,
+                    )
+                else:
+                    tel.timing(
+                        k, t_ns, 0, b - c0, end - a, period_ns - (b - c0), b - c0 >= period_ns
+                    )
             if policy.trip is not None:
                 msg = f"deadline policy: {policy.trip}"
                 trip = Trip(k, k * self.period, "deadline", None, None, 0.0, 0.0, msg)
@@ -321,6 +363,9 @@ class LockstepLoop:
                     k += skipped  # skip, never catch up: the reference follows the clock
         if trip is not None:
             log.error("fault-stop: %s", trip.message)
+            if tel is not None:
+                tel.supervisor_state("TRIPPED")
+                tel.event((enable_cycles + k) * period_ns, "TRIP", trip.message, trip.node or 0)
         stop_cycles = self.stop(quick=trip is not None)
         wall = time.perf_counter() - t0
         final = {n: s.name for n, s in zip(m.nodes, m.states(), strict=True)}

@@ -23,6 +23,7 @@ from hil.bus import BusConfigError, make_bus, parse_bus_spec
 from hil.robots.hexapod import Body
 from hil.robots.presets import preset_kind
 from hil.scenarios import resolve_scenario, to_body
+from hil.telemetry.loop_publish import DriveTelemetry, make_sink
 
 log = logging.getLogger("drive_emulator")
 
@@ -55,7 +56,7 @@ def plant_events(cfg: hcfg.RunConfig) -> list[PlantEvent]:
     return events
 
 
-def build_group(cfg: hcfg.RunConfig) -> DriveGroup:
+def build_group(cfg: hcfg.RunConfig, telemetry: DriveTelemetry | None = None) -> DriveGroup:
     plant = make_plant(cfg.robot)
     plant.reset(cfg.seed)
     return DriveGroup(
@@ -67,6 +68,7 @@ def build_group(cfg: hcfg.RunConfig) -> DriveGroup:
         brake_delay=cfg.brake_delay,
         master_node=cfg.master_node,
         events=plant_events(cfg),
+        telemetry=telemetry,
     )
 
 
@@ -94,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
             else hcfg.load(args.config)
         )
         cfg = hcfg.resolve(cfg)
-        group = build_group(cfg)
+        sink = make_sink(cfg.run_id, cfg.telemetry_endpoint, "drive_emulator")
+        group = build_group(cfg, DriveTelemetry(sink, list(cfg.node_ids)))
         specs = [parse_bus_spec(b, fd=cfg.fd) for b in cfg.buses]
         buses = [
             make_bus(s, group.filters(i) if s.interface == "socketcan" else None)
@@ -117,6 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         for b in buses:
             b.shutdown()
+        sink.close()
     report = group.report()
     report["exit_reason"] = reason
     report["sync_losses"] = loop.sync_losses

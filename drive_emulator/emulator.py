@@ -23,6 +23,7 @@ import numpy as np
 from drive_emulator.drive import AxisUnits, EmulatedDrive, Frame
 from drive_emulator.plants.base import Plant
 from hil.bus import to_message
+from hil.telemetry.loop_publish import DriveTelemetry
 from protocols import canopen as co
 from protocols.cia402 import State
 
@@ -53,6 +54,7 @@ class DriveGroup:
         brake_delay: float = 0.0,
         master_node: int = 127,
         events: Sequence[PlantEvent] = (),
+        telemetry: DriveTelemetry | None = None,
     ) -> None:
         nodes = [n for group in bus_nodes for n in group]
         if len(nodes) != plant.n_axes:
@@ -85,6 +87,10 @@ class DriveGroup:
         self._synced = [False] * len(self.bus_nodes)
         self._sample: tuple[np.ndarray, np.ndarray] | None = None
         self._events = sorted(events, key=lambda e: e[0])
+        self.telemetry = telemetry
+        self._period_ns = round(period * 1e9)
+        self._seen_transitions = dict.fromkeys(nodes, 0)
+        self._seen_emcy = dict.fromkeys(nodes, 0)
         self.events_fired: list[tuple[float, str]] = []
         self.ever_operational = False
         # ground truth per cycle (time, true q, and the pose where the plant has one)
@@ -149,6 +155,8 @@ class DriveGroup:
             _, action, what = self._events.pop(0)
             action(self.plant)
             self.events_fired.append((t, what))
+            if self.telemetry is not None:
+                self.telemetry.event(self.cycle * self._period_ns, "EVENT_OTHER", what)
             log.info("plant event at t=%.4f s: %s", t, what)
         if self._sample is None:
             s = self.plant.measure()
@@ -174,7 +182,47 @@ class DriveGroup:
             out["pose"] = np.array(self.truth_pose)
         return out
 
+    def _publish(self) -> None:
+        """Every drive's state and the plant's truth at t_k, and what changed (events)."""
+        tel = self.telemetry
+        assert tel is not None
+        t_ns = self.cycle * self._period_ns
+        for n, d in self.drives.items():
+            a = self.axis_of[n]
+            q, qdot = (
+                (0.0, 0.0) if self._sample is None else (self._sample[0][a], self._sample[1][a])
+            )
+            faulted = d.state in (State.FAULT, State.FAULT_REACTION_ACTIVE)
+            code = d.od.get(0x603F)
+            tel.drive(
+                t_ns,
+                n,
+                d.statusword,
+                d.od.get(0x6061),
+                d.torque,
+                float(q),
+                float(qdot),
+                code,
+                faulted,
+                d.state.name,
+            )
+            for tt, old, new, tr in d.transitions[self._seen_transitions[n] :]:
+                tel.event(
+                    round(tt * 1e9),
+                    "STATE_CHANGE",
+                    f"{old.name} -> {new.name} (transition {tr})",
+                    n,
+                )
+            self._seen_transitions[n] = len(d.transitions)
+            for c in d.counters.emcy_sent[self._seen_emcy[n] :]:
+                tel.event(t_ns, "EMCY", f"EMCY 0x{c:04X}", n, c)
+            self._seen_emcy[n] = len(d.counters.emcy_sent)
+        truth = self.plant.truth()
+        tel.truth(t_ns, truth.q, truth.qdot, truth.pose, truth.twist)
+
     def _advance(self) -> None:
+        if self.telemetry is not None:
+            self._publish()
         torques = np.zeros(self.plant.n_axes)
         brake = np.zeros(self.plant.n_axes, dtype=bool)
         for n, d in self.drives.items():

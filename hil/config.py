@@ -63,6 +63,8 @@ class RunConfig:
     rt_cpu: int = -1  # CPU for the controller with rt_settings (-1: the last one)
     busy_tail_us: int = 50  # realtime: busy-wait this long before each deadline
     inject_overrun: str = ""  # fault injection "CYCLE:COUNT:EXTRA_US": compute made late
+    record: bool = True  # telemetry over Zenoh to a recorder writing runs/<id>/run.mcap
+    telemetry_endpoint: str = ""  # the recorder's Zenoh endpoint (hil run picks one)
     has_brake: bool = True
     brake_delay: float = 0.0
     run_id: str = field(default_factory=lambda: uuid.uuid4().hex[:8])

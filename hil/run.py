@@ -97,6 +97,34 @@ def launch(cfg: hcfg.RunConfig, run_dir: Path, timeout: float | None = None) -> 
     """Run both processes for ``cfg`` with their files in ``run_dir``."""
     cfg = resolve_buses(cfg)
     run_dir.mkdir(parents=True, exist_ok=True)
+    recorder = None
+    if cfg.record:
+        from hil.recorder import RecorderProcess
+        from hil.telemetry.zenoh_config import free_tcp_endpoint
+
+        endpoint = cfg.telemetry_endpoint or free_tcp_endpoint()
+        cfg = hcfg.from_mapping({"telemetry_endpoint": endpoint}, cfg)
+        (run_dir / "config.json").write_text(cfg.to_json())
+        recorder = RecorderProcess(
+            cfg.run_id,
+            str(run_dir),
+            "--expect-publishers",
+            "2",
+            "--scenario",
+            cfg.scenario,
+            "--seed",
+            str(cfg.seed),
+            "--config-json",
+            str(run_dir / "config.json"),
+            "--meta",
+            f"robot={cfg.robot}",
+            "--meta",
+            f"controller={cfg.controller}",
+            "--report",
+            str(run_dir / "recorder.json"),
+            listen=endpoint,
+        )
+        recorder.wait_ready()
     cfg_path = run_dir / "run.json"
     cfg_path.write_text(cfg.to_json())
     env = _children_env()
@@ -155,8 +183,21 @@ def launch(cfg: hcfg.RunConfig, run_dir: Path, timeout: float | None = None) -> 
         _stop(procs)
         drv_log.close()
         ctl_log.close()
+    rec_report = None
+    if recorder is not None:
+        try:
+            rec_report = recorder.wait_report(20.0)
+        except (TimeoutError, RuntimeError, subprocess.TimeoutExpired):
+            rec_report = recorder.stop(20.0) if recorder.proc.poll() is None else None
+        finally:
+            recorder.close()
+        mcap = run_dir / f"{cfg.run_id}.mcap"
+        if mcap.exists():
+            mcap.rename(run_dir / "run.mcap")
     result = _load(run_dir / "result.json")
     drives = _load(run_dir / "drives.json")
+    if result is not None and rec_report is not None:
+        result["recorder"] = {k: rec_report.get(k) for k in ("received", "gaps", "dropped", "lost")}
     if drv.returncode not in (0, None) and (
         ctl.returncode is None or ctl.returncode == 0 or result is None
     ):
@@ -195,6 +236,14 @@ def format_report(out: RunOutcome) -> str:
     if r.get("trip"):
         lines.append(f"FAULT-STOP: {r['trip']['message']}")
     lines.append("drives: " + ", ".join(f"node {k} {v}" for k, v in r["final_states"].items()))
+    rec = r.get("recorder")
+    if rec is not None:
+        lines.append(
+            f"recording: {out.run_dir / 'run.mcap'}: {rec['received']} samples received, "
+            f"{rec['lost']} lost, {rec['gaps']} gaps"
+        )
+    elif out.config.record:
+        lines.append("recording: no recorder report (see recorder output)")
     lines.append(f"files: {out.run_dir}")
     return "\n".join(lines)
 

@@ -91,6 +91,16 @@ def _k_alpha(rec: Recording, override: float | None) -> Any:
     if override is not None:
         return override
     cfg = rec.config()
+    robot = cfg.get("robot")
+    if robot:
+        from hil.robots.presets import k_alpha_of
+
+        try:
+            ka = k_alpha_of(robot)
+        except ValueError:
+            ka = None
+        if ka is not None:
+            return np.asarray(ka, dtype=float)
     for key in ("k_alpha",):
         if key in cfg:
             return np.asarray(cfg[key], dtype=float)
@@ -98,6 +108,21 @@ def _k_alpha(rec: Recording, override: float | None) -> Any:
         if isinstance(plant, dict) and key in plant:
             return np.asarray(plant[key], dtype=float)
     return 1.0
+
+
+def _fk_from_joints(rec: Recording, q: np.ndarray, x_d: np.ndarray) -> np.ndarray:
+    """The pose from the measured joints by forward kinematics (warm-started along the
+    run, as on the hardware) when the recording's robot is a hexapod; else empty."""
+    robot = rec.config().get("robot")
+    try:
+        from hil.robots.hexapod import HexapodModel, SingularPoseError, load_hexapod_preset
+        from hil.robots.presets import preset_kind
+
+        if not robot or preset_kind(robot) != "hexapod":
+            return np.zeros((0, 6))
+        return HexapodModel(load_hexapod_preset(robot)).fk_series(q, x_d[0])
+    except (ValueError, SingularPoseError):
+        return np.zeros((0, 6))
 
 
 def analyze_recording(rec: Recording, k_alpha: float | None = None) -> RunAnalysis:
@@ -110,6 +135,8 @@ def analyze_recording(rec: Recording, k_alpha: float | None = None) -> RunAnalys
     period = None
     if c is not None and len(c.t) > 1 and c.q.size and c.q.shape == c.q_d.shape:
         period = float(np.median(np.diff(c.t)))
+        if c.x_d.size and not c.x.size:
+            c.x = _fk_from_joints(rec, c.q, c.x_d)
         pose_error = c.x_d - c.x if c.x.size and c.x.shape == c.x_d.shape else None
         # a sample without velocities has no energy figure: zeros make it 0 J, not NaN
         qdot = c.qdot if c.qdot.shape == c.q.shape else np.zeros_like(c.q)
@@ -142,8 +169,16 @@ def analyze_recording(rec: Recording, k_alpha: float | None = None) -> RunAnalys
             (t - t[0]) * 1e-9,
         )
     events = [
-        {"t_ns": m.t_ns, "kind": type(m).DESCRIPTOR.fields_by_name["kind"].enum_type
-         .values_by_number[m.kind].name, "text": m.text, "node": m.node, "code": m.code}
+        {
+            "t_ns": m.t_ns,
+            "kind": type(m)
+            .DESCRIPTOR.fields_by_name["kind"]
+            .enum_type.values_by_number[m.kind]
+            .name,
+            "text": m.text,
+            "node": m.node,
+            "code": m.code,
+        }
         for m in rec.messages("/events")
     ]
     return RunAnalysis(
@@ -192,10 +227,17 @@ def format_analysis(a: RunAnalysis) -> str:
         )
     t = a.tracking
     if t is not None:
-        lines.append(f"  tracking (period {a.period * 1e3:.3f} ms, {t.samples} samples):")
-        lines.append(f"    RMSE_q {_um(t.rmse_q)}   RMSE_t {_um(t.rmse_t)}   RMSE_r {_mdeg(t.rmse_r)}")
-        lines.append("    RMSE per axis: " + " ".join(f"{v * 1e6:.2f}" for v in t.rmse_axis) + " µm")
-        lines.append("    max |e| per axis: " + " ".join(f"{v * 1e6:.2f}" for v in t.max_abs_axis) + " µm")
+        period = "?" if a.period is None else f"{a.period * 1e3:.3f}"
+        lines.append(f"  tracking (period {period} ms, {t.samples} samples):")
+        lines.append(
+            f"    RMSE_q {_um(t.rmse_q)}   RMSE_t {_um(t.rmse_t)}   RMSE_r {_mdeg(t.rmse_r)}"
+        )
+        lines.append(
+            "    RMSE per axis: " + " ".join(f"{v * 1e6:.2f}" for v in t.rmse_axis) + " µm"
+        )
+        lines.append(
+            "    max |e| per axis: " + " ".join(f"{v * 1e6:.2f}" for v in t.max_abs_axis) + " µm"
+        )
         lines.append(f"    peak torque {t.peak_torque:.3f} N·m   energy {t.energy:.3f} J")
     if a.true_pose:
         lines.append(
@@ -204,19 +246,24 @@ def format_analysis(a: RunAnalysis) -> str:
         )
     tm = a.timing
     if tm is not None:
+        last = "-" if tm.last_miss_time is None else f"{tm.last_miss_time:.4f} s"
         lines.append(
-            f"  timing ({tm.cycles} cycles): misses {tm.misses}, longest run {tm.longest_miss_run}, "
-            f"last miss at {'-' if tm.last_miss_time is None else f'{tm.last_miss_time:.4f} s'}"
+            f"  timing ({tm.cycles} cycles): misses {tm.misses}, "
+            f"longest run {tm.longest_miss_run}, last miss at {last}"
         )
         lines.append("    µs            min     mean      p50      p99    p99.9      max")
         for name, d in tm.quantities.items():
             lines.append(
-                f"    {name:<13}" + "".join(f"{_us(v):>9}" for v in (d.min, d.mean, d.p50, d.p99, d.p999, d.max))
+                f"    {name:<13}"
+                + "".join(f"{_us(v):>9}" for v in (d.min, d.mean, d.p50, d.p99, d.p999, d.max))
             )
     if a.events:
         lines.append(f"  events ({len(a.events)}):")
         for e in a.events[:20]:
-            lines.append(f"    {e['t_ns'] / 1e9:10.4f} s  {e['kind']:<14} node {e['node']} code 0x{e['code']:04X} {e['text']}")
+            lines.append(
+                f"    {e['t_ns'] / 1e9:10.4f} s  {e['kind']:<14} node {e['node']} "
+                f"code 0x{e['code']:04X} {e['text']}"
+            )
     return "\n".join(lines)
 
 
@@ -224,7 +271,9 @@ def format_comparison(a: RunAnalysis, b: RunAnalysis) -> str:
     """Side-by-side figures of A and B, with the improvement of A over B (%)."""
     rows: list[tuple[str, str, str, str]] = []
 
-    def add(name: str, va: float | None, vb: float | None, fmt: Any, better_low: bool = True) -> None:
+    def add(
+        name: str, va: float | None, vb: float | None, fmt: Any, better_low: bool = True
+    ) -> None:
         imp = ""
         if va is not None and vb is not None and better_low and vb != 0.0:
             imp = f"{improvement(va, vb):+.1f} %"
@@ -240,8 +289,12 @@ def format_comparison(a: RunAnalysis, b: RunAnalysis) -> str:
     if a.timing is not None and b.timing is not None:
         for q in ("compute_ns", "end_to_end_ns"):
             if q in a.timing.quantities and q in b.timing.quantities:
-                add(f"{q} p99", a.timing.quantities[q].p99, b.timing.quantities[q].p99,
-                    lambda v: f"{v / 1e3:.1f} µs")
+                add(
+                    f"{q} p99",
+                    a.timing.quantities[q].p99,
+                    b.timing.quantities[q].p99,
+                    lambda v: f"{v / 1e3:.1f} µs",
+                )
         add("misses", a.timing.misses, b.timing.misses, lambda v: f"{v}", better_low=False)
     w = max([len(r[0]) for r in rows] + [10])
     out = [f"A = {a.path}", f"B = {b.path}", f"{'':<{w}}  {'A':>16}  {'B':>16}  {'A over B':>10}"]

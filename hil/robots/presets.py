@@ -54,3 +54,18 @@ def axis_count(name: str | Path) -> int:
     if kind not in counts:
         raise ValueError(f"robot {str(name)!r}: kind {kind!r} is not one of {ROBOT_KINDS}")
     return counts[str(kind)]
+
+
+def k_alpha_of(name: str | Path) -> list[float] | None:
+    """Motor angle per joint metre (rad/m) of each motor of robot ``name``; None if the
+    preset kind does not define it here."""
+    kind = preset_kind(name)
+    if kind == "single_axes":
+        from hil.robots.single_axis import load_single_axes
+
+        return [a.k_alpha for a in load_single_axes(name).axes]
+    if kind == "hexapod":
+        from hil.robots.hexapod import load_hexapod_preset
+
+        return [load_hexapod_preset(name).k_alpha] * 6
+    return None

@@ -14,6 +14,7 @@ from hil.run import launch
 
 
 def cfg_for(spec: BusSpec, **kw: object) -> RunConfig:
+    kw.setdefault("record", False)
     return RunConfig(robot="demo2", buses=(str(spec),), **kw)  # type: ignore[arg-type]
 
 

@@ -85,7 +85,13 @@ def test_stream_stats_counts_holes_and_late_samples():
     s = StreamStats("controller", "ctl")
     for seq in (0, 1, 2, 5, 6, 10, 4, 11):
         s.account(seq)
-    assert (s.received, s.gaps, s.dropped, s.late, s.next_seq) == (8, 2, 5, 1, 12)  # holes {3,4} and {7,8,9}; 4 came late
+    assert (s.received, s.gaps, s.dropped, s.late, s.next_seq) == (
+        8,
+        2,
+        5,
+        1,
+        12,
+    )  # holes {3,4} and {7,8,9}; 4 came late
     s.published = 14
     assert s.report()["lost"] == 6
 
