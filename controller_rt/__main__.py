@@ -27,6 +27,7 @@ from controller_rt.rt import RtSettings, apply_rt_settings, revert_rt_settings
 from controller_rt.supervisor import Supervisor
 from hil import config as hcfg
 from hil.bus import BusConfigError, make_bus, parse_bus_spec
+from hil.faults import injection_log, wrap_buses
 from hil.metrics import tracking_metrics
 from hil.telemetry.loop_publish import ControllerTelemetry, make_sink
 from protocols import canopen as co
@@ -113,6 +114,14 @@ def main(argv: list[str] | None = None) -> int:
         setup = build_setup(cfg)
         specs = [parse_bus_spec(b, fd=cfg.fd) for b in cfg.buses]
         buses = [make_bus(s) for s in specs]
+        schedule = hcfg.fault_schedule(cfg)
+        overrun = hcfg.overrun_spec(cfg)
+        if schedule is not None:
+            buses = wrap_buses(buses, schedule, "controller", cfg.seed)
+            for f in schedule.other:
+                if f.kind == "controller_overrun":
+                    cycles = sorted(int(c) for c in f.params["cycles"])
+                    overrun = (cycles[0], len(cycles), round(float(f.params["extra_s"]) * 1e9))
     except (OSError, ValueError, BusConfigError) as exc:
         print(f"controller_rt: {exc}", file=sys.stderr)
         return EXIT_CONFIG
@@ -155,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
             realtime=realtime,
             monitor=monitor,
             busy_tail_ns=cfg.busy_tail_us * 1000,
-            overrun=hcfg.overrun_spec(cfg),
+            overrun=overrun,
             telemetry=tel,
         )
         if realtime and cfg.rt_settings:
@@ -183,6 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     dstats = monitor.stats()
     dstats.pop("histograms", None)
     summary = summarize(cfg, res, setup.k_alpha, dstats)
+    summary["injections"] = [i.as_dict() for i in injection_log(buses)]
     if args.result:
         Path(args.result).write_text(json.dumps(summary, indent=1))
     if args.samples:

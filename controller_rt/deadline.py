@@ -307,10 +307,12 @@ class DeadlineMonitor:
                     f"cycle {k}: leaky miss counter {self.leaky} > limit {self.leaky_limit} "
                     f"({self._what} late by {-slack / 1e3:.3f} µs)",
                 )
-            if -slack > self.hard_limit_ns:
+            # the hard limit bounds the cycle itself: from its SYNC to its command
+            took = self.period_ns - slack
+            if took > self.hard_limit_ns:
                 self._set_trip(
                     k,
-                    f"cycle {k}: {self._what} late by {-slack / 1e3:.3f} µs > hard limit "
+                    f"cycle {k}: {self._what} took {took / 1e3:.3f} µs > hard limit "
                     f"{self.hard_limit_ns / 1e3:.1f} µs ({self.hard_limit_periods} periods "
                     f"of {self.period_ns / 1e3:.1f} µs)",
                 )

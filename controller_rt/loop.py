@@ -160,6 +160,7 @@ class LockstepLoop:
         n = len(self.m.nodes)
         zero = np.zeros(n)
         cycles = 0
+        silent = 0
         for _ in range(self.max_stop):
             cycles += 1
             if quick:
@@ -174,7 +175,15 @@ class LockstepLoop:
                     else CW_SHUTDOWN
                 )
                 self._cycle(cw, self.hold)
-            self._exchange()
+            # a drive that stopped answering must not stop the others from stopping
+            self.m.sync()
+            if not self.m.collect(deadline=time.monotonic() + min(0.2, self.m.reply_timeout)):
+                silent += 1
+                if silent >= 5:
+                    log.error("stop: no TPDO from node(s) %s; NMT stop", self.m.missing_nodes())
+                    break
+                continue
+            silent = 0
             states = self.m.states()
             safe = all(
                 s in (State.SWITCH_ON_DISABLED, State.FAULT)
@@ -258,12 +267,21 @@ class LockstepLoop:
                 a = clock()
                 m.sync()
                 if pace is None:
-                    ok = m.collect()
-                    if not ok:
-                        raise MasterError(
-                            f"cycle {m.cycle}: no TPDO from node(s) {m.missing_nodes()} within "
-                            f"{m.reply_timeout:.1f} s"
+                    if not m.collect():
+                        nodes = m.missing_nodes()
+                        trip = Trip(
+                            k,
+                            k * self.period,
+                            "no_reply",
+                            None,
+                            nodes[0] if nodes else None,
+                            m.reply_timeout,
+                            m.reply_timeout,
+                            f"no TPDO from node(s) {nodes} for SYNC of cycle {k} within "
+                            f"{m.reply_timeout:.1f} s at t = {k * self.period:.4f} s",
                         )
+                        lg.cycles = k
+                        break
                 else:
                     ok = m.collect(deadline=(deadline + period_ns - reserve_ns) / 1e9)
                     if ok:

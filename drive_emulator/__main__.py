@@ -15,11 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from drive_emulator.emulator import DriveGroup, EmulatorLoop, PlantEvent
+from drive_emulator.emulator import SENSOR_FAULTS, DriveGroup, EmulatorLoop, PlantEvent, SensorFault
 from drive_emulator.plants.base import Plant
 from drive_emulator.plants.registry import make_plant
 from hil import config as hcfg
 from hil.bus import BusConfigError, make_bus, parse_bus_spec
+from hil.faults import injection_log, wrap_buses
 from hil.robots.hexapod import Body
 from hil.robots.presets import preset_kind
 from hil.scenarios import resolve_scenario, to_body
@@ -56,8 +57,37 @@ def plant_events(cfg: hcfg.RunConfig) -> list[PlantEvent]:
     return events
 
 
+def fault_injections(cfg: hcfg.RunConfig) -> tuple[list[SensorFault], list[PlantEvent]]:
+    """The schedule's sensor faults and payload steps (the drive side's non-wire faults)."""
+    schedule = hcfg.fault_schedule(cfg)
+    sensors: list[SensorFault] = []
+    events: list[PlantEvent] = []
+    for f in schedule.other if schedule is not None else ():
+        p = f.params
+        if f.kind in SENSOR_FAULTS:
+            sensors.append(
+                SensorFault(
+                    f.kind, int(p["axis"]), float(p.get("magnitude", 0.0)), float(p["at_s"])
+                )
+            )
+        elif f.kind == "payload_step":
+            mass = float(p["mass"])
+
+            def step(plant: Plant, mass: float = mass) -> None:
+                if hasattr(plant, "set_payloads"):
+                    plant.set_payloads([Body(mass)])
+                else:  # independent axes: the weight of the mass on every vertical axis
+                    for i, ax in enumerate(plant.params.axes):  # type: ignore[attr-defined]
+                        if ax.gravity:
+                            plant.external_force[i] = -mass * 9.81  # type: ignore[attr-defined]
+
+            events.append((float(p["at_s"]), step, f"fault {f.name}: payload step +{mass:g} kg"))
+    return sensors, events
+
+
 def build_group(cfg: hcfg.RunConfig, telemetry: DriveTelemetry | None = None) -> DriveGroup:
     plant = make_plant(cfg.robot)
+    sensors, fault_events = fault_injections(cfg)
     plant.reset(cfg.seed)
     return DriveGroup(
         plant,
@@ -67,8 +97,10 @@ def build_group(cfg: hcfg.RunConfig, telemetry: DriveTelemetry | None = None) ->
         has_brake=cfg.has_brake,
         brake_delay=cfg.brake_delay,
         master_node=cfg.master_node,
-        events=plant_events(cfg),
+        events=plant_events(cfg) + fault_events,
         telemetry=telemetry,
+        sensor_faults=sensors,
+        seed=cfg.seed,
     )
 
 
@@ -103,6 +135,13 @@ def main(argv: list[str] | None = None) -> int:
             make_bus(s, group.filters(i) if s.interface == "socketcan" else None)
             for i, s in enumerate(specs)
         ]
+        schedule = hcfg.fault_schedule(cfg)
+        if schedule is not None:
+            buses = wrap_buses(buses, schedule, "drive_emulator", cfg.seed)
+            timer = schedule.campaign.get("rpdo_event_timer_ms")
+            if timer:
+                for d in group.drives.values():
+                    d.od.set(0x1400, 5, int(timer))
     except (OSError, ValueError, BusConfigError) as exc:
         print(f"drive_emulator: {exc}", file=sys.stderr)
         return 2
@@ -124,6 +163,8 @@ def main(argv: list[str] | None = None) -> int:
     report = group.report()
     report["exit_reason"] = reason
     report["sync_losses"] = loop.sync_losses
+    report["heartbeat_losses"] = loop.heartbeat_losses
+    report["injections"] = [i.as_dict() for i in injection_log(buses)]
     if args.report:
         Path(args.report).write_text(json.dumps(report, indent=1))
     if args.truth:

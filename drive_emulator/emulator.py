@@ -30,6 +30,18 @@ from protocols.cia402 import State
 log = logging.getLogger(__name__)
 
 PlantEvent = tuple[float, Callable[[Plant], None], str]
+SENSOR_FAULTS = ("sensor_noise", "sensor_bias", "sensor_stuck", "encoder_jump")
+
+
+@dataclass(frozen=True)
+class SensorFault:
+    """An encoder fault on one axis from time ``t`` (s) on: noise (σ in m), bias (m),
+    stuck (at the reading of time t, plus ``magnitude``), jump (a step of m)."""
+
+    kind: str
+    axis: int
+    magnitude: float
+    t: float
 
 
 @dataclass
@@ -55,6 +67,8 @@ class DriveGroup:
         master_node: int = 127,
         events: Sequence[PlantEvent] = (),
         telemetry: DriveTelemetry | None = None,
+        sensor_faults: Sequence[SensorFault] = (),
+        seed: int = 0,
     ) -> None:
         nodes = [n for group in bus_nodes for n in group]
         if len(nodes) != plant.n_axes:
@@ -88,6 +102,9 @@ class DriveGroup:
         self._sample: tuple[np.ndarray, np.ndarray] | None = None
         self._events = sorted(events, key=lambda e: e[0])
         self.telemetry = telemetry
+        self.sensor_faults = list(sensor_faults)
+        self._stuck: dict[int, float] = {}
+        self._sensor_rng = np.random.default_rng(seed + 7919)
         self._period_ns = round(period * 1e9)
         self._seen_transitions = dict.fromkeys(nodes, 0)
         self._seen_emcy = dict.fromkeys(nodes, 0)
@@ -160,7 +177,7 @@ class DriveGroup:
             log.info("plant event at t=%.4f s: %s", t, what)
         if self._sample is None:
             s = self.plant.measure()
-            self._sample = (s.q, s.qdot)
+            self._sample = (self._faulty(t, s.q), s.qdot)
             truth = self.plant.truth()
             self.truth_t.append(t)
             self.truth_q.append(truth.q)
@@ -175,6 +192,22 @@ class DriveGroup:
         if all(self._synced):
             self._advance()
         return out
+
+    def _faulty(self, t: float, q: np.ndarray) -> np.ndarray:
+        """The encoder reading with the injected sensor faults (none: ``q`` itself)."""
+        if not self.sensor_faults:
+            return q
+        q = q.copy()
+        for f in self.sensor_faults:
+            if t + 1e-12 < f.t:
+                continue
+            if f.kind == "sensor_noise":
+                q[f.axis] += self._sensor_rng.normal(0.0, f.magnitude)
+            elif f.kind == "sensor_bias" or f.kind == "encoder_jump":
+                q[f.axis] += f.magnitude
+            elif f.kind == "sensor_stuck":
+                q[f.axis] = self._stuck.setdefault(f.axis, float(q[f.axis]) + f.magnitude)
+        return q
 
     def truth_arrays(self) -> dict[str, np.ndarray]:
         out = {"t": np.array(self.truth_t), "q": np.array(self.truth_q)}

@@ -55,7 +55,7 @@ class RunConfig:
     load_step: LoadStep | None = None
     allow_bus_overload: bool = False
     lockstep_watchdog: float = 2.0  # s of wall time without SYNC before the drives react
-    reply_timeout: float = 2.0  # s of wall time the master waits for a cycle's TPDOs
+    reply_timeout: float = 1.0  # s of wall time the master waits for a cycle's TPDOs
     heartbeat_consumer_ms: int = 1000  # master heartbeat timeout set in each drive (0x1016)
     deadline_leaky_limit: int = 10  # misses (net of on-time cycles) before fault-stop
     deadline_hard_periods: float = 2.0  # a command later than this many periods trips at once
@@ -63,6 +63,8 @@ class RunConfig:
     rt_cpu: int = -1  # CPU for the controller with rt_settings (-1: the last one)
     busy_tail_us: int = 50  # realtime: busy-wait this long before each deadline
     inject_overrun: str = ""  # fault injection "CYCLE:COUNT:EXTRA_US": compute made late
+    faults: str = ""  # fault schedule: a TOML file, or "default" for the default campaign
+    fault: str = ""  # the one entry of the schedule to inject ("" = every entry)
     record: bool = True  # telemetry over Zenoh to a recorder writing runs/<id>/run.mcap
     telemetry_endpoint: str = ""  # the recorder's Zenoh endpoint (hil run picks one)
     has_brake: bool = True
@@ -255,3 +257,19 @@ def overrun_spec(cfg: RunConfig) -> tuple[int, int, int] | None:
             "inject_overrun", cfg.inject_overrun, "CYCLE >= 0, COUNT >= 1, EXTRA_US > 0"
         )
     return int(first), int(count), round(extra_us * 1e3)
+
+
+def fault_schedule(cfg: RunConfig):  # type: ignore[no-untyped-def]
+    """The fault schedule of the run (None without one), reduced to ``cfg.fault``."""
+    if not cfg.faults:
+        return None
+    from hil.faults_schedule import FaultScheduleError, default_campaign_path, load_schedule
+
+    path = default_campaign_path() if cfg.faults == "default" else Path(cfg.faults)
+    try:
+        schedule = load_schedule(path)
+        return schedule.single(cfg.fault) if cfg.fault else schedule
+    except FaultScheduleError as exc:
+        raise ConfigError("faults", cfg.faults, str(exc)) from None
+    except OSError as exc:
+        raise ConfigError("faults", cfg.faults, f"a readable schedule file ({exc})") from None

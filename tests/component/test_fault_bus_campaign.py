@@ -172,14 +172,21 @@ def test_tpdo_loss_stops_the_lockstep_master_in_the_cycle_it_happens(campaign_ru
     out = campaign_run("tpdo_loss", reply_timeout=1.0)
     fault = CAMPAIGN.single("tpdo_loss").faults[0]
     assert isinstance(fault, WireFault) and fault.direction == "rx"
-    assert out.error is not None and "node(s) [1]" in str(out.error)
-    assert out.master.cycle - out.first_injection_cycle() <= within("tpdo_loss")
+    res = out.result
+    assert out.error is None and res is not None and res.trip is not None
+    assert res.trip.kind == "no_reply" and "node(s) [1]" in res.trip.message
+    detected = res.enable_cycles + res.trip.cycle  # the SYNC index of the tripping cycle
+    assert 0 <= detected - out.first_injection_cycle() <= within("tpdo_loss")
+    # fault-stop: the drives were quick-stopped (node 1 answers again after the lost frame)
+    assert set(res.final_states.values()) <= {"SWITCH_ON_DISABLED", "QUICK_STOP_ACTIVE", "FAULT"}
 
 
 def test_sync_loss_is_seen_by_the_drives_and_the_master(campaign_run) -> None:
     out = campaign_run("sync_loss", reply_timeout=2.0, sync_timeout=0.5)
-    assert out.error is not None  # no SYNC, no TPDO
-    assert out.master.cycle - out.first_injection_cycle() <= within("sync_loss")
+    res = out.result
+    assert res is not None and res.trip is not None and res.trip.kind == "no_reply"
+    detected = res.enable_cycles + res.trip.cycle  # no SYNC, no TPDO: the master trips
+    assert 0 <= detected - out.first_injection_cycle() <= within("sync_loss")
     # the drives' wall-clock watchdog (0.5 s here, lockstep) sent the SYNC timeout EMCY
     assert {n for _, n, _ in out.emcy(co.EmcyCode.SYNC_TIMEOUT)} == set(NODES)
 

@@ -79,14 +79,14 @@ def test_leaky_counter_is_floored_at_zero():
 
 def test_hard_limit_trips_on_one_cycle_later_than_two_periods():
     mon = DeadlineMonitor(T, 10, leaky_limit=100, hard_limit_periods=2)
-    late(mon, 0, lateness=2 * T)  # exactly at the limit: a miss, no trip
+    late(mon, 0, lateness=T)  # the cycle took exactly 2 periods: a miss, no trip
     assert mon.trip is None
     on_time(mon, 1)
-    late(mon, 2, lateness=2 * T + 1)
+    late(mon, 2, lateness=T + 1)
     reason = mon.trip
     assert reason is not None
     assert mon.trip_cycle == 2
-    assert "cycle 2: command late by 1000.001 µs > hard limit 1000.0 µs" in reason
+    assert "cycle 2: command took 1000.001 µs > hard limit 1000.0 µs" in reason
 
 
 def test_first_trip_reason_is_kept(caplog):
@@ -109,9 +109,9 @@ def test_lockstep_judges_end_to_end_against_the_period():
     assert a["slack_ns"].tolist() == [50_000, -20_000]
     assert mon.trip_cycle == 1
     hard = DeadlineMonitor(T, 10, leaky_limit=10, lockstep=True)
-    hard.record(0, 0, 0, 1, 3 * T, 0)  # late by 2 periods: not past the limit
+    hard.record(0, 0, 0, 1, 2 * T, 0)  # took 2 periods: a miss, not past the limit
     assert hard.trip is None
-    hard.record(1, 0, 0, 1, 3 * T + 1, 0)
+    hard.record(1, 0, 0, 1, 2 * T + 1, 0)
     assert hard.trip_cycle == 1
     assert "wake_latency_ns" not in hard.stats()["figures"]
 
