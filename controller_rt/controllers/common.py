@@ -271,8 +271,8 @@ class NominalModel:
         return self.k_f * (self.f_v * qdot + self.f_s * np.tanh(qdot / self.phi_friction))
 
     def twist(self, X: np.ndarray, qdot: np.ndarray) -> np.ndarray:
-        """Platform twist [v; ω] with J·twist = q̇."""
-        return np.linalg.solve(self.model.jacobian(X), qdot)
+        """Platform twist [v; ω] with J·twist = q̇ (the model's LAPACK path)."""
+        return np.asarray(self.model.twist_from_joint_rates(X, qdot))
 
     def dynamics(
         self, X: np.ndarray, twist: np.ndarray
