@@ -50,6 +50,7 @@ class AFbSMC(ReferenceController):
         self.gain_k = np.full(self.n, self.k1)
         self.gain_ks = np.full(self.n, self.k2)
         self._nu = np.zeros(self.n)
+        self._th = np.zeros(self.n)
         self._ff = np.zeros((1, self.n))
 
     def _prepare(self, ref: ReferenceTable) -> None:
@@ -76,11 +77,13 @@ class AFbSMC(ReferenceController):
         np.multiply(nu, self.delta2, out=self.gain_ks)
         self.gain_ks += self.k2
         np.multiply(s, self.gain_k, out=t)
-        smooth_sign(s, self.phi, out=b)
-        b *= self.gain_ks
+        th = self._th
+        smooth_sign(s, self.phi, out=th)
+        np.multiply(th, self.gain_ks, out=b)
         t += b
         t += self._ff[i]
-        self.sigma.step(s)
+        # σ_{k+1} from the same tanh(s_k/φ) (computed once per cycle)
+        self.sigma.step_switched(th)
         return t.copy()
 
     def diagnostics(self) -> dict[str, np.ndarray]:

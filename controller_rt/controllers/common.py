@@ -126,8 +126,12 @@ class SigmaFilter:
     def step(self, s: np.ndarray) -> None:
         """Advance σ by one period with input s_k (in place)."""
         smooth_sign(s, self.phi, out=self._buf)
+        self.step_switched(self._buf)
+
+    def step_switched(self, th: np.ndarray) -> None:
+        """Advance σ with tanh(s_k/φ) already computed (``th``; not modified)."""
         self.sigma *= self.a
-        self._buf *= 1.0 - self.a
+        np.multiply(th, 1.0 - self.a, out=self._buf)
         self.sigma += self._buf
 
 
