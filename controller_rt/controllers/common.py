@@ -126,8 +126,12 @@ class SigmaFilter:
     def step(self, s: np.ndarray) -> None:
         """Advance σ by one period with input s_k (in place)."""
         smooth_sign(s, self.phi, out=self._buf)
+        self.step_switched(self._buf)
+
+    def step_switched(self, th: np.ndarray) -> None:
+        """Advance σ with tanh(s_k/φ) already computed (``th``; not modified)."""
         self.sigma *= self.a
-        self._buf *= 1.0 - self.a
+        np.multiply(th, 1.0 - self.a, out=self._buf)
         self.sigma += self._buf
 
 
@@ -271,8 +275,8 @@ class NominalModel:
         return self.k_f * (self.f_v * qdot + self.f_s * np.tanh(qdot / self.phi_friction))
 
     def twist(self, X: np.ndarray, qdot: np.ndarray) -> np.ndarray:
-        """Platform twist [v; ω] with J·twist = q̇."""
-        return np.linalg.solve(self.model.jacobian(X), qdot)
+        """Platform twist [v; ω] with J·twist = q̇ (the model's LAPACK path)."""
+        return np.asarray(self.model.twist_from_joint_rates(X, qdot))
 
     def dynamics(
         self, X: np.ndarray, twist: np.ndarray
