@@ -72,7 +72,7 @@ _OWN_FLAGS = {
     "--install-only",
     "--kvm",
     "--keep",
-    "--no-cache",
+    "--plain-vm",
     "--plugins",
     "-h",
     "--help",
@@ -190,9 +190,10 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     )
     parser.add_argument("--keep", action="store_true", help="keep the temporary rwdir")
     parser.add_argument(
-        "--no-cache",
+        "--plain-vm",
         action="store_true",
-        help="VM: do not serve the interpreter and repo from a cached 9p mount",
+        help="VM: boot as the plain virtme-ng recipe does (no cached 9p mount for the "
+        "interpreter and repo, no blacklist of unused kernel modules)",
     )
     parser.add_argument(
         "--plugins",
@@ -472,6 +473,18 @@ _CACHE_QEMU_OPTS = (
 )
 
 
+# Modules udev would load for QEMU's q35 machine that the tests never use (KVM inside
+# the guest, AHCI/CD-ROM, watchdogs, input, crypto accelerators). Loading them over the
+# uncached 9p root under emulation costs ~10 s of boot (measured: guest uptime at the
+# start of the script 18.7 s with this list, 29.9 s without).
+UNUSED_MODULES = (
+    "kvm_amd,kvm_intel,kvm,ccp,irqbypass,sr_mod,cdrom,sg,iTCO_wdt,iTCO_vendor_support,"
+    "intel_pmc_bxt,i6300esb,lpc_ich,i2c_i801,i2c_smbus,ahci,libahci,libata,scsi_mod,"
+    "evdev,psmouse,pcspkr,serio_raw,crct10dif_pclmul,crc32_pclmul,crc32c_intel,"
+    "ghash_clmulni_intel,sha512_ssse3,sha256_ssse3,sha1_ssse3,aesni_intel,crypto_simd,cryptd"
+)
+
+
 def cached_roots(rwdir: Path) -> list[Path]:
     """Directories to serve from the cached mount: interpreter prefixes and the repo."""
     candidates = {
@@ -522,8 +535,9 @@ def vng_command(kernel: Path, rwdir: Path, script: Path, args: argparse.Namespac
     ]
     if not args.kvm:
         cmd.insert(3, "--disable-kvm")
-    if not args.no_cache:
+    if not args.plain_vm:
         cmd.append(f"--qemu-opts={_CACHE_QEMU_OPTS}")  # "=": the value starts with "-"
+        cmd.append(f"--append=modprobe.blacklist={UNUSED_MODULES}")
     return cmd
 
 
@@ -555,7 +569,7 @@ def run_in_vm(
             repo=shlex.quote(str(REPO_ROOT)),
             python=shlex.quote(sys.executable),
             pytest_args=shlex.join(pytest_args),
-            cache_setup="" if args.no_cache else cache_setup_script(cached_roots(rwdir)),
+            cache_setup="" if args.plain_vm else cache_setup_script(cached_roots(rwdir)),
             # Third-party pytest plugins (hypothesis, benchmark, ...) cost tens of
             # seconds to import in the guest; a test that needs one passes -p NAME.
             plugin_env="" if args.plugins else "export PYTEST_DISABLE_PLUGIN_AUTOLOAD=1",
@@ -620,6 +634,25 @@ def run_in_vm(
 # --------------------------------------------------------------------------- main
 
 
+def precheck_on_host(pytest_args: list[str]) -> int | None:
+    """Collect the selection on the host first (seconds, not a VM boot).
+
+    Returns:
+        pytest's status when collection already decides the outcome (usage error,
+        collection error, nothing selected), else None.
+    """
+    cmd = [sys.executable, "-m", "pytest", "--collect-only", "-q", "-p", "no:cacheprovider"]
+    proc = subprocess.run(
+        [*cmd, *pytest_args], cwd=REPO_ROOT, capture_output=True, text=True, check=False
+    )
+    if proc.returncode == 0:
+        return None
+    sys.stdout.write(proc.stdout)
+    sys.stderr.write(proc.stderr)
+    say(f"pytest collection on the host failed (exit {proc.returncode}): not booting the VM")
+    return proc.returncode
+
+
 def choose_mode(args: argparse.Namespace) -> str:
     """Decide native vs vm, preparing native interfaces when native is chosen."""
     if args.mode == "vm":
@@ -673,8 +706,12 @@ def main(argv: list[str] | None = None) -> int:
                 if mode == "native":
                     rc = run_native(pytest_args, rwdir, args.timeout)
                 else:
-                    ensure_vm_tools(args.kernel, install=not args.no_install, timings=timings)
-                    rc = run_in_vm(pytest_args, rwdir, args, timings)
+                    pre = precheck_on_host(pytest_args)
+                    if pre is not None:
+                        rc = pre
+                    else:
+                        ensure_vm_tools(args.kernel, install=not args.no_install, timings=timings)
+                        rc = run_in_vm(pytest_args, rwdir, args, timings)
             finally:
                 if not args.rwdir and not args.keep:
                     shutil.rmtree(rwdir, ignore_errors=True)
