@@ -408,7 +408,10 @@ def ensure_vm_tools(kernel: str | None, install: bool, timings: Timings) -> None
                 f"missing {', '.join(apt_missing)}; installing needs root: "
                 f"apt-get install -y --no-install-recommends {' '.join(APT_PACKAGES)}",
             )
-        env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+        # INITRD=No: virtme-ng builds its own initramfs, so the kernel package's hook
+        # need not generate one (measured: apt install 65 s with it vs 164 s without,
+        # same host load).
+        env = dict(os.environ, DEBIAN_FRONTEND="noninteractive", INITRD="No")
         spent += _timed_run(["apt-get", "update", "-q"], env)
         spent += _timed_run(
             ["apt-get", "install", "-y", "-q", "--no-install-recommends", *APT_PACKAGES], env
