@@ -586,9 +586,13 @@ def run_in_vm(
     start = time.monotonic()
     # Our stdout may be a regular file (CI logs): QEMU's file chardev would truncate it,
     # so the guest's output always goes through a pipe that we copy.
+    # vng runs its helper `virtme-run` through PATH: put vng's own directory first.
+    env = dict(os.environ)
+    env["PATH"] = os.pathsep.join([str(Path(cmd[0]).parent), env.get("PATH", "")])
     proc = subprocess.Popen(
         cmd,
         cwd=REPO_ROOT,
+        env=env,
         stdin=subprocess.DEVNULL,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
