@@ -51,6 +51,7 @@ class DriveCounters:
     rpdos: int = 0
     rpdo_length_errors: int = 0
     missed_rpdos: int = 0  # SYNCs with no fresh RPDO since the previous one
+    first_missed_rpdo_t: float | None = None  # emulated time of the first miss (campaign latency)
     sdo_requests: int = 0
     sdo_aborts: int = 0
     illegal_commands: int = 0
@@ -348,6 +349,8 @@ class EmulatedDrive:
             self._e_target.value = self._latched_torque
         elif self.counters.syncs > 1:
             self.counters.missed_rpdos += 1
+            if self.counters.first_missed_rpdo_t is None:
+                self.counters.first_missed_rpdo_t = t
         self._fresh_rpdo = False
         frames += self.check_rpdo_timeout(t)
         counts = self.units.position_counts(q)

@@ -314,6 +314,7 @@ class DriveGroup:
                     "syncs": d.counters.syncs,
                     "rpdos": d.counters.rpdos,
                     "missed_rpdos": d.counters.missed_rpdos,
+                    "first_missed_rpdo_t": d.counters.first_missed_rpdo_t,
                     "rpdo_length_errors": d.counters.rpdo_length_errors,
                     "illegal_commands": d.counters.illegal_commands,
                     "sdo_aborts": d.counters.sdo_aborts,

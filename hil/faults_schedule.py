@@ -607,22 +607,31 @@ def describe(f: Fault) -> str:
 
 
 def register(subparsers: Any) -> None:
-    """``hil faults``: validate a fault schedule (or --fault specs) and list its entries."""
+    """``hil faults list``: validate a fault schedule (or --fault specs) and list its
+    entries; ``hil faults run``: run the campaign (:mod:`hil.campaign`). A bare
+    ``hil faults`` lists the default campaign."""
     p = subparsers.add_parser(
         "faults",
-        help="validate and list a fault schedule",
-        description="Validate a fault schedule TOML (default: the shipped campaign) or "
-        "compact --fault specs, and list what each entry injects.",
+        help="list a fault schedule, or run the fault-injection campaign",
+        description="list: validate a fault schedule TOML (default: the shipped campaign) "
+        "or compact --fault specs and list what each entry injects; run: one run per entry, "
+        "judged against its expectation.",
     )
-    p.add_argument("schedule", nargs="?", help="schedule TOML (default: faults_default.toml)")
-    p.add_argument(
+    p.set_defaults(func=_cli, schedule=None, fault=[])
+    actions = p.add_subparsers(dest="faults_action", metavar="ACTION")
+    lp = actions.add_parser("list", help="validate and list a fault schedule")
+    lp.add_argument("schedule", nargs="?", help="schedule TOML (default: faults_default.toml)")
+    lp.add_argument(
         "--fault",
         action="append",
         default=[],
         metavar="SPEC",
         help="compact fault KIND[@AT]:FIELD=VALUE,... (repeatable; instead of a file)",
     )
-    p.set_defaults(func=_cli)
+    lp.set_defaults(func=_cli)
+    from hil import campaign  # the runner imports this module: import it late
+
+    campaign.register(actions)
 
 
 def _cli(args: Any) -> int:

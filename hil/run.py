@@ -18,6 +18,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -93,8 +94,21 @@ def _tail(path: Path, lines: int = 5) -> str:
     return "\n".join(text[-lines:])
 
 
-def launch(cfg: hcfg.RunConfig, run_dir: Path, timeout: float | None = None) -> RunOutcome:
-    """Run both processes for ``cfg`` with their files in ``run_dir``."""
+Procs = dict[str, "subprocess.Popen[bytes]"]
+
+
+def launch(
+    cfg: hcfg.RunConfig,
+    run_dir: Path,
+    timeout: float | None = None,
+    on_started: Callable[[Procs], None] | None = None,
+) -> RunOutcome:
+    """Run both processes for ``cfg`` with their files in ``run_dir``.
+
+    ``on_started`` is called once both processes are started, with them by name
+    (``"drive_emulator"``, ``"controller"``): the fault campaign uses it to kill one
+    mid-run. It must not block (start a thread for anything that waits).
+    """
     cfg = resolve_buses(cfg)
     run_dir.mkdir(parents=True, exist_ok=True)
     recorder = None
@@ -168,10 +182,17 @@ def launch(cfg: hcfg.RunConfig, run_dir: Path, timeout: float | None = None) -> 
             env=env,
         )
         procs.append(ctl)
+        if on_started is not None:
+            on_started({"drive_emulator": drv, "controller": ctl})
         deadline = time.monotonic() + limit
+        drv_dead_at: float | None = None
         while ctl.poll() is None:
             if drv.poll() is not None and drv.returncode != 0:
-                break
+                # give the controller its reply timeout to notice and fault-stop (its
+                # summary says what it saw) before it is terminated
+                drv_dead_at = drv_dead_at or time.monotonic()
+                if time.monotonic() - drv_dead_at > cfg.reply_timeout + 5.0:
+                    break
             if time.monotonic() > deadline:
                 raise TimeoutError(f"run did not finish within {limit:.0f} s")
             with contextlib.suppress(subprocess.TimeoutExpired):
@@ -186,6 +207,9 @@ def launch(cfg: hcfg.RunConfig, run_dir: Path, timeout: float | None = None) -> 
     rec_report = None
     if recorder is not None:
         try:
+            if any(p.returncode is not None and p.returncode < 0 for p in procs):
+                # a process killed by a signal never sends its end of stream
+                raise TimeoutError("a publisher was killed")
             rec_report = recorder.wait_report(20.0)
         except (TimeoutError, RuntimeError, subprocess.TimeoutExpired):
             rec_report = recorder.stop(20.0) if recorder.proc.poll() is None else None

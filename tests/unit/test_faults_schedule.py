@@ -204,6 +204,6 @@ def test_the_faults_subcommand_lists_the_campaign_and_refuses_a_bad_spec(
     for name in load_schedule(default_campaign_path()).names():
         assert f"  {name}: " in out
     assert "rpdo_burst_loss: burst_loss tx 0x201 at controller" in out
-    args = parser.parse_args(["faults", "--fault", "loss:probability=2"])
+    args = parser.parse_args(["faults", "list", "--fault", "loss:probability=2"])
     assert args.func(args) == 2
     assert "probability = 2" in capsys.readouterr().err
