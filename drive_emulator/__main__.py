@@ -145,7 +145,8 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, ValueError, BusConfigError) as exc:
         print(f"drive_emulator: {exc}", file=sys.stderr)
         return 2
-    sync_timeout = 1.5 * cfg.period if cfg.mode == "realtime" else cfg.lockstep_watchdog
+    realtime = cfg.mode == "realtime"
+    sync_timeout = cfg.sync_timeout_periods * cfg.period if realtime else cfg.lockstep_watchdog
     loop = EmulatorLoop(group, buses, sync_timeout=sync_timeout)
     log.info(
         "%d drives %s on %s, plant %s, ready",

@@ -61,6 +61,7 @@ log = logging.getLogger(__name__)
 # Enabled within this many cycles of the detection (10 ms at 2 kHz); a schedule's
 # [campaign] safe_within_cycles overrides it.
 SAFE_WITHIN_CYCLES = 20
+START_RETRIES = 1
 DRIVE_SIDE_LINES = ("SYNC timeout", "master heartbeat lost")
 
 
@@ -98,6 +99,7 @@ class EntryResult:
     expect_emcy: list[str]
     matches: bool
     problems: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
     run_dir: str = ""
     wall_s: float = 0.0
 
@@ -123,6 +125,7 @@ class Killer:
     other side's detection (wall clock: after a kill no SYNC clock advances in lockstep)."""
 
     def __init__(self, fault: OtherFault, run_dir: Path) -> None:
+        self.fault = fault
         self.which = str(fault.params.get("which", ""))
         if self.which not in ("controller", "drive_emulator"):
             raise FaultScheduleError(
@@ -266,10 +269,10 @@ def _detections(
         if drives.get("unknown_frames"):
             ids = ",".join(drives.get("unknown_ids", {}))
             out.append(Detection(None, f"drives saw unknown frames {ids}"))
-        if drives.get("sync_losses"):
-            out.append(Detection(None, "drives: SYNC timeout"))
-        if drives.get("heartbeat_losses"):
-            out.append(Detection(None, "drives: master heartbeat lost"))
+        # sync_losses / heartbeat_losses are not counted on their own: in lockstep they
+        # are wall-clock watchdogs that also fire outside Operation Enabled (a stalled
+        # start-up or the end of a run on a loaded machine); when they hit a running
+        # drive its EMCY (0x8100 / 0x8130) reaches the master and counts, with its cycle.
     return out
 
 
@@ -351,9 +354,7 @@ def judge(
             notes.append(f"node(s) {','.join(bad)} left in OPERATION_ENABLED")
         if open_brakes:
             notes.append(f"brake open at node(s) {','.join(open_brakes)}")
-        tripped = bool((result or {}).get("trip")) or any(
-            s == "FAULT" for s in final.values()
-        )
+        tripped = bool((result or {}).get("trip")) or any(s == "FAULT" for s in final.values())
         if tripped and detected and timed and cfg.record:
             left = _drive_events(run_dir, period_ns)
             t_det = int(timed[0].cycle or 0)
@@ -441,14 +442,33 @@ def run_entry(
     if isinstance(fault, OtherFault) and fault.kind == "kill_process":
         killer = Killer(fault, run_dir)
     t0 = time.monotonic()
-    try:
-        out = launch(cfg, run_dir, on_started=killer)
-    finally:
+    notes = []
+    for attempt in range(1 + START_RETRIES):
+        try:
+            out = launch(cfg, run_dir, on_started=killer)
+        finally:
+            if killer is not None:
+                killer.join()
+        if attempt == START_RETRIES or _loop_started(run_dir):
+            break
+        # every fault starts after the cyclic loop: a run that never got there failed at
+        # start-up (a loaded machine: process, Zenoh or boot-up timeouts), not because
+        # of the fault; run it again once, and say so
+        why = out.message.strip().splitlines()[-1:] or [f"exit status {out.status}"]
+        notes.append(f"start-up failed ({why[0]}), run again")
+        log.warning("%s: start-up failed (%s); running it again", fault.name, why[0])
+        cfg = hcfg.from_mapping({"run_id": uuid.uuid4().hex[:8]}, cfg)
         if killer is not None:
-            killer.join()
+            killer = Killer(killer.fault, run_dir)
     res = judge(fault, out.config, out.status, out.result, out.drives, run_dir, killer, safe_within)
+    res.notes = notes
     res.wall_s = time.monotonic() - t0
     return res
+
+
+def _loop_started(run_dir: Path) -> bool:
+    log_path = run_dir / "controller.log"
+    return log_path.exists() and "cyclic loop started" in log_path.read_text(errors="replace")
 
 
 # -- the campaign ------------------------------------------------------------------
@@ -531,6 +551,7 @@ _COLUMNS = (
     "expect_within_cycles",
     "matches",
     "problems",
+    "notes",
     "status",
     "run_dir",
 )
@@ -548,7 +569,11 @@ def format_table(c: CampaignResult) -> str:
     lines = [head, "-" * len(head)]
     for r in c.rows:
         lat = "-" if r.latency_cycles is None else str(r.latency_cycles)
-        ms = "-" if r.latency_ms is None else f"{r.latency_ms:.1f}" + ("w" if r.latency_clock == "wall" else "")
+        ms = (
+            "-"
+            if r.latency_ms is None
+            else f"{r.latency_ms:.1f}" + ("w" if r.latency_clock == "wall" else "")
+        )
         exp = "-" if r.expect_detected is None else ("det" if r.expect_detected else "none")
         states = ",".join(f"{n}:{s}" for n, s in r.final_states.items())
         lines.append(
@@ -558,6 +583,8 @@ def format_table(c: CampaignResult) -> str:
         lines.append(f"{'':<27}reaction: {r.reaction}")
         if r.detected_by:
             lines.append(f"{'':<27}detected by: {r.detected_by}")
+        for n in r.notes:
+            lines.append(f"{'':<27}note: {n}")
         if r.problems:
             lines.append(f"{'':<27}NOT AS EXPECTED: {'; '.join(r.problems)}")
     det, inj = c.coverage
@@ -588,10 +615,7 @@ def write_tables(c: CampaignResult, out_dir: Path) -> tuple[Path, Path]:
         for r in c.rows:
             d = asdict(r)
             w.writerow(
-                [
-                    json.dumps(d[k]) if isinstance(d[k], dict | list) else d[k]
-                    for k in _COLUMNS
-                ]
+                [json.dumps(d[k]) if isinstance(d[k], dict | list) else d[k] for k in _COLUMNS]
             )
     return js, cs
 

@@ -62,6 +62,9 @@ class RunConfig:
     rt_settings: bool = False  # realtime: SCHED_FIFO, CPU affinity, mlockall (fall back if refused)
     rt_cpu: int = -1  # CPU for the controller with rt_settings (-1: the last one)
     busy_tail_us: int = 50  # realtime: busy-wait this long before each deadline
+    sync_timeout_periods: float = (
+        1.5  # realtime: drives' SYNC timeout, SPEC §1.5 (relax to measure)
+    )
     inject_overrun: str = ""  # fault injection "CYCLE:COUNT:EXTRA_US": compute made late
     faults: str = ""  # fault schedule: a TOML file, or "default" for the default campaign
     fault: str = ""  # the one entry of the schedule to inject ("" = every entry)
@@ -163,6 +166,8 @@ def validate(cfg: RunConfig) -> RunConfig:
         raise ConfigError("deadline_leaky_limit", cfg.deadline_leaky_limit, ">= 0")
     if not cfg.deadline_hard_periods > 0:
         raise ConfigError("deadline_hard_periods", cfg.deadline_hard_periods, "> 0 periods")
+    if not cfg.sync_timeout_periods > 1.0:
+        raise ConfigError("sync_timeout_periods", cfg.sync_timeout_periods, "> 1 period")
     if not 0 <= cfg.busy_tail_us < 1e6 / cfg.rate_hz:
         raise ConfigError("busy_tail_us", cfg.busy_tail_us, "0 .. one period in µs")
     if cfg.inject_overrun:
