@@ -35,7 +35,7 @@ FIGURES = (
     ("end_to_end_ns", "end-to-end"),
     ("slack_ns", "slack"),
 )
-STATS = ("p50", "p99", "p999", "max")
+STATS = (("p50", "p50"), ("p99", "p99"), ("p999", "p99.9"), ("max", "max"))
 
 
 @dataclass
@@ -131,12 +131,13 @@ def format_table(runs: list[BenchRun]) -> str:
     w = max(16, *(len(r.label) + 2 for r in runs))
     lines = [f"{'':<22}" + "".join(f"{r.label:>{w}}" for r in runs)]
     for key, name in FIGURES:
-        for st in STATS:
+        for st, st_name in STATS:
             cells = []
             for r in runs:
                 fig = ((r.result or {}).get("deadline") or {}).get("figures", {}).get(key, {})
                 cells.append(_cell(fig.get(st)))
-            lines.append(f"{name + ' ' + st + ' µs':<22}" + "".join(f"{c:>{w}}" for c in cells))
+            label = f"{name} {st_name} µs"
+            lines.append(f"{label:<22}" + "".join(f"{c:>{w}}" for c in cells))
     rows: list[tuple[str, list[str]]] = []
     for name, get in (
         ("cycles run", lambda d, r: _cell(r.get("cycles"), "{:d}")),

@@ -449,18 +449,24 @@ def run_entry(
         finally:
             if killer is not None:
                 killer.join()
-        if attempt == START_RETRIES or _loop_started(run_dir):
+        res = judge(
+            fault, out.config, out.status, out.result, out.drives, run_dir, killer, safe_within
+        )
+        started = _loop_started(run_dir)
+        if attempt == START_RETRIES or (started and (res.injected or out.status == 0)):
             break
-        # every fault starts after the cyclic loop: a run that never got there failed at
-        # start-up (a loaded machine: process, Zenoh or boot-up timeouts), not because
-        # of the fault; run it again once, and say so
-        why = out.message.strip().splitlines()[-1:] or [f"exit status {out.status}"]
-        notes.append(f"start-up failed ({why[0]}), run again")
-        log.warning("%s: start-up failed (%s); running it again", fault.name, why[0])
+        # every fault starts after the cyclic loop: a run that never got there, or that
+        # ended before the injection, failed on the machine (a loaded one: process,
+        # Zenoh, boot-up or wall-clock heartbeat timeouts), not because of the fault;
+        # run it again once, and say so
+        lines = out.message.strip().splitlines()
+        why = lines[-1] if lines else f"exit status {out.status}"
+        what = "start-up failed" if not started else "ended before the injection"
+        notes.append(f"{what} ({why}), run again")
+        log.warning("%s: %s (%s); running it again", fault.name, what, why)
         cfg = hcfg.from_mapping({"run_id": uuid.uuid4().hex[:8]}, cfg)
         if killer is not None:
             killer = Killer(killer.fault, run_dir)
-    res = judge(fault, out.config, out.status, out.result, out.drives, run_dir, killer, safe_within)
     res.notes = notes
     res.wall_s = time.monotonic() - t0
     return res
@@ -576,6 +582,8 @@ def format_table(c: CampaignResult) -> str:
         )
         exp = "-" if r.expect_detected is None else ("det" if r.expect_detected else "none")
         states = ",".join(f"{n}:{s}" for n, s in r.final_states.items())
+        if r.safe is None and r.final_states:
+            states += " (master's last view)"
         lines.append(
             f"{r.name:<25} {_yn(r.detected):>3} {lat:>7} {ms:>8} {_yn(r.safe):>4} "
             f"{_yn(r.recording_ok):>3} {exp:>4} {_yn(r.matches):>3}  {states}"
