@@ -6,13 +6,14 @@ bound, and a run without faults never trips."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 from hil.bus import BusSpec
 from hil.campaign import format_table, run_campaign, run_entry
 from hil.config import LoadStep, RunConfig
-from hil.faults_schedule import default_campaign_path, load_schedule
+from hil.faults_schedule import Fault, default_campaign_path, load_schedule
 from hil.run import launch
 
 pytestmark = pytest.mark.slow
@@ -25,12 +26,12 @@ def base(spec: BusSpec | None = None, **kw: object) -> RunConfig:
     return RunConfig(robot="demo2", buses=buses, **kw)  # type: ignore[arg-type]
 
 
-def entry(name: str):  # type: ignore[no-untyped-def]
+def entry(name: str) -> Fault:
     return load_schedule(default_campaign_path()).single(name).faults[0]
 
 
-def assert_safe(drives: dict[str, object]) -> None:
-    for node, d in drives["drives"].items():  # type: ignore[index]
+def assert_safe(drives: dict[str, Any]) -> None:
+    for node, d in drives["drives"].items():
         assert d["state"] in ("FAULT", "SWITCH_ON_DISABLED"), node
         assert d["brake"] is True, node
 
