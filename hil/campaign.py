@@ -62,6 +62,13 @@ log = logging.getLogger(__name__)
 # [campaign] safe_within_cycles overrides it.
 SAFE_WITHIN_CYCLES = 20
 START_RETRIES = 1
+# Run settings the campaign changes from the run defaults (``--set`` overrides them).
+# lockstep_watchdog: in lockstep the drives' SYNC timeout is this wall-clock watchdog
+# (2 s by default). It must fire before the master's reply timeout (1 s) and the drives'
+# master-heartbeat timeout (1 s), as the 1.5-period SYNC timeout does in realtime;
+# otherwise a lost SYNC ends in a heartbeat loss (0x8130) or a no_reply trip instead of
+# the SYNC timeout (0x8100) the campaign expects, depending on which wall clock wins.
+CAMPAIGN_DEFAULTS: dict[str, Any] = {"lockstep_watchdog": 0.5}
 DRIVE_SIDE_LINES = ("SYNC timeout", "master heartbeat lost")
 
 
@@ -647,7 +654,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def base_config(args: argparse.Namespace) -> hcfg.RunConfig:
-    over: dict[str, Any] = {"robot": args.robot, "mode": args.mode, "duration": args.duration}
+    over: dict[str, Any] = dict(CAMPAIGN_DEFAULTS)
+    over.update(robot=args.robot, mode=args.mode, duration=args.duration)
     if args.controller:
         over["controller"] = args.controller
     if args.no_record:

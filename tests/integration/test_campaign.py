@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 
 from hil.bus import BusSpec
-from hil.campaign import format_table, run_campaign, run_entry
+from hil.campaign import CAMPAIGN_DEFAULTS, format_table, run_campaign, run_entry
 from hil.config import LoadStep, RunConfig
 from hil.faults_schedule import Fault, default_campaign_path, load_schedule
 from hil.run import launch
@@ -53,7 +53,7 @@ def assert_safe(drives: dict[str, Any]) -> None:
 def test_each_trip_path_ends_in_its_documented_state(
     name: str, kind: str, node: int | None, states: dict[str, str], tmp_path: Path
 ) -> None:
-    r = run_entry(entry(name), base(), "default", tmp_path)
+    r = run_entry(entry(name), base(**CAMPAIGN_DEFAULTS), "default", tmp_path)
     assert r.status == 3, r.problems
     assert r.detected and r.matches, (r.problems, r.reaction)
     assert r.reaction.startswith(f"fault-stop {kind}:")
@@ -106,7 +106,8 @@ def test_the_default_campaign_detects_every_fault_class_it_expects_to(tmp_path: 
     # frame order it is a race (rpdo_late_past_next_sync is their lockstep form)
     wall_clock = {"rpdo_delay_beyond_period", "rpdo_jitter"}
     only = [n for n in expected if n not in wall_clock] + ["rpdo_duplicate", "rpdo_bit_flip"]
-    c = run_campaign(sched, "default", base(duration=1.0), tmp_path, only, workers=2)
+    cfg = base(duration=1.0, **CAMPAIGN_DEFAULTS)
+    c = run_campaign(sched, "default", cfg, tmp_path, only, workers=2)
     table = format_table(c)
     rows = {r.name: r for r in c.rows}
     assert set(rows) == set(only)
