@@ -106,7 +106,7 @@ def test_the_default_campaign_detects_every_fault_class_it_expects_to(tmp_path: 
     # frame order it is a race (rpdo_late_past_next_sync is their lockstep form)
     wall_clock = {"rpdo_delay_beyond_period", "rpdo_jitter"}
     only = [n for n in expected if n not in wall_clock] + ["rpdo_duplicate", "rpdo_bit_flip"]
-    cfg = base(duration=1.0, **CAMPAIGN_DEFAULTS)
+    cfg = base(duration=0.5, **CAMPAIGN_DEFAULTS)
     c = run_campaign(sched, "default", cfg, tmp_path, only, workers=2)
     table = format_table(c)
     rows = {r.name: r for r in c.rows}
