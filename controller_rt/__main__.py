@@ -166,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
             busy_tail_ns=cfg.busy_tail_us * 1000,
             overrun=overrun,
             telemetry=tel,
+            max_stale=cfg.stale_feedback_limit,
         )
         if realtime and cfg.rt_settings:
             cpu = cfg.rt_cpu if cfg.rt_cpu >= 0 else (os.cpu_count() or 1) - 1

@@ -62,9 +62,8 @@ class RunConfig:
     rt_settings: bool = False  # realtime: SCHED_FIFO, CPU affinity, mlockall (fall back if refused)
     rt_cpu: int = -1  # CPU for the controller with rt_settings (-1: the last one)
     busy_tail_us: int = 50  # realtime: busy-wait this long before each deadline
-    sync_timeout_periods: float = (
-        1.5  # realtime: drives' SYNC timeout, SPEC §1.5 (relax to measure)
-    )
+    stale_feedback_limit: int = 3  # realtime: cycles in a row without TPDO before no_reply
+    sync_timeout_periods: float = 1.5  # realtime: drives' SYNC timeout (SPEC §1.5)
     inject_overrun: str = ""  # fault injection "CYCLE:COUNT:EXTRA_US": compute made late
     faults: str = ""  # fault schedule: a TOML file, or "default" for the default campaign
     fault: str = ""  # the one entry of the schedule to inject ("" = every entry)
@@ -166,6 +165,8 @@ def validate(cfg: RunConfig) -> RunConfig:
         raise ConfigError("deadline_leaky_limit", cfg.deadline_leaky_limit, ">= 0")
     if not cfg.deadline_hard_periods > 0:
         raise ConfigError("deadline_hard_periods", cfg.deadline_hard_periods, "> 0 periods")
+    if cfg.stale_feedback_limit < 0:
+        raise ConfigError("stale_feedback_limit", cfg.stale_feedback_limit, ">= 0 cycles")
     if not cfg.sync_timeout_periods > 1.0:
         raise ConfigError("sync_timeout_periods", cfg.sync_timeout_periods, "> 1 period")
     if not 0 <= cfg.busy_tail_us < 1e6 / cfg.rate_hz:
