@@ -1,0 +1,98 @@
+"""hil.campaign.judge on report dictionaries shaped like the processes' (pure: no run)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from hil.campaign import judge
+from hil.config import RunConfig
+from hil.faults_schedule import default_campaign_path, load_schedule
+
+
+def fault(name: str) -> Any:
+    return load_schedule(default_campaign_path()).single(name).faults[0]
+
+
+def reports(
+    emcy: list[dict[str, Any]],
+    trip: dict[str, Any] | None,
+    states: tuple[str, str],
+    injection_cycle: int | None = 200,
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    inj = (
+        []
+        if injection_cycle is None
+        else [{"rule": "rpdo_burst_loss", "cycle": injection_cycle, "kind": "burst_loss"}]
+    )
+    result = {
+        "enable_cycles": 3,
+        "cycles": 201,
+        "emcy": emcy,
+        "trip": trip,
+        "injections": inj,
+        "final_states": {"1": states[0], "2": states[1]},
+    }
+    drive: dict[str, Any] = {
+        "missed_rpdos": 0,
+        "first_missed_rpdo_t": None,
+        "rpdo_length_errors": 0,
+        "emcy": [],
+        "brake": True,
+    }
+    drives = {
+        "cycles": 211,
+        "drives": {"1": {**drive, "state": states[0]}, "2": {**drive, "state": states[1]}},
+        "injections": [],
+    }
+    return result, drives
+
+
+CFG = RunConfig(robot="demo2", record=False)
+
+
+def test_latency_runs_from_the_first_injection_to_the_first_detection(tmp_path: Path) -> None:
+    trip = {"cycle": 200, "kind": "drive_fault", "message": "axis 0 (node 1): drive reports FAULT"}
+    res, drv = reports(
+        [{"cycle": 203, "node": 1, "code": "0x8250"}], trip, ("FAULT", "SWITCH_ON_DISABLED")
+    )
+    drv["drives"]["1"]["emcy"] = ["0x8250"]
+    r = judge(fault("rpdo_burst_loss"), CFG, 3, res, drv, tmp_path)
+    assert r.injected and r.inject_cycle == 200
+    assert r.detected and r.latency_cycles == 3 and r.latency_ms == 1.5
+    assert r.detected_by.startswith("EMCY 0x8250 node 1 at master")
+    assert r.safe is True and r.matches, r.problems
+    assert r.reaction.startswith("fault-stop drive_fault:")
+
+
+def test_a_detection_before_the_injection_does_not_count(tmp_path: Path) -> None:
+    # an EMCY at cycle 150 (before the injection at 200) is not the fault's detection
+    res, drv = reports(
+        [{"cycle": 150, "node": 1, "code": "0x8250"}], None, ("SWITCH_ON_DISABLED",) * 2
+    )
+    r = judge(fault("rpdo_burst_loss"), CFG, 0, res, drv, tmp_path)
+    assert r.injected and not r.detected
+    assert not r.matches and "not detected" in r.problems
+
+
+def test_a_late_detection_a_missing_emcy_and_a_drive_left_enabled_are_reported(
+    tmp_path: Path,
+) -> None:
+    trip = {"cycle": 250, "kind": "drive_fault", "message": "x"}
+    res, drv = reports(
+        [{"cycle": 253, "node": 1, "code": "0x8130"}], trip, ("FAULT", "OPERATION_ENABLED")
+    )
+    drv["drives"]["2"]["brake"] = False
+    r = judge(fault("rpdo_burst_loss"), CFG, 3, res, drv, tmp_path)
+    assert r.detected and r.latency_cycles == 53
+    assert "latency 53 > 3 cycles" in r.problems
+    assert "EMCY 0x8250 not seen" in r.problems
+    assert r.safe is False and "node(s) 2 left in OPERATION_ENABLED" in r.safe_note
+    assert "brake open at node(s) 2" in r.safe_note
+
+
+def test_nothing_injected_is_not_a_pass(tmp_path: Path) -> None:
+    res, drv = reports([], None, ("SWITCH_ON_DISABLED",) * 2, injection_cycle=None)
+    r = judge(fault("rpdo_duplicate"), CFG, 0, res, drv, tmp_path)
+    assert not r.injected and not r.detected
+    assert r.problems == ["nothing was injected"]
