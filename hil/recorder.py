@@ -45,6 +45,7 @@ from typing import Any, BinaryIO
 
 from mcap.writer import CompressionType, Writer
 
+from hil.telemetry.lines import LineReader
 from hil.telemetry.zenoh_config import DEFAULT_ENDPOINT, EOS_PREFIX, ZenohOptions
 from protocols.telemetry.schemas import (
     FILE_DESCRIPTOR_SET,
@@ -109,9 +110,7 @@ class RecorderConfig:
 
     run_id: str
     out_dir: str
-    options: ZenohOptions = field(
-        default_factory=lambda: ZenohOptions(listen=(DEFAULT_ENDPOINT,))
-    )
+    options: ZenohOptions = field(default_factory=lambda: ZenohOptions(listen=(DEFAULT_ENDPOINT,)))
     metadata: dict[str, str] = field(default_factory=dict)
     chunk_size: int = 1 << 20
     flush_interval_s: float = 1.0
@@ -190,7 +189,9 @@ class Recorder:
     # -- files ------------------------------------------------------------------------
     def _file_name(self) -> str:
         split = self.cfg.split_bytes is not None or self.cfg.split_seconds is not None
-        name = f"{self.cfg.run_id}_{len(self.files):03d}.mcap" if split else f"{self.cfg.run_id}.mcap"
+        name = (
+            f"{self.cfg.run_id}_{len(self.files):03d}.mcap" if split else f"{self.cfg.run_id}.mcap"
+        )
         return os.path.join(self.cfg.out_dir, name)
 
     def _open_file(self) -> None:
@@ -412,12 +413,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-config", help="a Zenoh JSON5 configuration file")
     p.add_argument("--scenario", default="", help="scenario name (metadata)")
     p.add_argument("--seed", default="", help="seed (metadata)")
-    p.add_argument(
-        "--config-json", help="full run configuration as a JSON file ('-' for stdin)"
-    )
+    p.add_argument("--config-json", help="full run configuration as a JSON file ('-' for stdin)")
     p.add_argument("--meta", action="append", default=[], help="extra metadata KEY=VALUE")
     p.add_argument("--chunk-size", type=int, default=1 << 20, help="MCAP chunk bytes")
-    p.add_argument("--flush-interval", type=float, default=1.0, help="seconds between chunk flushes")
+    p.add_argument(
+        "--flush-interval", type=float, default=1.0, help="seconds between chunk flushes"
+    )
     p.add_argument("--split-mb", type=float, help="start a new file past this size")
     p.add_argument("--split-seconds", type=float, help="start a new file after this long")
     p.add_argument("--max-backlog", type=int, default=100_000, help="queued Zenoh messages")
@@ -432,7 +433,11 @@ def config_from_args(args: argparse.Namespace) -> RecorderConfig:
     """Build the configuration, validating what argparse cannot."""
     metadata = {"scenario": args.scenario, "seed": str(args.seed)}
     if args.config_json:
-        text = sys.stdin.read() if args.config_json == "-" else open(args.config_json).read()
+        if args.config_json == "-":
+            text = sys.stdin.read()
+        else:
+            with open(args.config_json) as f:
+                text = f.read()
         json.loads(text)  # fail early on a bad file, with json's message
         metadata["config"] = text
     for item in args.meta:
@@ -445,7 +450,10 @@ def config_from_args(args: argparse.Namespace) -> RecorderConfig:
         run_id=args.run_id,
         out_dir=args.out,
         options=ZenohOptions(
-            mode=args.mode, listen=listen, connect=tuple(args.connect), config_file=args.zenoh_config
+            mode=args.mode,
+            listen=listen,
+            connect=tuple(args.connect),
+            config_file=args.zenoh_config,
         ),
         metadata=metadata,
         chunk_size=args.chunk_size,
@@ -494,27 +502,24 @@ class RecorderProcess:
         if listen is not None:
             cmd += ["--listen", listen]
         self.proc = subprocess.Popen(
-            [*cmd, *extra], stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True
+            [*cmd, *extra], stdout=subprocess.PIPE, stdin=subprocess.DEVNULL
         )
+        assert self.proc.stdout is not None
+        self._reader = LineReader(self.proc.stdout.fileno())
         self.lines: list[str] = []
         self.report: dict[str, Any] | None = None
 
     def wait_line(self, prefix: str, timeout_s: float = 20.0) -> str:
         """Read lines until one starts with ``prefix``; TimeoutError if none comes in time."""
-        import select
-
-        assert self.proc.stdout is not None
         deadline = time.monotonic() + timeout_s
         while (left := deadline - time.monotonic()) > 0:
-            ready, _, _ = select.select([self.proc.stdout], [], [], left)
-            if not ready:
+            line = self._reader.readline(left)
+            if line is None:
                 break
-            line = self.proc.stdout.readline()
-            if line == "":
+            if line == "" and self._reader.eof:
                 raise RuntimeError(
                     f"recorder exited ({self.proc.wait()}) before printing {prefix!r}"
                 )
-            line = line.rstrip("\n")
             self.lines.append(line)
             if line.startswith("recorder report "):
                 self.report = json.loads(line[len("recorder report ") :])

@@ -40,7 +40,9 @@ def _analyze(args: argparse.Namespace) -> int:
             if c and len(c[0].q):
                 n_axes = len(c[0].q)
             nodes = sorted(int(t.split("/")[2]) for t in rec.topics if t.startswith("/drive/"))
-            files.append(write_layout(os.path.join(out, "foxglove_layout.json"), n_axes, nodes or None))
+            files.append(
+                write_layout(os.path.join(out, "foxglove_layout.json"), n_axes, nodes or None)
+            )
             print("  wrote " + ", ".join(files))
     if len(analyses) == 2:
         print(format_comparison(analyses[0], analyses[1]))

@@ -33,12 +33,12 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from hil.analysis.reader import read_recording  # noqa: E402
-from hil.recorder import RecorderProcess  # noqa: E402
-from hil.telemetry import ZenohOptions, ZenohSink  # noqa: E402
-from hil.telemetry.sink import TelemetrySink  # noqa: E402
-from hil.telemetry.synthetic import SyntheticRun  # noqa: E402
-from hil.telemetry.zenoh_config import free_tcp_endpoint  # noqa: E402
+from hil.analysis.reader import read_recording
+from hil.recorder import RecorderProcess
+from hil.telemetry import ZenohOptions, ZenohSink
+from hil.telemetry.sink import TelemetrySink
+from hil.telemetry.synthetic import SyntheticRun
+from hil.telemetry.zenoh_config import free_tcp_endpoint
 
 PERIOD_NS = 500_000
 NOMINAL = 2000 * 9  # samples/s of a 2 kHz 6-axis loop with every topic
@@ -75,8 +75,9 @@ def stage_cost(seconds: float, offload: bool, tmp: str) -> dict[str, object]:
     ep = free_tcp_endpoint()
     rec = RecorderProcess(f"cost{int(offload)}", tmp, "--expect-publishers", "1", listen=ep)
     rec.wait_ready()
-    sink = ZenohSink(f"cost{int(offload)}", ZenohOptions(connect=(ep,)), publisher="loop",
-                     offload=offload)
+    sink = ZenohSink(
+        f"cost{int(offload)}", ZenohOptions(connect=(ep,)), publisher="loop", offload=offload
+    )
     assert sink.wait_matched(20)
     timed = TimedSink(sink, n * 9)
     cycle = np.zeros(n, dtype=np.int64)
@@ -112,8 +113,9 @@ def stage_cost(seconds: float, offload: bool, tmp: str) -> dict[str, object]:
     }
 
 
-def _stream(cycles: int, speed: float, tmp: str, run_id: str,
-            skip: dict[str, set[int]] | None = None) -> dict[str, object]:
+def _stream(
+    cycles: int, speed: float, tmp: str, run_id: str, skip: dict[str, set[int]] | None = None
+) -> dict[str, object]:
     """Publish ``cycles`` cycles at ``speed`` × real time into a recorder process."""
     run = SyntheticRun(n_cycles=min(cycles, 20_000), seed=1)
     ep = free_tcp_endpoint()
@@ -174,8 +176,9 @@ def _generate(cycles: int, speed: float, tmp: str, run_id: str) -> dict[str, obj
     run.publish_cycle(mem, 0)
     payloads = {t: mem.messages(t)[0] for t in run.topics()}
     ep = free_tcp_endpoint()
-    rec = RecorderProcess(run_id, tmp, "--expect-publishers", "1", "--max-backlog", "1000000",
-                          listen=ep)
+    rec = RecorderProcess(
+        run_id, tmp, "--expect-publishers", "1", "--max-backlog", "1000000", listen=ep
+    )
     rec.wait_ready()
     session = zenoh.open(ZenohOptions(connect=(ep,)).build())
     pub = BatchPublisher(session, run_id, "gen", batch_size=10, congestion="block")
@@ -208,9 +211,15 @@ def _generate(cycles: int, speed: float, tmp: str, run_id: str) -> dict[str, obj
     samples = cycles * len(data)
     in_file = sum(_file_counts(report["files"][0]).values())
     return {
-        "cycles": cycles, "speed": speed, "elapsed_s": elapsed, "samples": samples,
-        "rate_samples_per_s": samples / elapsed, "x_nominal": samples / elapsed / NOMINAL,
-        "lost": report["lost"], "lag_s": lag, "in_file": in_file,
+        "cycles": cycles,
+        "speed": speed,
+        "elapsed_s": elapsed,
+        "samples": samples,
+        "rate_samples_per_s": samples / elapsed,
+        "x_nominal": samples / elapsed / NOMINAL,
+        "lost": report["lost"],
+        "lag_s": lag,
+        "in_file": in_file,
         "exact": report["lost"] == samples - in_file,
     }
 
@@ -237,32 +246,42 @@ def main() -> int:
             r = stage_cost(args.cost_seconds, offload, tmp)
             out[f"cost_{'offload' if offload else 'inline'}"] = r
             c, cy = r["publish_per_call"], r["publish_per_cycle_9_topics_incl_fill"]
-            print(f"[cost] {r['mode']}: publish per call median {c['median_us']:.1f} µs, "
-                  f"p99 {c['p99_us']:.1f} µs, p99.9 {c['p999_us']:.1f} µs, max {c['max_us']:.0f} µs;"
-                  f" per cycle (9 topics, with message filling) median {cy['median_us']:.1f} µs, "
-                  f"p99 {cy['p99_us']:.1f} µs; overruns {r['overrun_cycles']}/{r['cycles']}; "
-                  f"recorder lost {r['recorder_lost']}", flush=True)
+            print(
+                f"[cost] {r['mode']}: publish per call median {c['median_us']:.1f} µs, "
+                f"p99 {c['p99_us']:.1f} µs, p99.9 {c['p999_us']:.1f} µs, max {c['max_us']:.0f} µs;"
+                f" per cycle (9 topics, with message filling) median {cy['median_us']:.1f} µs, "
+                f"p99 {cy['p99_us']:.1f} µs; overruns {r['overrun_cycles']}/{r['cycles']}; "
+                f"recorder lost {r['recorder_lost']}",
+                flush=True,
+            )
 
         cycles = int(args.seconds_equivalent * 2000)
         s = _stream(cycles, args.speed, tmp, "stream")
         counts = _file_counts(s["file"])  # type: ignore[arg-type]
         rep = s["report"]
         in_file = sum(counts.values())
-        print(f"[stream] {cycles} cycles (= {args.seconds_equivalent:.0f} s at 2 kHz) × 9 topics "
-              f"= {s['samples']} samples at {args.speed}× real time in {s['elapsed_s']:.1f} s: "
-              f"recorder lost {rep['lost']}, gaps {rep['gaps']}, file holds {in_file}",  # type: ignore[index]
-              flush=True)
+        print(
+            f"[stream] {cycles} cycles (= {args.seconds_equivalent:.0f} s at 2 kHz) × 9 topics "
+            f"= {s['samples']} samples at {args.speed}× real time in {s['elapsed_s']:.1f} s: "
+            f"recorder lost {rep['lost']}, gaps {rep['gaps']}, file holds {in_file}",  # type: ignore[index]
+            flush=True,
+        )
         out["stream"] = {k: v for k, v in s.items() if k != "report"} | {
-            "lost": rep["lost"], "in_file": in_file}  # type: ignore[index]
+            "lost": rep["lost"],
+            "in_file": in_file,
+        }  # type: ignore[index]
 
         best = None
         for speed in [float(x) for x in args.speeds.split(",")]:
             cyc = int(min(20.0, args.seconds_equivalent) * 2000 * max(1.0, speed / 5))
             g = _generate(cyc, speed, tmp, f"cap{speed:g}")
-            print(f"[capacity] {speed:g}× nominal offered ({g['rate_samples_per_s']:.0f} samples/s "
-                  f"achieved over {g['elapsed_s']:.1f} s): recorder lost {g['lost']}, "
-                  f"finished {g['lag_s']:.2f} s after the last put, file {g['in_file']}/"
-                  f"{g['samples']}, reported loss exact: {g['exact']}", flush=True)
+            print(
+                f"[capacity] {speed:g}× nominal offered ({g['rate_samples_per_s']:.0f} samples/s "
+                f"achieved over {g['elapsed_s']:.1f} s): recorder lost {g['lost']}, "
+                f"finished {g['lag_s']:.2f} s after the last put, file {g['in_file']}/"
+                f"{g['samples']}, reported loss exact: {g['exact']}",
+                flush=True,
+            )
             out[f"capacity_{speed:g}"] = g
             kept_up = g["lost"] == 0 and g["lag_s"] < 1.0 and g["x_nominal"] > 0.9 * speed
             if kept_up:
@@ -270,19 +289,23 @@ def main() -> int:
             else:
                 break
         if best is not None:
-            print(f"[capacity] highest rate the recorder kept up with, zero loss: "
-                  f"{best['rate_samples_per_s']:.0f} samples/s = {best['x_nominal']:.2f}× nominal",
-                  flush=True)
+            print(
+                f"[capacity] highest rate the recorder kept up with, zero loss: "
+                f"{best['rate_samples_per_s']:.0f} samples/s = {best['x_nominal']:.2f}× nominal",
+                flush=True,
+            )
 
         skip = {"controller": {10, 11, 12, 500, 501, 7777, 19_999}}
         s = _stream(20_000, 1.0 if args.quick else 2.0, tmp, "skip", skip=skip)
         rep = s["report"]
         ctl = next(x for x in rep["streams"] if x["topic"] == "controller")  # type: ignore[index]
-        print(f"[exact] skipped 7 controller samples (holes 3+2+1, plus the last): recorder "
-              f"gaps {ctl['gaps']}, dropped-in-holes {ctl['dropped']}, lost {ctl['lost']} "
-              f"(expected 3, 6, 7); other topics lost "
-              f"{sum(x.get('lost', 0) for x in rep['streams'] if x['topic'] != 'controller')}",  # type: ignore[index]
-              flush=True)
+        print(
+            f"[exact] skipped 7 controller samples (holes 3+2+1, plus the last): recorder "
+            f"gaps {ctl['gaps']}, dropped-in-holes {ctl['dropped']}, lost {ctl['lost']} "
+            f"(expected 3, 6, 7); other topics lost "
+            f"{sum(x.get('lost', 0) for x in rep['streams'] if x['topic'] != 'controller')}",  # type: ignore[index]
+            flush=True,
+        )
         out["exact"] = {"gaps": ctl["gaps"], "dropped": ctl["dropped"], "lost": ctl["lost"]}
     if args.json:
         with open(args.json, "w") as f:

@@ -54,7 +54,11 @@ def foxglove_layout(n_axes: int = 6, drive_nodes: list[int] | None = None) -> di
             "second": {
                 "direction": "column",
                 "first": "StateTransitions!states",
-                "second": {"direction": "row", "first": "RawMessages!events", "second": "RawMessages!recorder"},
+                "second": {
+                    "direction": "row",
+                    "first": "RawMessages!events",
+                    "second": "RawMessages!recorder",
+                },
             },
             "splitPercentage": 34,
         },

@@ -7,11 +7,11 @@ import os
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from hil.analysis.reader import Recording, field_array  # noqa: E402
-from hil.analysis.report import TIMING_FIELDS, controller_arrays  # noqa: E402
+from hil.analysis.reader import Recording, field_array
+from hil.analysis.report import TIMING_FIELDS, controller_arrays
 
 
 def _save(fig: plt.Figure, path: str) -> str:

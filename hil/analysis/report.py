@@ -142,8 +142,16 @@ def analyze_recording(rec: Recording, k_alpha: float | None = None) -> RunAnalys
             (t - t[0]) * 1e-9,
         )
     events = [
-        {"t_ns": m.t_ns, "kind": type(m).DESCRIPTOR.fields_by_name["kind"].enum_type
-         .values_by_number[m.kind].name, "text": m.text, "node": m.node, "code": m.code}
+        {
+            "t_ns": m.t_ns,
+            "kind": type(m)
+            .DESCRIPTOR.fields_by_name["kind"]
+            .enum_type.values_by_number[m.kind]
+            .name,
+            "text": m.text,
+            "node": m.node,
+            "code": m.code,
+        }
         for m in rec.messages("/events")
     ]
     return RunAnalysis(
@@ -192,10 +200,17 @@ def format_analysis(a: RunAnalysis) -> str:
         )
     t = a.tracking
     if t is not None:
-        lines.append(f"  tracking (period {a.period * 1e3:.3f} ms, {t.samples} samples):")
-        lines.append(f"    RMSE_q {_um(t.rmse_q)}   RMSE_t {_um(t.rmse_t)}   RMSE_r {_mdeg(t.rmse_r)}")
-        lines.append("    RMSE per axis: " + " ".join(f"{v * 1e6:.2f}" for v in t.rmse_axis) + " µm")
-        lines.append("    max |e| per axis: " + " ".join(f"{v * 1e6:.2f}" for v in t.max_abs_axis) + " µm")
+        period = "?" if a.period is None else f"{a.period * 1e3:.3f} ms"
+        lines.append(f"  tracking (period {period}, {t.samples} samples):")
+        lines.append(
+            f"    RMSE_q {_um(t.rmse_q)}   RMSE_t {_um(t.rmse_t)}   RMSE_r {_mdeg(t.rmse_r)}"
+        )
+        lines.append(
+            "    RMSE per axis: " + " ".join(f"{v * 1e6:.2f}" for v in t.rmse_axis) + " µm"
+        )
+        lines.append(
+            "    max |e| per axis: " + " ".join(f"{v * 1e6:.2f}" for v in t.max_abs_axis) + " µm"
+        )
         lines.append(f"    peak torque {t.peak_torque:.3f} N·m   energy {t.energy:.3f} J")
     if a.true_pose:
         lines.append(
@@ -204,19 +219,24 @@ def format_analysis(a: RunAnalysis) -> str:
         )
     tm = a.timing
     if tm is not None:
+        last = "-" if tm.last_miss_time is None else f"{tm.last_miss_time:.4f} s"
         lines.append(
-            f"  timing ({tm.cycles} cycles): misses {tm.misses}, longest run {tm.longest_miss_run}, "
-            f"last miss at {'-' if tm.last_miss_time is None else f'{tm.last_miss_time:.4f} s'}"
+            f"  timing ({tm.cycles} cycles): misses {tm.misses}, "
+            f"longest run {tm.longest_miss_run}, last miss at {last}"
         )
         lines.append("    µs            min     mean      p50      p99    p99.9      max")
         for name, d in tm.quantities.items():
             lines.append(
-                f"    {name:<13}" + "".join(f"{_us(v):>9}" for v in (d.min, d.mean, d.p50, d.p99, d.p999, d.max))
+                f"    {name:<13}"
+                + "".join(f"{_us(v):>9}" for v in (d.min, d.mean, d.p50, d.p99, d.p999, d.max))
             )
     if a.events:
         lines.append(f"  events ({len(a.events)}):")
         for e in a.events[:20]:
-            lines.append(f"    {e['t_ns'] / 1e9:10.4f} s  {e['kind']:<14} node {e['node']} code 0x{e['code']:04X} {e['text']}")
+            lines.append(
+                f"    {e['t_ns'] / 1e9:10.4f} s  {e['kind']:<14} node {e['node']} "
+                f"code 0x{e['code']:04X} {e['text']}"
+            )
     return "\n".join(lines)
 
 
@@ -224,7 +244,9 @@ def format_comparison(a: RunAnalysis, b: RunAnalysis) -> str:
     """Side-by-side figures of A and B, with the improvement of A over B (%)."""
     rows: list[tuple[str, str, str, str]] = []
 
-    def add(name: str, va: float | None, vb: float | None, fmt: Any, better_low: bool = True) -> None:
+    def add(
+        name: str, va: float | None, vb: float | None, fmt: Any, better_low: bool = True
+    ) -> None:
         imp = ""
         if va is not None and vb is not None and better_low and vb != 0.0:
             imp = f"{improvement(va, vb):+.1f} %"
@@ -240,8 +262,12 @@ def format_comparison(a: RunAnalysis, b: RunAnalysis) -> str:
     if a.timing is not None and b.timing is not None:
         for q in ("compute_ns", "end_to_end_ns"):
             if q in a.timing.quantities and q in b.timing.quantities:
-                add(f"{q} p99", a.timing.quantities[q].p99, b.timing.quantities[q].p99,
-                    lambda v: f"{v / 1e3:.1f} µs")
+                add(
+                    f"{q} p99",
+                    a.timing.quantities[q].p99,
+                    b.timing.quantities[q].p99,
+                    lambda v: f"{v / 1e3:.1f} µs",
+                )
         add("misses", a.timing.misses, b.timing.misses, lambda v: f"{v}", better_low=False)
     w = max([len(r[0]) for r in rows] + [10])
     out = [f"A = {a.path}", f"B = {b.path}", f"{'':<{w}}  {'A':>16}  {'B':>16}  {'A over B':>10}"]

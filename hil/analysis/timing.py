@@ -46,7 +46,12 @@ def distribution(x: np.ndarray) -> Distribution:
         raise ValueError("timing distribution of an empty array is undefined")
     p50, p99, p999 = np.percentile(a, [50.0, 99.0, 99.9])
     return Distribution(
-        float(a.min()), float(a.mean()), float(p50), float(p99), float(p999), float(a.max()),
+        float(a.min()),
+        float(a.mean()),
+        float(p50),
+        float(p99),
+        float(p999),
+        float(a.max()),
         int(a.size),
     )
 

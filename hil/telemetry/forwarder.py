@@ -13,6 +13,7 @@ the end.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
@@ -91,10 +92,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--parent", type=int, default=os.getppid())
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    try:
+    with contextlib.suppress(OSError):  # lower priority is a wish, not a requirement
         os.nice(5)
-    except OSError:
-        pass
     import zenoh
 
     ring = ShmRing(args.ring)

@@ -16,6 +16,7 @@ order (TSO), which is what makes a complete frame visible before its position.
 
 from __future__ import annotations
 
+import contextlib
 import mmap
 import os
 import struct
@@ -124,7 +125,5 @@ class ShmRing:
 
     def unlink(self) -> None:
         """Remove the backing file (either end may; the mapping stays valid)."""
-        try:
+        with contextlib.suppress(FileNotFoundError):  # the other end was first
             os.unlink(self.path)
-        except FileNotFoundError:
-            pass

@@ -58,8 +58,9 @@ class SyntheticRun:
         # reusable messages: the loop fills them in place, as a real loop would
         self._c = ControllerSample(gain_names=self.gain_names, supervisor_state="RUNNING")
         self._tm = TimingSample()
-        self._d = [DriveState(node_id=j + 1, mode_display=10, state="OPERATION_ENABLED")
-                   for j in range(m)]
+        self._d = [
+            DriveState(node_id=j + 1, mode_display=10, state="OPERATION_ENABLED") for j in range(m)
+        ]
         self._p = PlantTruth()
 
     def topics(self) -> list[str]:
@@ -101,8 +102,12 @@ class SyntheticRun:
         p.qdot[:] = self.qdot[k].tolist()
         sink.publish("truth", p, t_ns)
 
-    def event(self, sink: TelemetrySink, k: int, kind: str, text: str, node: int = 0,
-              code: int = 0) -> None:
+    def event(
+        self, sink: TelemetrySink, k: int, kind: str, text: str, node: int = 0, code: int = 0
+    ) -> None:
         """Publish one event at cycle ``k``."""
-        sink.publish("events", Event(kind=EVENT_KIND[kind], text=text, node=node, code=code),
-                     int(self.t_ns[k]))
+        sink.publish(
+            "events",
+            Event(kind=EVENT_KIND[kind], text=text, node=node, code=code),
+            int(self.t_ns[k]),
+        )

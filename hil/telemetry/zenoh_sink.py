@@ -23,15 +23,15 @@ import json
 import logging
 import os
 import secrets
-import select
 import subprocess
 import sys
 import tempfile
 import time
-from typing import IO, Any
+from typing import Any
 
 from google.protobuf.message import Message
 
+from hil.telemetry.lines import LineReader
 from hil.telemetry.publisher import BatchPublisher
 from hil.telemetry.ring import FRAME, TOPIC_CLOSE, TOPIC_REGISTER, ShmRing
 from hil.telemetry.sink import TelemetrySink
@@ -88,7 +88,7 @@ class ZenohSink(TelemetrySink):
         self._closed = False
         self._matched = False
         self.forwarder_result: dict[str, Any] = {}
-        self._proc: subprocess.Popen[str] | None = None
+        self._proc: subprocess.Popen[bytes] | None = None
         self._ring: ShmRing | None = None
         self._session: Any = None
         self._pub: BatchPublisher | None = None
@@ -118,8 +118,9 @@ class ZenohSink(TelemetrySink):
                 ],
                 stdout=subprocess.PIPE,
                 stdin=subprocess.DEVNULL,
-                text=True,
             )
+            assert self._proc.stdout is not None
+            self._lines = LineReader(self._proc.stdout.fileno())
             line = self._read_line(start_timeout_s)
             if line != "ready":
                 self._proc.kill()
@@ -163,12 +164,9 @@ class ZenohSink(TelemetrySink):
 
     # -- set-up and tear-down (not real-time) -----------------------------------------
     def _read_line(self, timeout_s: float) -> str:
-        assert self._proc is not None and self._proc.stdout is not None
-        out: IO[str] = self._proc.stdout
-        ready, _, _ = select.select([out], [], [], timeout_s)
-        if not ready:
-            return ""
-        return out.readline().strip()
+        """The forwarder's next line; "" on timeout or end of file."""
+        line = self._lines.readline(timeout_s)
+        return "" if line is None else line.strip()
 
     def wait_matched(self, timeout_s: float = 10.0) -> bool:
         """Wait until a recorder subscribes to this run; True if it did in time."""

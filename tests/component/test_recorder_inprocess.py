@@ -8,8 +8,8 @@ import threading
 
 import numpy as np
 import pytest
-from mcap_protobuf.decoder import DecoderFactory
 from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
 
 from hil.analysis.reader import read_recording, recover
 from hil.analysis.report import analyze_recording
@@ -37,8 +37,9 @@ def _record(tmp_path, run: SyntheticRun, run_id: str, **cfg_kw) -> dict:
     result: dict = {}
     t = threading.Thread(target=lambda: result.update(rec.run()))
     t.start()
-    sink = ZenohSink(run_id, ZenohOptions(connect=(ep,)), publisher="ctl", offload=False,
-                     congestion="block")
+    sink = ZenohSink(
+        run_id, ZenohOptions(connect=(ep,)), publisher="ctl", offload=False, congestion="block"
+    )
     try:
         assert sink.wait_matched(20.0)
         for k in range(run.n_cycles):
@@ -62,8 +63,9 @@ def test_metrics_from_recording_equal_metrics_from_arrays(recorded):
     run, report, path = recorded
     assert report["lost"] == 0
     a = analyze_recording(read_recording(path))
-    ref = tracking_metrics(run.q_d, run.q, run.torque, run.qdot, 356.0472, run.period,
-                           run.x_d - run.x)
+    ref = tracking_metrics(
+        run.q_d, run.q, run.torque, run.qdot, 356.0472, run.period, run.x_d - run.x
+    )
     assert a.tracking is not None
     assert a.period == pytest.approx(run.period, rel=1e-12)
     for name in ("rmse_q", "rmse_t", "rmse_r", "peak_torque", "energy"):
@@ -84,8 +86,9 @@ def test_recording_decodes_from_its_own_schema_like_foxglove(recorded):
     run, _, path = recorded
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        torques = [list(m.torque) for _, _, _, m in
-                   reader.iter_decoded_messages(topics=["/controller"])]
+        torques = [
+            list(m.torque) for _, _, _, m in reader.iter_decoded_messages(topics=["/controller"])
+        ]
     np.testing.assert_array_equal(np.array(torques), run.torque)
 
 
@@ -118,7 +121,8 @@ def test_split_by_size_keeps_every_sample(tmp_path):
 
 def test_recover_of_a_file_cut_anywhere_gives_a_valid_prefix(recorded, tmp_path):
     run, _, path = recorded
-    data = open(path, "rb").read()
+    with open(path, "rb") as f:
+        data = f.read()
     for frac in (0.3, 0.7, 0.999):
         cut = os.path.join(tmp_path, f"cut{frac}.mcap")
         with open(cut, "wb") as f:
@@ -133,6 +137,7 @@ def test_recover_of_a_file_cut_anywhere_gives_a_valid_prefix(recorded, tmp_path)
         assert seqs == list(range(len(seqs)))
         if frac < 0.99:  # a cut inside the data section: some chunks whole, some lost
             assert 0 < len(seqs) < run.n_cycles
-        assert fixed.messages("/controller") == read_recording(path).messages("/controller")[
-            : len(seqs)
-        ]
+        assert (
+            fixed.messages("/controller")
+            == read_recording(path).messages("/controller")[: len(seqs)]
+        )

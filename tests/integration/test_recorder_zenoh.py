@@ -33,8 +33,19 @@ def _start(run_id: str, out: str, endpoint: str, *extra: str) -> RecorderProcess
 
 def test_recording_equals_what_was_published(tmp_path, endpoint):
     run = SyntheticRun(n_cycles=600, seed=3)
-    rec = _start("r1", str(tmp_path), endpoint, "--expect-publishers", "1", "--scenario", "S1",
-                 "--seed", "3", "--meta", "controller=afbsmc")
+    rec = _start(
+        "r1",
+        str(tmp_path),
+        endpoint,
+        "--expect-publishers",
+        "1",
+        "--scenario",
+        "S1",
+        "--seed",
+        "3",
+        "--meta",
+        "controller=afbsmc",
+    )
     try:
         sink = ZenohSink("r1", ZenohOptions(connect=(endpoint,)), publisher="ctl")
         assert sink.wait_matched(20.0)
@@ -110,8 +121,9 @@ def test_sigkill_loses_at_most_the_unflushed_part_and_recover_repairs(tmp_path, 
     rec = _start("kill", str(tmp_path), endpoint, "--flush-interval", "0.05")
     per_cycle = len(run.topics())
     try:
-        sink = ZenohSink("kill", ZenohOptions(connect=(endpoint,)), publisher="ctl",
-                         max_delay_s=0.01)
+        sink = ZenohSink(
+            "kill", ZenohOptions(connect=(endpoint,)), publisher="ctl", max_delay_s=0.01
+        )
         assert sink.wait_matched(20.0)
         for k in range(200):
             run.publish_cycle(sink, k)

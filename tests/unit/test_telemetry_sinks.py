@@ -85,7 +85,13 @@ def test_stream_stats_counts_holes_and_late_samples():
     s = StreamStats("controller", "ctl")
     for seq in (0, 1, 2, 5, 6, 10, 4, 11):
         s.account(seq)
-    assert (s.received, s.gaps, s.dropped, s.late, s.next_seq) == (8, 2, 5, 1, 12)  # holes {3,4} and {7,8,9}; 4 came late
+    assert (s.received, s.gaps, s.dropped, s.late, s.next_seq) == (
+        8,
+        2,
+        5,
+        1,
+        12,
+    )  # holes {3,4} and {7,8,9}; 4 came late
     s.published = 14
     assert s.report()["lost"] == 6
 
@@ -103,3 +109,24 @@ def test_zenoh_options_round_trip_and_defaults():
     assert '"enabled":false' in cfg.get_json("scouting/multicast").replace(" ", "")
     with pytest.raises(ValueError, match="mode"):
         ZenohOptions(mode="broker")
+
+
+def test_line_reader_returns_lines_written_together_and_times_out():
+    from hil.telemetry.lines import LineReader
+
+    r, w = os.pipe()
+    try:
+        reader = LineReader(r)
+        os.write(w, b"ready\nmatched\npart")
+        assert reader.readline(1.0) == "ready"
+        assert reader.readline(0.0) == "matched"  # already buffered: no wait needed
+        assert reader.readline(0.01) is None  # "part" has no newline yet
+        os.write(w, b"ial\n")
+        assert reader.readline(1.0) == "partial"
+        os.close(w)
+        w = -1
+        assert reader.readline(1.0) == "" and reader.eof
+    finally:
+        os.close(r)
+        if w >= 0:
+            os.close(w)
