@@ -15,9 +15,16 @@ Stages (each prints its figures; ``--json`` writes them all):
    recorder's report must show zero loss and the file must hold every sample.
 3. capacity: the same stream at rising speed until the recorder loses samples; reports
    the highest sample rate with zero loss and its ratio to the nominal 18 000 samples/s.
-4. exact drops: known sequence numbers skipped before publishing, at a load with no
-   transport loss; the recorder must report exactly those, and under overload its
-   "lost" must equal published minus what the file holds.
+4. exact drops: known sequence numbers skipped before publishing; the recorder must
+   report exactly those (and in every capacity step its "lost" must equal published
+   minus what the file holds).
+
+Run of 2026-12-13, ``--speeds 3,5,7`` (2-core VM, load average ~10 from other jobs):
+offload publish median 3.5 µs / p99 20.8 µs / p99.9 101 µs per call; inline 6.1 /
+318 / 3087 µs; 120 000 cycles × 9 topics = 1 080 000 samples at 2× real time, 0 lost;
+the recorder kept up (finished < 1 s after the last put, 0 lost) at 89 870 samples/s =
+5.0× nominal, and at 7× (125 911 samples/s) lost nothing but finished 2.4 s late
+(backlog); 7 skipped samples reported as 3 gaps / 6 in holes / 7 lost, exactly.
 """
 
 from __future__ import annotations

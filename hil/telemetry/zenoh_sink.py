@@ -6,11 +6,12 @@ Two paths, chosen with ``offload``:
   sample and copies one frame into a shared-memory ring (:mod:`hil.telemetry.ring`);
   a forwarder process (:mod:`hil.telemetry.forwarder`) batches and puts. The loop's
   process runs no Zenoh and no second thread (MACHINE-NOTES: a second busy Python
-  thread makes every cycle overrun). Measured here (tools/bench_telemetry.py) the
-  per-call cost is a few µs with no periodic spike, because there is no put in it.
-- ``offload=False`` (for processes without a deadline): batches and puts inline; a put
-  costs 17–22 µs median and 90–180 µs at p99 paced at 2 kHz here, too much for the
-  cycle.
+  thread makes every cycle overrun). Measured with tools/bench_telemetry.py (2 kHz
+  paced loop, 9 topics per cycle, 20 000 cycles, on a 2-core VM at load average ~10
+  from other jobs): ``publish`` median 3.5 µs, p99 20.8 µs, p99.9 101 µs per call.
+- ``offload=False`` (for processes without a deadline): batches and puts inline. Same
+  bench: median 6.1 µs but p99 318 µs, p99.9 3.1 ms per call (the put of every 10th
+  call), and 250 samples lost to the ``drop`` policy: too much for the cycle.
 
 Either way a sample that cannot be passed on (ring full; Zenoh congestion with the
 ``drop`` policy) is lost with its sequence number consumed, so the recorder counts the
