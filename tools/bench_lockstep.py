@@ -79,11 +79,19 @@ def main() -> int:
     )
     ap.add_argument("--duration", type=float, default=2.0, help="emulated seconds per run")
     ap.add_argument("--repeat", type=int, default=3, help="runs per configuration (median)")
+    ap.add_argument(
+        "--robots",
+        default="demo2,demo6",
+        help="comma-separated robots: demo2 (2 axes, 1 bus), demo6 (6 axes, 2 buses), "
+        "mistral, foehn (6 axes, 2 buses)",
+    )
     args = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as tmpd:
         tmp = Path(tmpd)
-        for robot, nodes, nbus in (("demo2", (1, 2), 1), ("demo6", (1, 2, 3, 4, 5, 6), 2)):
+        layout = {"demo2": ((1, 2), 1)}
+        for robot in args.robots.split(","):
+            nodes, nbus = layout.get(robot, ((1, 2, 3, 4, 5, 6), 2))
             for where in ("two processes, udp_multicast", "one process, virtual"):
                 per: dict[str, list[float]] = {
                     "wait": [],
@@ -112,15 +120,16 @@ def main() -> int:
                     per["cycle"].append(float(np.median(cyc)) / 1e3)
                     per["p99"].append(float(np.percentile(cyc, 99)) / 1e3)
                 med = {k: statistics.median(v) for k, v in per.items()}
-                rows.append((len(nodes), where, med))
+                rows.append((f"{robot}", where, med))
     print(f"lockstep, {args.duration:g} s emulated per run, medians of {args.repeat} runs (µs)")
-    head = ("axes", "where", "cycle p50", "p99", "bus+drives", "compute", "send", "cycles/s")
-    print("{:>4}  {:<30} {:>9} {:>7} {:>10} {:>8} {:>6} {:>9}".format(*head))
+    head = ("robot", "where", "cycle p50", "p99", "bus+drives", "compute", "send", "cycles/s")
+    print("{:>7}  {:<30} {:>9} {:>7} {:>10} {:>8} {:>6} {:>9}".format(*head))
     for n, where, m in rows:
         print(
-            f"{n:>4}  {where:<30} {m['cycle']:>9.0f} {m['p99']:>7.0f} {m['wait']:>10.0f} "
+            f"{n:>7}  {where:<30} {m['cycle']:>9.0f} {m['p99']:>7.0f} {m['wait']:>10.0f} "
             f"{m['compute']:>8.0f} {m['send']:>6.0f} {1e6 / m['cycle']:>9.0f}"
         )
+    print("real-time factor = cycles/s x period (0.5 ms): 1.0 would be real time")
     return 0
 
 
