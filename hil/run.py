@@ -179,6 +179,15 @@ def launch(cfg: hcfg.RunConfig, run_dir: Path, timeout: float | None = None) -> 
         if ctl.returncode is not None:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 drv.wait(10.0)  # the drives exit once NMT has stopped them all
+    except BaseException:
+        # Ctrl-C or a failure of our own: the recorder goes with the run (SIGTERM finishes
+        # its file cleanly), so nothing is left behind
+        if recorder is not None and recorder.proc.poll() is None:
+            with contextlib.suppress(Exception):
+                _stop(procs)
+                recorder.stop(10.0)
+            recorder.close()
+        raise
     finally:
         _stop(procs)
         drv_log.close()
@@ -297,7 +306,19 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="runs", help="directory for run folders (default ./runs)")
 
 
+def _interrupt(signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def handle_signals() -> None:
+    """SIGINT and SIGTERM end an orchestrating command through KeyboardInterrupt, so its
+    cleanup stops every child process (even where SIGINT was inherited as ignored)."""
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
+    handle_signals()
     try:
         cfg = resolve_buses(config_from_args(args))
         preset_path(cfg.robot)
