@@ -104,14 +104,17 @@ def main() -> int:
                     buses = tuple(
                         f"udp_multicast:{fresh_multicast_group()}:{43113 + i}" for i in range(nbus)
                     )
-                    cfg = hcfg.from_mapping(
-                        {
-                            "robot": robot,
-                            "node_ids": list(nodes),
-                            "buses": list(buses),
-                            "duration": args.duration,
-                            "run_id": f"bench{r}{robot}",
-                        }
+                    cfg = hcfg.resolve(
+                        hcfg.from_mapping(
+                            {
+                                "robot": robot,
+                                "node_ids": list(nodes),
+                                "buses": list(buses),
+                                "duration": args.duration,
+                                "run_id": f"bench{r}{robot}",
+                                "record": False,
+                            }
+                        )
                     )
                     t = two_processes(cfg, tmp) if where.startswith("two") else in_process(cfg)
                     cyc = t["wait"] + t["compute"] + t["send"]
