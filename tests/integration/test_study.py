@@ -1,0 +1,40 @@
+"""hil study: a small matrix over the wire, with Cartesian errors by forward kinematics."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from hil.study import format_tables, run_matrix
+
+
+def test_a_small_study_tabulates_every_case_with_cartesian_errors(tmp_path: Path) -> None:
+    rows = run_matrix(
+        "mistral",
+        ["mistral_payload_480"],
+        ["afbsmc", "ffpd"],
+        0.5,
+        tmp_path,
+        workers=2,
+        progress=False,
+    )
+    assert [(r.scenario, r.controller) for r in rows] == [
+        ("mistral_payload_480", "afbsmc"),
+        ("mistral_payload_480", "ffpd"),
+    ]
+    for r in rows:
+        assert r.status == 0, r.note
+        assert r.cycles == 1001
+        assert math.isfinite(r.rmse_t_um) and math.isfinite(r.rmse_r_mdeg)
+        assert math.isfinite(r.true_rmse_t_um)
+        # FK of the measured joints and the true pose agree to encoder resolution level
+        assert abs(r.rmse_t_um - r.true_rmse_t_um) < 0.2 * r.rmse_t_um + 1.0
+        assert 0 < r.peak_torque < 18.0
+        assert (tmp_path / f"{r.scenario}-{r.controller}" / "run.mcap").exists()
+    afbsmc, ffpd = rows
+    # 480 kg the controllers do not know about: the feedback sliding mode holds it better
+    assert afbsmc.rmse_q_um < ffpd.rmse_q_um
+    table = format_tables(rows)
+    assert (
+        "improvement of afbsmc over ffpd" in table and "ranking by RMSE_q: afbsmc < ffpd" in table
+    )
