@@ -104,13 +104,7 @@ def main(argv: list[str] | None = None) -> int:
         format="controller_rt %(levelname)s: %(message)s",
     )
     try:
-        text = Path(args.config).read_text()
-        cfg = (
-            hcfg.RunConfig.from_json(text)
-            if args.config.endswith(".json")
-            else hcfg.load(args.config)
-        )
-        cfg = hcfg.resolve(cfg)
+        cfg = hcfg.load_run_file(args.config)
         setup = build_setup(cfg)
         specs = [parse_bus_spec(b, fd=cfg.fd) for b in cfg.buses]
         buses = [make_bus(s) for s in specs]

@@ -121,13 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         format="drive_emulator %(levelname)s: %(message)s",
     )
     try:
-        text = Path(args.config).read_text()
-        cfg = (
-            hcfg.RunConfig.from_json(text)
-            if args.config.endswith(".json")
-            else hcfg.load(args.config)
-        )
-        cfg = hcfg.resolve(cfg)
+        cfg = hcfg.load_run_file(args.config)
         sink = make_sink(cfg.run_id, cfg.telemetry_endpoint, "drive_emulator")
         group = build_group(cfg, DriveTelemetry(sink, list(cfg.node_ids)))
         specs = [parse_bus_spec(b, fd=cfg.fd) for b in cfg.buses]

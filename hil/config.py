@@ -273,3 +273,17 @@ def fault_schedule(cfg: RunConfig):  # type: ignore[no-untyped-def]
         raise ConfigError("faults", cfg.faults, str(exc)) from None
     except OSError as exc:
         raise ConfigError("faults", cfg.faults, f"a readable schedule file ({exc})") from None
+
+
+def load_run_file(path: str | Path) -> RunConfig:
+    """The resolved configuration a process is started with: the JSON ``hil run`` writes,
+    or a TOML file of fields."""
+    p = Path(path)
+    if p.suffix == ".json":
+        try:
+            cfg = RunConfig.from_json(p.read_text())
+        except OSError as exc:
+            raise ConfigError("config", str(p), f"a readable file ({exc})") from None
+    else:
+        cfg = load(p)
+    return resolve(cfg)
