@@ -130,7 +130,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         master.wait_bootup()
-        master.configure(cfg.period, heartbeat_ms=cfg.heartbeat_consumer_ms)
+        hb_ms = cfg.heartbeat_consumer_ms
+        if cfg.mode == "lockstep" and hb_ms:
+            # lockstep cycles have no wall-clock pace: a loaded machine can stall them for a
+            # while, so the drives judge the master's heartbeat no tighter than the watchdog
+            hb_ms = max(hb_ms, round(cfg.lockstep_watchdog * 1e3))
+        master.configure(cfg.period, heartbeat_ms=hb_ms)
         master.nmt(co.NmtCommand.START)
         nodes = [n for g in bus_nodes for n in g]
         sup = Supervisor(nodes, cfg.following_error_window, cfg.following_error_timeout, cfg.period)

@@ -54,8 +54,8 @@ class RunConfig:
     following_error_timeout: float = 0.005  # s
     load_step: LoadStep | None = None
     allow_bus_overload: bool = False
-    lockstep_watchdog: float = 2.0  # s of wall time without SYNC before the drives react
-    reply_timeout: float = 1.0  # s of wall time the master waits for a cycle's TPDOs
+    lockstep_watchdog: float = 5.0  # s of wall time without SYNC before the drives react
+    reply_timeout: float = 3.0  # s of wall time the master waits for a cycle's TPDOs
     heartbeat_consumer_ms: int = 1000  # master heartbeat timeout set in each drive (0x1016)
     deadline_leaky_limit: int = 10  # misses (net of on-time cycles) before fault-stop
     deadline_hard_periods: float = 2.0  # a command later than this many periods trips at once
