@@ -1,0 +1,226 @@
+"""``python -m controller_rt``: the CANopen master and controller as one process.
+
+Boots the drives (NMT reset communication until every boot-up is heard), configures
+them over SDO (cycle period, CST mode, rated torque), starts them (NMT), enables them
+through the 402 state machine, runs the cyclic loop, and stops them: orderly at the
+end, or a fault-stop (quick stop to every drive) when the supervisor trips.
+
+Exit status: 0 done, 3 fault-stop, 2 bad configuration, 1 protocol failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from controller_rt.app import build_setup
+from controller_rt.deadline import DeadlineMonitor
+from controller_rt.loop import LockstepLoop, LoopResult
+from controller_rt.master import Master, MasterError
+from controller_rt.rt import RtSettings, apply_rt_settings, revert_rt_settings
+from controller_rt.supervisor import Supervisor
+from hil import config as hcfg
+from hil.bus import BusConfigError, make_bus, parse_bus_spec
+from hil.faults import injection_log, wrap_buses
+from hil.metrics import tracking_metrics
+from hil.telemetry.loop_publish import ControllerTelemetry, make_sink
+from protocols import canopen as co
+
+log = logging.getLogger("controller_rt")
+
+EXIT_OK, EXIT_PROTOCOL, EXIT_CONFIG, EXIT_FAULT_STOP = 0, 1, 2, 3
+
+
+def summarize(
+    cfg: hcfg.RunConfig,
+    res: LoopResult,
+    k_alpha: np.ndarray,
+    deadline: dict[str, object] | None = None,
+) -> dict[str, object]:
+    lg = res.log
+    n = lg.cycles
+    m = tracking_metrics(lg.q_d[:n], lg.q[:n], lg.torque[:n], lg.qdot[:n], k_alpha, cfg.period)
+    active = slice(1, n)  # cycle 0 has no SYNC of its own inside the run
+    cyc = lg.wait_ns[active] + lg.compute_ns[active] + lg.send_ns[active]
+
+    def pct(a: np.ndarray, p: float) -> float:
+        return float(np.percentile(a, p)) / 1e3 if a.size else 0.0
+
+    return {
+        "run_id": cfg.run_id,
+        "robot": cfg.robot,
+        "controller": cfg.controller,
+        "cycles": n,
+        "enable_cycles": res.enable_cycles,
+        "stop_cycles": res.stop_cycles,
+        "emulated_s": n * cfg.period,
+        "wall_s": res.wall_s,
+        "realtime_factor": n * cfg.period / res.wall_s if res.wall_s > 0 else 0.0,
+        "rmse_q": m.rmse_q,
+        "rmse_axis": list(m.rmse_axis),
+        "max_abs_axis": list(m.max_abs_axis),
+        "peak_torque": m.peak_torque,
+        "energy": m.energy,
+        "timing_us": {
+            "cycle_p50": pct(cyc, 50),
+            "cycle_p99": pct(cyc, 99),
+            "wait_p50": pct(lg.wait_ns[active], 50),
+            "compute_p50": pct(lg.compute_ns[active], 50),
+            "compute_p99": pct(lg.compute_ns[active], 99),
+            "send_p50": pct(lg.send_ns[active], 50),
+        },
+        "deadline": deadline,
+        "trip": None if res.trip is None else res.trip.__dict__,
+        "final_states": {str(k): v for k, v in res.final_states.items()},
+        "emcy": [{"cycle": c, "node": nd, "code": f"0x{code:04X}"} for c, nd, code in res.emcy],
+    }
+
+
+def res_end_ns(loop: LockstepLoop, cfg: hcfg.RunConfig) -> int:
+    """Cycle time (ns) of the last cycle the loop ran."""
+    return round(loop.m.cycle * cfg.period * 1e9)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m controller_rt",
+        description="CANopen master and servo controller for emulated or real CiA 402 drives.",
+    )
+    ap.add_argument(
+        "--config", required=True, help="run configuration (.json from hil run, or .toml)"
+    )
+    ap.add_argument("--result", help="write the run summary (JSON) here")
+    ap.add_argument("--samples", help="write the per-cycle samples (.npz) here")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    args = ap.parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="controller_rt %(levelname)s: %(message)s",
+    )
+    try:
+        cfg = hcfg.load_run_file(args.config)
+        setup = build_setup(cfg)
+        specs = [parse_bus_spec(b, fd=cfg.fd) for b in cfg.buses]
+        buses = [make_bus(s) for s in specs]
+        schedule = hcfg.fault_schedule(cfg)
+        overrun = hcfg.overrun_spec(cfg)
+        if schedule is not None:
+            buses = wrap_buses(buses, schedule, "controller", cfg.seed)
+            for f in schedule.other:
+                if f.kind == "controller_overrun":
+                    cycles = sorted(int(c) for c in f.params["cycles"])
+                    overrun = (cycles[0], len(cycles), round(float(f.params["extra_s"]) * 1e9))
+    except (OSError, ValueError, BusConfigError) as exc:
+        print(f"controller_rt: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    bus_nodes = hcfg.split_nodes(cfg)
+    master = Master(
+        buses,
+        bus_nodes,
+        setup.k_alpha,
+        fd=cfg.fd,
+        master_node=cfg.master_node,
+        reply_timeout=cfg.reply_timeout,
+    )
+    try:
+        master.wait_bootup()
+        hb_ms = cfg.heartbeat_consumer_ms
+        if cfg.mode == "lockstep" and hb_ms:
+            # lockstep cycles have no wall-clock pace: a loaded machine can stall them for a
+            # while, so the drives judge the master's heartbeat no tighter than the watchdog
+            hb_ms = max(hb_ms, round(cfg.lockstep_watchdog * 1e3))
+        master.configure(cfg.period, heartbeat_ms=hb_ms)
+        master.nmt(co.NmtCommand.START)
+        nodes = [n for g in bus_nodes for n in g]
+        sup = Supervisor(nodes, cfg.following_error_window, cfg.following_error_timeout, cfg.period)
+        setup.controller.prepare(setup.reference, cfg.period)
+        realtime = cfg.mode == "realtime"
+        monitor = DeadlineMonitor(
+            round(cfg.period * 1e9),
+            len(setup.reference),
+            cfg.deadline_leaky_limit,
+            cfg.deadline_hard_periods,
+            lockstep=not realtime,
+            lockstep_figure="compute",
+        )
+        sink = make_sink(cfg.run_id, cfg.telemetry_endpoint, "controller")
+        if cfg.telemetry_endpoint and not sink.wait_matched(10.0):  # type: ignore[attr-defined]
+            log.warning("no recorder matched %s within 10 s", cfg.telemetry_endpoint)
+        tel = ControllerTelemetry(sink)
+        loop = LockstepLoop(
+            master,
+            setup.controller,
+            setup.reference,
+            cfg.period,
+            sup,
+            setup.hold_torque,
+            realtime=realtime,
+            monitor=monitor,
+            busy_tail_ns=cfg.busy_tail_us * 1000,
+            overrun=overrun,
+            telemetry=tel,
+        )
+        if realtime and cfg.rt_settings:
+            cpu = cfg.rt_cpu if cfg.rt_cpu >= 0 else (os.cpu_count() or 1) - 1
+            log.info(
+                "real-time settings: %s", ", ".join(apply_rt_settings(RtSettings.full(cpu=cpu)))
+            )
+        elif realtime:
+            log.info("real-time settings off (rt_settings = false)")
+        try:
+            res = loop.run()
+        finally:
+            if realtime and cfg.rt_settings:
+                revert_rt_settings()
+            tel.event(res_end_ns(loop, cfg), "RUN_END", "controller done")
+            sink.close()
+    except MasterError as exc:
+        print(f"controller_rt: {exc}", file=sys.stderr)
+        try:
+            master.nmt(co.NmtCommand.STOP)
+        finally:
+            master.shutdown()
+        return EXIT_PROTOCOL
+    master.shutdown()
+    dstats = monitor.stats()
+    dstats.pop("histograms", None)
+    summary = summarize(cfg, res, setup.k_alpha, dstats)
+    summary["injections"] = [i.as_dict() for i in injection_log(buses)]
+    if args.result:
+        Path(args.result).write_text(json.dumps(summary, indent=1))
+    if args.samples:
+        lg = res.log
+        n = lg.cycles
+        arrays = {
+            "t": lg.t[:n],
+            "q_d": lg.q_d[:n],
+            "q": lg.q[:n],
+            "qdot": lg.qdot[:n],
+            "torque": lg.torque[:n],
+            "statusword": lg.statusword[:n],
+        }
+        if setup.reference.pose is not None:
+            arrays["pose_d"] = setup.reference.pose[:n]
+        np.savez_compressed(args.samples, **arrays)  # type: ignore[arg-type]
+        np.savez(
+            str(Path(args.samples).with_name("timing.npz")),
+            wait=lg.wait_ns[1 : lg.cycles],
+            compute=lg.compute_ns[1 : lg.cycles],
+            send=lg.send_ns[1 : lg.cycles],
+        )
+    if res.trip is not None:
+        states = ", ".join(f"node {k}: {v}" for k, v in res.final_states.items())
+        print(f"controller_rt: fault-stop: {res.trip.message}; drives: {states}", file=sys.stderr)
+        return EXIT_FAULT_STOP
+    log.info("done: %d cycles, RMSE_q %.2f µm", res.log.cycles, summary["rmse_q"] * 1e6)  # type: ignore[operator]
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,171 @@
+"""``python -m drive_emulator``: the emulated drives and their plant as one process.
+
+Reads the run configuration (JSON written by ``hil run``, or a TOML file plus
+overrides), opens the buses, serves until every node is NMT-stopped, a signal, or an
+idle timeout, and writes a JSON report of every drive's final state and counters.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from drive_emulator.emulator import SENSOR_FAULTS, DriveGroup, EmulatorLoop, PlantEvent, SensorFault
+from drive_emulator.plants.base import Plant
+from drive_emulator.plants.registry import make_plant
+from hil import config as hcfg
+from hil.bus import BusConfigError, make_bus, parse_bus_spec
+from hil.faults import injection_log, wrap_buses
+from hil.robots.hexapod import Body
+from hil.robots.presets import preset_kind
+from hil.scenarios import resolve_scenario, to_body
+from hil.telemetry.loop_publish import DriveTelemetry, make_sink
+
+log = logging.getLogger("drive_emulator")
+
+
+def plant_events(cfg: hcfg.RunConfig) -> list[PlantEvent]:
+    """Scenario events the plant undergoes (unknown to the controller)."""
+    events: list[PlantEvent] = []
+    if cfg.load_step is not None:
+        step = cfg.load_step
+
+        def apply(plant: Plant) -> None:
+            ext = getattr(plant, "external_force", None)
+            if ext is None:
+                raise ValueError(f"plant {type(plant).__name__} takes no external force")
+            ext[step.axis] = step.force
+
+        events.append((step.t, apply, f"load step {step.force:+.0f} N on axis {step.axis}"))
+    if preset_kind(cfg.robot) == "hexapod":
+        sc = resolve_scenario(cfg.robot, cfg.scenario)
+        if cfg.duration < sc.duration:
+            sc = sc.shortened(cfg.duration)
+        for ph in sc.phases:
+            bodies = [to_body(b) for b in ph.bodies]
+
+            def put(plant: Plant, bodies: list[Body] = bodies) -> None:
+                plant.set_payloads(bodies)  # type: ignore[attr-defined]
+
+            names = ", ".join(f"{b.name} ({b.mass:g} kg)" for b in ph.bodies) or "none"
+            events.append((ph.t, put, f"payload: {names}"))
+    return events
+
+
+def fault_injections(cfg: hcfg.RunConfig) -> tuple[list[SensorFault], list[PlantEvent]]:
+    """The schedule's sensor faults and payload steps (the drive side's non-wire faults)."""
+    schedule = hcfg.fault_schedule(cfg)
+    sensors: list[SensorFault] = []
+    events: list[PlantEvent] = []
+    for f in schedule.other if schedule is not None else ():
+        p = f.params
+        if f.kind in SENSOR_FAULTS:
+            sensors.append(
+                SensorFault(
+                    f.kind, int(p["axis"]), float(p.get("magnitude", 0.0)), float(p["at_s"])
+                )
+            )
+        elif f.kind == "payload_step":
+            mass = float(p["mass"])
+
+            def step(plant: Plant, mass: float = mass) -> None:
+                if hasattr(plant, "set_payloads"):
+                    plant.set_payloads([Body(mass)])
+                else:  # independent axes: the weight of the mass on every vertical axis
+                    for i, ax in enumerate(plant.params.axes):  # type: ignore[attr-defined]
+                        if ax.gravity:
+                            plant.external_force[i] = -mass * 9.81  # type: ignore[attr-defined]
+
+            events.append((float(p["at_s"]), step, f"fault {f.name}: payload step +{mass:g} kg"))
+    return sensors, events
+
+
+def build_group(cfg: hcfg.RunConfig, telemetry: DriveTelemetry | None = None) -> DriveGroup:
+    plant = make_plant(cfg.robot)
+    sensors, fault_events = fault_injections(cfg)
+    plant.reset(cfg.seed)
+    return DriveGroup(
+        plant,
+        hcfg.split_nodes(cfg),
+        cfg.period,
+        fd=cfg.fd,
+        has_brake=cfg.has_brake,
+        brake_delay=cfg.brake_delay,
+        master_node=cfg.master_node,
+        events=plant_events(cfg) + fault_events,
+        telemetry=telemetry,
+        sensor_faults=sensors,
+        seed=cfg.seed,
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m drive_emulator",
+        description="Emulated CiA 402 CST servo drives around one plant, on CAN.",
+    )
+    ap.add_argument(
+        "--config", required=True, help="run configuration (.json from hil run, or .toml)"
+    )
+    ap.add_argument("--report", help="write the final drive report (JSON) here")
+    ap.add_argument("--truth", help="write the plant's ground truth per cycle (.npz) here")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    args = ap.parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="drive_emulator %(levelname)s: %(message)s",
+    )
+    try:
+        cfg = hcfg.load_run_file(args.config)
+        sink = make_sink(cfg.run_id, cfg.telemetry_endpoint, "drive_emulator")
+        group = build_group(cfg, DriveTelemetry(sink, list(cfg.node_ids)))
+        specs = [parse_bus_spec(b, fd=cfg.fd) for b in cfg.buses]
+        buses = [
+            make_bus(s, group.filters(i) if s.interface == "socketcan" else None)
+            for i, s in enumerate(specs)
+        ]
+        schedule = hcfg.fault_schedule(cfg)
+        if schedule is not None:
+            buses = wrap_buses(buses, schedule, "drive_emulator", cfg.seed)
+            timer = schedule.campaign.get("rpdo_event_timer_ms")
+            if timer:
+                for d in group.drives.values():
+                    d.od.set(0x1400, 5, int(timer))
+    except (OSError, ValueError, BusConfigError) as exc:
+        print(f"drive_emulator: {exc}", file=sys.stderr)
+        return 2
+    sync_timeout = 1.5 * cfg.period if cfg.mode == "realtime" else cfg.lockstep_watchdog
+    loop = EmulatorLoop(group, buses, sync_timeout=sync_timeout)
+    log.info(
+        "%d drives %s on %s, plant %s, ready",
+        len(group.drives),
+        hcfg.split_nodes(cfg),
+        ", ".join(str(s) for s in specs),
+        cfg.robot,
+    )
+    try:
+        reason = loop.run(install_signals=True)
+    finally:
+        for b in buses:
+            b.shutdown()
+        sink.close()
+    report = group.report()
+    report["exit_reason"] = reason
+    report["sync_losses"] = loop.sync_losses
+    report["heartbeat_losses"] = loop.heartbeat_losses
+    report["injections"] = [i.as_dict() for i in injection_log(buses)]
+    if args.report:
+        Path(args.report).write_text(json.dumps(report, indent=1))
+    if args.truth:
+        np.savez_compressed(args.truth, **group.truth_arrays())  # type: ignore[arg-type]
+    log.info("stopped (%s) after %d cycles", reason, group.cycle)
+    return 1 if reason.startswith("no frame") else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
