@@ -91,6 +91,16 @@ def _k_alpha(rec: Recording, override: float | None) -> Any:
     if override is not None:
         return override
     cfg = rec.config()
+    robot = cfg.get("robot")
+    if robot:
+        from hil.robots.presets import k_alpha_of
+
+        try:
+            ka = k_alpha_of(robot)
+        except ValueError:
+            ka = None
+        if ka is not None:
+            return np.asarray(ka, dtype=float)
     for key in ("k_alpha",):
         if key in cfg:
             return np.asarray(cfg[key], dtype=float)
@@ -98,6 +108,21 @@ def _k_alpha(rec: Recording, override: float | None) -> Any:
         if isinstance(plant, dict) and key in plant:
             return np.asarray(plant[key], dtype=float)
     return 1.0
+
+
+def _fk_from_joints(rec: Recording, q: np.ndarray, x_d: np.ndarray) -> np.ndarray:
+    """The pose from the measured joints by forward kinematics (warm-started along the
+    run, as on the hardware) when the recording's robot is a hexapod; else empty."""
+    robot = rec.config().get("robot")
+    try:
+        from hil.robots.hexapod import HexapodModel, SingularPoseError, load_hexapod_preset
+        from hil.robots.presets import preset_kind
+
+        if not robot or preset_kind(robot) != "hexapod":
+            return np.zeros((0, 6))
+        return HexapodModel(load_hexapod_preset(robot)).fk_series(q, x_d[0])
+    except (ValueError, SingularPoseError):
+        return np.zeros((0, 6))
 
 
 def analyze_recording(rec: Recording, k_alpha: float | None = None) -> RunAnalysis:
@@ -110,6 +135,8 @@ def analyze_recording(rec: Recording, k_alpha: float | None = None) -> RunAnalys
     period = None
     if c is not None and len(c.t) > 1 and c.q.size and c.q.shape == c.q_d.shape:
         period = float(np.median(np.diff(c.t)))
+        if c.x_d.size and not c.x.size:
+            c.x = _fk_from_joints(rec, c.q, c.x_d)
         pose_error = c.x_d - c.x if c.x.size and c.x.shape == c.x_d.shape else None
         # a sample without velocities has no energy figure: zeros make it 0 J, not NaN
         qdot = c.qdot if c.qdot.shape == c.q.shape else np.zeros_like(c.q)
@@ -200,8 +227,8 @@ def format_analysis(a: RunAnalysis) -> str:
         )
     t = a.tracking
     if t is not None:
-        period = "?" if a.period is None else f"{a.period * 1e3:.3f} ms"
-        lines.append(f"  tracking (period {period}, {t.samples} samples):")
+        period = "?" if a.period is None else f"{a.period * 1e3:.3f}"
+        lines.append(f"  tracking (period {period} ms, {t.samples} samples):")
         lines.append(
             f"    RMSE_q {_um(t.rmse_q)}   RMSE_t {_um(t.rmse_t)}   RMSE_r {_mdeg(t.rmse_r)}"
         )
