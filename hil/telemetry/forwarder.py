@@ -97,6 +97,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     import zenoh
 
     ring = ShmRing(args.ring)
+    # Both ends have it mapped now: remove the name so that no crash can leak the file.
+    ring.unlink()
     session = zenoh.open(ZenohOptions.from_json(args.zenoh).build())
     pub = BatchPublisher(
         session,
