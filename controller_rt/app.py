@@ -73,4 +73,40 @@ def _hexapod(cfg: RunConfig) -> ControlSetup:
     return ControlSetup(ctl, ref, np.full(6, params.k_alpha), g)
 
 
-BUILDERS = {"single_axes": _single_axes, "hexapod": _hexapod}
+def _machine_tool(cfg: RunConfig) -> ControlSetup:
+    from controller_rt.controllers.cascade import CascadeGains, CascadePPI
+    from controller_rt.trajectories.machine_tool import path_from_preset, reference_table
+    from hil.robots.machine_tool import gravity_torque
+    from hil.robots.machine_tool_preset import load_machine_tool_run
+
+    if cfg.controller != "cascade":
+        raise ValueError(
+            f"configuration field 'controller' = {cfg.controller!r} is not allowed for the "
+            f"{cfg.robot} robot: allowed: cascade"
+        )
+    run = load_machine_tool_run(cfg.robot)
+    if cfg.scenario != f"trajectory{run.trajectory}":
+        # the drive emulator starts the plant on the preset's trajectory; another one
+        # would start with a step of the reference
+        raise ValueError(
+            f"configuration field 'scenario' = {cfg.scenario!r} is not allowed for the "
+            f"{cfg.robot} robot: allowed: trajectory{run.trajectory} (the preset's "
+            "start_trajectory, where its plant starts)"
+        )
+    path = path_from_preset(run.preset, run.trajectory)
+    p = run.machine_tool
+    ref = reference_table(
+        path,
+        p,
+        cfg.period,
+        cfg.duration / (path.duration * run.time_scale),
+        run.time_scale,
+        run.length_scale,
+    )
+    g = run.gains
+    hold = gravity_torque(p, ref.q[0])
+    ctl = CascadePPI(p.n, p.torque_constant, CascadeGains(g.kp, g.kv, g.iv, g.kvff), hold)
+    return ControlSetup(ctl, ref, np.full(2, p.n), hold)
+
+
+BUILDERS = {"single_axes": _single_axes, "hexapod": _hexapod, "machine_tool": _machine_tool}

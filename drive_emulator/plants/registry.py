@@ -22,7 +22,19 @@ def _hexapod(name: str) -> Plant:
     return HexapodPlant(load_hexapod_preset(name))
 
 
-BUILDERS: dict[str, Callable[[str], Plant]] = {"single_axes": _single_axes, "hexapod": _hexapod}
+def _machine_tool(name: str) -> Plant:
+    from drive_emulator.plants.machine_tool import MachineToolPlant
+    from hil.robots.machine_tool_preset import load_machine_tool_run
+
+    run = load_machine_tool_run(name)
+    return MachineToolPlant(run.machine_tool, q0=run.q0)
+
+
+BUILDERS: dict[str, Callable[[str], Plant]] = {
+    "single_axes": _single_axes,
+    "hexapod": _hexapod,
+    "machine_tool": _machine_tool,
+}
 
 
 def make_plant(name: str) -> Plant:
