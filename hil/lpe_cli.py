@@ -158,7 +158,7 @@ def cmd_lpe(args: argparse.Namespace) -> int:
             print(f"hil lpe: {exc}", file=sys.stderr)
             return 1
     wall_runs = time.monotonic() - t0
-    results = ls.wire_study(specs, dirs, args.periods, source="mcap")
+    results = ls.wire_study(specs, dirs, source="mcap")
     print(report(results, args.mismatch))
     files = plot(results, out)
     print(

@@ -178,8 +178,6 @@ def envelope(e: np.ndarray, w: int) -> np.ndarray:
     return np.max(np.abs(e[:k]).reshape(-1, w), axis=1)
 
 
-
-
 # ------------------------------------------------------------------ over the wire
 
 #: Run-config fields of every study run: the two processes share a loaded 2-core machine
@@ -334,7 +332,6 @@ class WireTrajectory:
 def wire_study(
     specs: Sequence[RunSpec],
     dirs: dict[str, Path],
-    n_periods: float,
     source: str = "mcap",
 ) -> dict[int, WireTrajectory]:
     """The LPE per trajectory from the runs' recordings (``source`` mcap) or samples.npz."""
@@ -345,7 +342,6 @@ def wire_study(
         if source == "mcap"
         else errors_from_samples
     )
-    window = (0.0, 0.999 * n_periods)
     lam_t0 = math.sqrt(LAM_L)
     out = {}
     for k in sorted({s.trajectory for s in specs}):
@@ -355,7 +351,9 @@ def wire_study(
         tf, ef, qdf = data[full.name]
         period = path_from_preset(PRESET, k).duration
         runs = [(s.lam_t, data[s.name][0], data[s.name][1]) for s in mine if s.role == "lpe"]
-        lp = lpe_from_runs(runs, lam_t0, LAM_L, period, reference=(tf, ef), window=window)
+        # window: the normalised-time span every run of the trajectory covers
+        hi = min(float(data[s.name][0][-1]) / (s.lam_t * period) for s in mine)
+        lp = lpe_from_runs(runs, lam_t0, LAM_L, period, reference=(tf, ef), window=(0.0, hi))
         q_d = np.stack(
             [np.interp(lp.grid, tf / period, qdf[:, j]) for j in range(qdf.shape[1])], axis=1
         )

@@ -5,7 +5,8 @@ Runs the full-size machine (T = 1 ms), the direct scaled model (λ_l = 0.2, λ_K
 period ⁱλ_t · 1 ms, all reachable by a 0.5 ms controller) through
 :func:`hil.inprocess.run_closed_loop`, and compares the LPE prediction with the
 full-size ground truth. ``python3 tests/component/test_lpe_inprocess.py`` prints the
-whole table (the helpers belong in ``hil/study.py`` once the lead wires ``hil lpe``).
+whole table; the helpers live in :mod:`hil.lpe_study` (``hil lpe`` runs the same study
+over the wire).
 """
 
 from __future__ import annotations
@@ -13,7 +14,6 @@ from __future__ import annotations
 import itertools
 import math
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -22,156 +22,31 @@ import pytest
 if __name__ == "__main__":  # run as a script from anywhere: put the repository root first
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from controller_rt.controllers.base import ReferenceTable
-from controller_rt.controllers.cascade import CascadeGains, CascadePPI
-from controller_rt.trajectories.machine_tool import path_from_preset, reference_table
-from drive_emulator.plants.machine_tool import LiftingAxisPlant, MachineToolPlant
-from hil.inprocess import run_closed_loop
-from hil.lpe import LpeResult, lpe_from_runs, peak_deviation, resample, rms_deviation
-from hil.robots.machine_tool import MachineToolParams, gravity_torque, load_preset
+from controller_rt.trajectories.machine_tool import path_from_preset
+from hil.lpe import peak_deviation, resample, rms_deviation
+from hil.lpe_study import (
+    LAM_KT,
+    LAM_L,
+    LPE_SET,
+    PRESET,
+    T_FULL,
+    T_MIN,
+    envelope,
+    full_gains,
+    lifting_run,
+    lpe_of,
+    run_machine_tool,
+    run_setup,
+    study,
+)
 from hil.similitude import (
     GainSet,
-    ScaledSetup,
     cascade_root_modulus,
     critical_period,
     derive_scaled,
     lifting_linear_axis,
     machine_tool_linear_axis,
 )
-
-PRESET = load_preset()
-LAM_L = float(PRESET["similitude"]["lambda_l"])
-LAM_KT = float(PRESET["similitude"]["lambda_kt"])
-LPE_SET = tuple(float(v) for v in PRESET["similitude"]["lpe_lambda_t"])
-T_FULL = float(PRESET["cascade"]["period"])
-T_MIN = float(PRESET["similitude"]["scaled_min_period"])
-
-
-def full_gains() -> GainSet:
-    c = PRESET["cascade"]
-    return GainSet(kp=c["kp"], kv=c["kv"], iv=c["iv"], kvff=c["kvff"])
-
-
-def run_machine_tool(
-    params: MachineToolParams,
-    gains: GainSet,
-    period: float,
-    trajectory: int,
-    n_periods: float,
-    time_scale: float = 1.0,
-    length_scale: float = 1.0,
-    noise: float = 0.0,
-    seed: int = 0,
-) -> tuple[np.ndarray, np.ndarray]:
-    """One closed-loop run; returns (t, joint tracking error q_d − q measured).
-
-    ``noise``: standard deviation (m, this machine's units) of white position noise on the
-    measurement, an effect the LPE does not model; seeded by ``seed``.
-    """
-    path = path_from_preset(PRESET, trajectory)
-    ref = reference_table(path, params, period, n_periods, time_scale, length_scale)
-    plant = MachineToolPlant(params, q0=ref.q[0])
-    ctl = CascadePPI(
-        params.n,
-        params.torque_constant,
-        CascadeGains(gains.kp, gains.kv, gains.iv, gains.kvff),
-        initial_torque=gravity_torque(params, ref.q[0]),
-    )
-    rng = np.random.default_rng(seed)
-
-    def noisy(q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return q + rng.normal(0.0, noise, q.shape), qd
-
-    log = run_closed_loop(plant, ctl, ref, period, measure=noisy if noise > 0 else None)
-    return log.t, log.q_d - log.q
-
-
-def run_setup(
-    s: ScaledSetup,
-    trajectory: int,
-    n_periods: float,
-    period: float | None = None,
-    noise: float = 0.0,
-    seed: int = 0,
-) -> tuple[np.ndarray, np.ndarray]:
-    """A scaled run; ``noise`` is given in full-size metres and scaled by λ_l."""
-    return run_machine_tool(
-        s.machine_tool,
-        s.gains,
-        s.period if period is None else period,
-        trajectory,
-        n_periods,
-        s.time_scale,
-        s.length_scale,
-        noise * s.lam_l,
-        seed,
-    )
-
-
-@dataclass
-class StudyResult:
-    trajectory: int
-    full: tuple[np.ndarray, np.ndarray]
-    direct: tuple[np.ndarray, np.ndarray]
-    direct_mismatched: tuple[np.ndarray, np.ndarray]
-    runs: list[tuple[float, np.ndarray, np.ndarray]]
-    period: float  # full-size trajectory period (s)
-
-
-def study(trajectory: int, n_periods: float = 2.0, noise: float = 0.0) -> StudyResult:
-    """All runs of one trajectory: full size, direct scaled, direct at 0.5 ms, LPE set."""
-    full = run_machine_tool(
-        PRESET["machine_tool"], full_gains(), T_FULL, trajectory, n_periods, noise=noise
-    )
-    d = derive_scaled(PRESET, LAM_L, LAM_KT)
-    direct = run_setup(d, trajectory, n_periods, noise=noise, seed=1)
-    direct_mm = run_setup(d, trajectory, n_periods, period=T_MIN, noise=noise, seed=2)
-    runs = []
-    for k, lt in enumerate(LPE_SET):
-        s = derive_scaled(PRESET, LAM_L, LAM_KT, lam_t=lt)
-        t, e = run_setup(s, trajectory, n_periods, noise=noise, seed=3 + k)
-        runs.append((lt, t, e))
-    return StudyResult(
-        trajectory, full, direct, direct_mm, runs, path_from_preset(PRESET, trajectory).duration
-    )
-
-
-def lpe_of(res: StudyResult, lam_set: tuple[float, ...], window: tuple[float, float]) -> LpeResult:
-    runs = [r for r in res.runs if any(math.isclose(r[0], v) for v in lam_set)]
-    return lpe_from_runs(
-        runs, math.sqrt(LAM_L), LAM_L, res.period, reference=res.full, window=window
-    )
-
-
-# ------------------------------------------------------------------ lifting-axis mismatch
-
-
-def lifting_run(s: ScaledSetup, period: float, n_cycles: int) -> tuple[np.ndarray, np.ndarray]:
-    """The scaled lifting axis with the direct gains at ``period``, already rising at its
-    top speed (so the loop is linear: Coulomb friction constant) and 0.1 µm off the ramp."""
-    p = s.lifting_axis
-    v0 = 0.134 * s.lam_t_direct
-    t = np.arange(n_cycles) * period
-    ref = ReferenceTable(
-        t=t,
-        q=(v0 * t)[:, None],
-        qdot=np.full((n_cycles, 1), v0),
-        qddot=np.zeros((n_cycles, 1)),
-    )
-    hold = (
-        p.mass * p.gravity + p.viscous * v0 + p.coulomb * math.tanh(v0 / p.coulomb_velocity)
-    ) / p.n
-    g = s.gains
-    ctl = CascadePPI(p.n, p.torque_constant, CascadeGains(g.kp, g.kv, g.iv, g.kvff), hold)
-    log = run_closed_loop(LiftingAxisPlant(p, q0=-1e-7, v0=v0), ctl, ref, period)
-    return (log.q_d - log.q)[:, 0], log.torque[:, 0]
-
-
-def envelope(e: np.ndarray, w: int) -> np.ndarray:
-    """Peak |e| over consecutive windows of w cycles."""
-    k = (len(e) // w) * w
-    return np.max(np.abs(e[:k]).reshape(-1, w), axis=1)
-
 
 # ------------------------------------------------------------------ tests
 

@@ -1,0 +1,63 @@
+"""The LPE study over the wire (SPEC §7): a reduced ``hil lpe`` of real two-process runs.
+
+Trajectory 2 (the rectangle), 0.1 trajectory period (the dwell and the first edge, both
+axes moving), the full-size reference, the direct scaled run and three LPE experiments,
+each a ``hil run`` recorded to MCAP.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hil import lpe_study as ls
+from hil.robots.machine_tool_preset import Scale, load_machine_tool_run, scaled_preset_text
+
+N_PERIODS = 0.1
+LAM_SET = (0.531, 0.751, 0.894)
+
+
+def test_scaled_preset_resolves_to_derive_scaled(tmp_path):
+    path = tmp_path / "robot.toml"
+    path.write_text(scaled_preset_text(2, Scale(ls.LAM_L, ls.LAM_KT, 0.632)))
+    run = load_machine_tool_run(path)
+    d = ls.derive_scaled(ls.PRESET, ls.LAM_L, ls.LAM_KT, lam_t=0.632)
+    assert run.machine_tool == d.machine_tool and run.gains == d.gains
+    assert run.period == pytest.approx(632e-6, rel=1e-12)
+    assert (run.time_scale, run.length_scale) == (0.632, ls.LAM_L)
+    # the plant starts on the first key point of the rectangle, scaled by λ_l
+    ref = ls.reference_table(
+        ls.path_from_preset(ls.PRESET, 2), d.machine_tool, run.period, 0.01, 0.632, ls.LAM_L
+    )
+    np.testing.assert_allclose(run.q0, ref.q[0], atol=1e-12)
+    assert [s.period * 1e6 for s in ls.plan_runs((2,), LAM_SET)] == pytest.approx(
+        [1000, 447, 531, 751, 894]
+    )
+
+
+@pytest.mark.slow
+def test_lpe_over_the_wire_from_the_recordings(tmp_path):
+    specs = ls.plan_runs((2,), LAM_SET)
+    dirs = ls.run_all(specs, N_PERIODS, tmp_path, workers=2)
+    for s in specs:
+        assert (dirs[s.name] / "run.mcap").stat().st_size > 0
+    res = ls.wire_study(specs, dirs, source="mcap")[2]
+    lp = res.lpe
+    assert lp.reference is not None and lp.peak_deviation is not None
+    assert lp.rms_deviation is not None
+    # a real tracking error to predict: tens of µm on both axes
+    assert np.all(np.max(np.abs(lp.reference), axis=0) > 20e-6)
+    # measured here: peak 0.37 / 0.64 %, RMS 0.98 / 1.10 %, cond 194.7; bounds with margin
+    assert np.all(lp.peak_deviation < 3.0), lp.peak_deviation
+    assert np.all(lp.rms_deviation < 6.0), lp.rms_deviation
+    assert lp.cond == pytest.approx(np.linalg.cond(lp.A)) and lp.cond > 10
+    np.testing.assert_allclose(lp.mismatch, np.array(LAM_SET) / math.sqrt(ls.LAM_L))
+    # the recordings hold what the controller logged: the same LPE from samples.npz
+    again = ls.wire_study(specs, dirs, source="samples")[2].lpe
+    np.testing.assert_allclose(again.prediction, lp.prediction, rtol=0, atol=1e-12)
+    assert again.peak_deviation is not None
+    np.testing.assert_allclose(again.peak_deviation, lp.peak_deviation, atol=1e-9)
+    # the direct scaled run at 447 µs maps onto the reference too
+    assert np.all(res.direct["direct"].peak_deviation < 3.0)
