@@ -8,6 +8,11 @@ per axis and trajectory with cond(A_λ), and writes the plots (reference and pre
 joint error per axis; platform error through forward kinematics) as PNG.
 ``--mismatch`` adds the direct scaled model at the scaled controller's fastest period
 (0.5 ms) and the largest closed-loop root moduli: the direct prediction fails there.
+
+Measured here (default: both trajectories, 1 period, ``--mismatch``, 14 runs, 2 workers,
+about 4 min on a loaded 2-core VM): LPE peak deviation 0.003 / 0.080 % (trajectory 1) and
+0.084 / 0.161 % (trajectory 2), RMS deviation 1.1 to 1.3 %, cond(A_λ) 189.0; the direct
+run at 0.5 ms deviates 1.5 to 1.8 % at the peaks and 3.8 to 4.0 % RMS.
 """
 
 from __future__ import annotations
@@ -148,6 +153,9 @@ def cmd_lpe(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     specs = ls.plan_runs(trajectories, lam_set, mismatch=args.mismatch)
+    if not getattr(args, "verbose", 0):
+        # one bus line per run would tear the progress bar apart
+        logging.getLogger("hil.bus").setLevel(logging.WARNING)
     t0 = time.monotonic()
     with tqdm(total=len(specs), desc="hil lpe runs", unit="run") as bar:
         try:
