@@ -12,7 +12,11 @@ joint error per axis; platform error through forward kinematics) as PNG.
 Measured here (default: both trajectories, 1 period, ``--mismatch``, 14 runs, 2 workers,
 about 4 min on a loaded 2-core VM): LPE peak deviation 0.003 / 0.080 % (trajectory 1) and
 0.084 / 0.161 % (trajectory 2), RMS deviation 1.1 to 1.3 %, cond(A_λ) 189.0; the direct
-run at 0.5 ms deviates 1.5 to 1.8 % at the peaks and 3.8 to 4.0 % RMS.
+run at 0.5 ms deviates 1.5 to 1.8 % at the peaks and 3.8 to 4.0 % RMS. In process the
+same LPE gives 0.3 % RMS; the wire's extra RMS deviation is the torque resolution of the
+CST command (0x6071 in per mille of the rated torque): the in-process loop with that
+rounding and the encoder's 2^20 counts/rev gives 1.2 / 1.6 % RMS on trajectory 2
+(0.3 period), the encoder rounding alone 0.39 / 0.36 %.
 """
 
 from __future__ import annotations
