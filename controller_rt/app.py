@@ -3,6 +3,7 @@ model constants, chosen by the robot preset's kind."""
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -11,6 +12,8 @@ from controller_rt.controllers.base import Controller, ReferenceTable
 from hil.config import RunConfig
 from hil.robots.presets import preset_kind
 from hil.robots.single_axis import load_single_axes
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -92,6 +95,15 @@ def _machine_tool(cfg: RunConfig) -> ControlSetup:
             f"configuration field 'scenario' = {cfg.scenario!r} is not allowed for the "
             f"{cfg.robot} robot: allowed: trajectory{run.trajectory} (the preset's "
             "start_trajectory, where its plant starts)"
+        )
+    if abs(cfg.period - run.period) > 0.5e-6:
+        log.warning(
+            "robot %s: control period %.1f µs, the similitude laws give %.1f µs "
+            "(period mismatch level %.4f)",
+            cfg.robot,
+            cfg.period * 1e6,
+            run.period * 1e6,
+            cfg.period / run.period,
         )
     path = path_from_preset(run.preset, run.trajectory)
     p = run.machine_tool

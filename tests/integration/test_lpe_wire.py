@@ -1,8 +1,9 @@
 """The LPE study over the wire (SPEC §7): a reduced ``hil lpe`` of real two-process runs.
 
-Trajectory 2 (the rectangle), 0.1 trajectory period (the dwell and the first edge, both
-axes moving), the full-size reference, the direct scaled run and three LPE experiments,
-each a ``hil run`` recorded to MCAP.
+``hil lpe`` on trajectory 2 (the rectangle), 0.1 trajectory period (the dwell and the
+first edge, both axes moving): the full-size reference, the direct scaled run and three
+LPE experiments, each a two-process run recorded to MCAP; the LPE is then recomputed
+here from the recordings and from the controller's samples.npz of the same runs.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import numpy as np
 import pytest
 
 from hil import lpe_study as ls
+from hil.cli import main
 from hil.robots.machine_tool_preset import Scale, load_machine_tool_run, scaled_preset_text
 
 N_PERIODS = 0.1
@@ -38,10 +40,15 @@ def test_scaled_preset_resolves_to_derive_scaled(tmp_path):
 
 
 @pytest.mark.slow
-def test_lpe_over_the_wire_from_the_recordings(tmp_path):
+def test_lpe_over_the_wire_from_the_recordings(tmp_path, capsys):
+    argv = ["lpe", "--trajectory", "2", "--periods", str(N_PERIODS), "--out", str(tmp_path)]
+    assert main([*argv, "--lambda-t", ",".join(map(str, LAM_SET)), "--workers", "2"]) == 0
+    table = capsys.readouterr().out
+    assert "LPE λ_t 0.531, 0.751, 0.894" in table and "direct, 447 µs" in table
+    assert (tmp_path / "lpe_trajectory2.png").stat().st_size > 10_000
     specs = ls.plan_runs((2,), LAM_SET)
-    dirs = ls.run_all(specs, N_PERIODS, tmp_path, workers=2)
-    for s in specs:
+    dirs = {s.name: tmp_path / s.name for s in specs}
+    for s in specs:  # every run recorded through the telemetry path
         assert (dirs[s.name] / "run.mcap").stat().st_size > 0
     res = ls.wire_study(specs, dirs, source="mcap")[2]
     lp = res.lpe
