@@ -121,4 +121,44 @@ def _machine_tool(cfg: RunConfig) -> ControlSetup:
     return ControlSetup(ctl, ref, np.full(2, p.n), hold)
 
 
-BUILDERS = {"single_axes": _single_axes, "hexapod": _hexapod, "machine_tool": _machine_tool}
+#: Rise of the lifting axis on scenario ``lift`` at full size (m), after one dwell.
+LIFT_HEIGHT = 0.2
+
+
+def _lifting_axis(cfg: RunConfig) -> ControlSetup:
+    """Scenario ``lift``: rest, then a jerk-limited rise of LIFT_HEIGHT (full size, scaled by
+    λ_l in length and λ_t in time), then hold."""
+    from controller_rt.controllers.cascade import CascadeGains, CascadePPI
+    from controller_rt.trajectories.machine_tool import DoubleS
+    from hil.robots.machine_tool_preset import load_machine_tool_run
+
+    if cfg.controller != "cascade" or cfg.scenario != "lift":
+        raise ValueError(
+            f"configuration fields controller = {cfg.controller!r}, scenario = "
+            f"{cfg.scenario!r} are not allowed for the {cfg.robot} robot: allowed: cascade, lift"
+        )
+    run = load_machine_tool_run(cfg.robot)
+    p = run.lifting_axis
+    tr = run.preset["trajectory"]
+    prof = DoubleS(LIFT_HEIGHT, float(tr["v_max"]), float(tr["a_max"]), float(tr["j_max"]))
+    t = np.arange(cfg.cycles) * cfg.period
+    s, sd, sdd = prof.sample(t / run.time_scale - float(tr["dwell"]))
+    scale_v = run.length_scale / run.time_scale
+    ref = ReferenceTable(
+        t=t,
+        q=(p.home_q + run.length_scale * s)[:, None],
+        qdot=(scale_v * sd)[:, None],
+        qddot=(scale_v / run.time_scale * sdd)[:, None],
+    )
+    g = run.gains
+    hold = np.array([p.mass * p.gravity / p.n])
+    ctl = CascadePPI(p.n, p.torque_constant, CascadeGains(g.kp, g.kv, g.iv, g.kvff), hold)
+    return ControlSetup(ctl, ref, np.array([p.n]), hold)
+
+
+BUILDERS = {
+    "single_axes": _single_axes,
+    "hexapod": _hexapod,
+    "machine_tool": _machine_tool,
+    "lifting_axis": _lifting_axis,
+}

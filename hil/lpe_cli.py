@@ -7,7 +7,10 @@ then, from the recordings alone, predicts the full-size tracking error by the LP
 per axis and trajectory with cond(A_λ), and writes the plots (reference and predicted
 joint error per axis; platform error through forward kinematics) as PNG.
 ``--mismatch`` adds the direct scaled model at the scaled controller's fastest period
-(0.5 ms) and the largest closed-loop root moduli: the direct prediction fails there.
+(0.5 ms) and the largest closed-loop root moduli: the direct prediction fails there; and
+the scaled lifting axis with the direct gains at 447, 800 and 900 µs, either side of the
+period where its largest root leaves the unit circle (829.4 µs): at 900 µs it diverges
+until the following-error supervisor stops it.
 
 Measured here (default: both trajectories, 1 period, ``--mismatch``, 14 runs, 2 workers,
 about 4 min on a loaded 2-core VM): LPE peak deviation 0.003 / 0.080 % (trajectory 1) and
@@ -172,6 +175,14 @@ def cmd_lpe(args: argparse.Namespace) -> int:
     wall_runs = time.monotonic() - t0
     results = ls.wire_study(specs, dirs, source="mcap")
     print(report(results, args.mismatch))
+    if args.mismatch:
+        print("scaled lifting axis, direct gains, over the wire (SPEC §2.2 mismatch plant):")
+        for o in ls.lift_outcomes(specs, dirs):
+            end = f"fault-stop: {o.trip}" if o.trip else "ran to the end"
+            print(
+                f"  T = {o.period * 1e6:.0f} µs: largest root {o.root_modulus:.4f}, "
+                f"peak |e| {o.peak_error * 1e6:.2f} µm over {o.cycles} cycles; {end}"
+            )
     files = plot(results, out)
     print(
         f"{len(specs)} runs ({args.periods:g} trajectory periods each) in {wall_runs:.1f} s "

@@ -40,6 +40,7 @@ from hil.inprocess import run_closed_loop
 from hil.lpe import LpeResult, lpe_from_runs, peak_deviation, resample, rms_deviation
 from hil.robots.machine_tool import MachineToolParams, forward, gravity_torque, load_preset
 from hil.robots.machine_tool_preset import Scale, rate_for, scaled_preset_text
+from hil.run import EXIT_FAULT_STOP
 from hil.similitude import GainSet, ScaledSetup, derive_scaled
 
 logger = logging.getLogger(__name__)
@@ -184,10 +185,18 @@ def envelope(e: np.ndarray, w: int) -> np.ndarray:
 #: with the other runs, so a lockstep cycle can stall for a while without being a fault.
 WIRE_TIMEOUTS = {"reply_timeout": 10.0, "heartbeat_consumer_ms": 10000, "lockstep_watchdog": 10.0}
 
+#: Control periods of the lifting-axis mismatch runs (s): the direct period, and either
+#: side of where the largest root of the scaled lifting axis leaves the unit circle
+#: (829.4 µs by hil.similitude.critical_period).
+LIFT_PERIODS = (447e-6, 800e-6, 900e-6)
+#: Scaled seconds of a lifting-axis run (the rise ends at 0.42 s).
+LIFT_DURATION = 1.5
+
 
 @dataclass(frozen=True)
 class RunSpec:
-    """One run of the study: ``role`` is full | direct | mismatch | lpe."""
+    """One run of the study: ``role`` is full | direct | mismatch | lpe | lift (the scaled
+    lifting axis with the direct gains at ``period``, where a fault-stop is an outcome)."""
 
     name: str
     role: str
@@ -205,8 +214,10 @@ def plan_runs(
     trajectories: Sequence[int] = (1, 2),
     lam_set: Sequence[float] = LPE_SET,
     mismatch: bool = False,
+    lift_periods: Sequence[float] = LIFT_PERIODS,
 ) -> list[RunSpec]:
-    """The runs of the study per trajectory (periods rounded to whole µs)."""
+    """The runs of the study per trajectory (periods rounded to whole µs); with
+    ``mismatch`` also the lifting-axis runs at ``lift_periods``."""
     lam_t0 = math.sqrt(LAM_L)
     out = []
     for k in trajectories:
@@ -228,6 +239,12 @@ def plan_runs(
                     round(lt * T_FULL * 1e6) / 1e6,
                 )
             )
+    if mismatch:
+        lam_t0 = math.sqrt(LAM_L)
+        for T in lift_periods:
+            out.append(
+                RunSpec(f"lift_{round(T * 1e6)}us", "lift", 1, Scale(LAM_L, LAM_KT), lam_t0, T)
+            )
     return out
 
 
@@ -237,21 +254,26 @@ def run_wire(spec: RunSpec, n_periods: float, out: Path, seed: int = 0) -> Path:
     Raises:
         RuntimeError: the run failed (names the run and the process's message).
     """
-    from hil.run import launch  # orchestration: the top layer starts the processes
+    from hil.run import launch
 
     run_dir = out / spec.name
     if run_dir.exists():
         shutil.rmtree(run_dir)
     run_dir.mkdir(parents=True)
     robot = run_dir / "robot.toml"
-    robot.write_text(scaled_preset_text(spec.trajectory, spec.scale))
+    lift = spec.role == "lift"
+    robot.write_text(
+        scaled_preset_text(
+            spec.trajectory, spec.scale, kind="lifting_axis" if lift else "machine_tool"
+        )
+    )
     period = path_from_preset(PRESET, spec.trajectory).duration
     cfg = hcfg.from_mapping(
         {
             "robot": str(robot),
             "controller": "cascade",
-            "scenario": f"trajectory{spec.trajectory}",
-            "duration": n_periods * period * spec.lam_t,
+            "scenario": "lift" if lift else f"trajectory{spec.trajectory}",
+            "duration": LIFT_DURATION if lift else n_periods * period * spec.lam_t,
             "rate_hz": spec.rate_hz,
             "seed": seed,
             "run_id": spec.name,
@@ -259,6 +281,8 @@ def run_wire(spec: RunSpec, n_periods: float, out: Path, seed: int = 0) -> Path:
         }
     )
     res = launch(cfg, run_dir)
+    if lift and res.status == EXIT_FAULT_STOP:
+        return run_dir  # the unstable loop's expected end: its trip is the result
     if res.status != 0:
         raise RuntimeError(f"run {spec.name} failed (exit {res.status}): {res.message}")
     if not (run_dir / "run.mcap").exists():
@@ -344,8 +368,8 @@ def wire_study(
     )
     lam_t0 = math.sqrt(LAM_L)
     out = {}
-    for k in sorted({s.trajectory for s in specs}):
-        mine = [s for s in specs if s.trajectory == k]
+    for k in sorted({s.trajectory for s in specs if s.role != "lift"}):
+        mine = [s for s in specs if s.trajectory == k and s.role != "lift"]
         data = {s.name: read(dirs[s.name]) for s in mine}
         full = next(s for s in mine if s.role == "full")
         tf, ef, qdf = data[full.name]
@@ -376,3 +400,41 @@ def wire_study(
 def platform_error(p: MachineToolParams, q_d: np.ndarray, e: np.ndarray) -> np.ndarray:
     """Platform-centre error FK(q_d) − FK(q_d − e) (m), (N, 2), from joint errors e."""
     return np.array([forward(p, a) - forward(p, a - b) for a, b in zip(q_d, e, strict=True)])
+
+
+@dataclass(frozen=True)
+class LiftOutcome:
+    """A lifting-axis mismatch run: root modulus of its period, peak |e|, trip if any."""
+
+    period: float
+    root_modulus: float
+    peak_error: float  # m, scaled model, up to the end or the trip
+    cycles: int
+    trip: str | None
+
+
+def lift_outcomes(specs: Sequence[RunSpec], dirs: dict[str, Path]) -> list[LiftOutcome]:
+    """The lifting-axis runs of ``specs``, from their recordings and result files."""
+    import json
+
+    from hil.similitude import cascade_root_modulus, lifting_linear_axis
+
+    d = derive_scaled(PRESET, LAM_L, LAM_KT)
+    ax = lifting_linear_axis(d.lifting_axis)
+    out = []
+    for s in specs:
+        if s.role != "lift":
+            continue
+        _, e, _ = errors_from_recording(dirs[s.name] / "run.mcap")
+        result = json.loads((dirs[s.name] / "result.json").read_text())
+        trip = result.get("trip")
+        out.append(
+            LiftOutcome(
+                s.period,
+                cascade_root_modulus(ax, d.gains, s.period),
+                float(np.max(np.abs(e))),
+                int(e.shape[0]),
+                None if not trip else str(trip["message"]),
+            )
+        )
+    return out

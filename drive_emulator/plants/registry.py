@@ -30,10 +30,18 @@ def _machine_tool(name: str) -> Plant:
     return MachineToolPlant(run.machine_tool, q0=run.q0)
 
 
+def _lifting_axis(name: str) -> Plant:
+    from drive_emulator.plants.machine_tool import LiftingAxisPlant
+    from hil.robots.machine_tool_preset import load_machine_tool_run
+
+    return LiftingAxisPlant(load_machine_tool_run(name).lifting_axis)
+
+
 BUILDERS: dict[str, Callable[[str], Plant]] = {
     "single_axes": _single_axes,
     "hexapod": _hexapod,
     "machine_tool": _machine_tool,
+    "lifting_axis": _lifting_axis,
 }
 
 

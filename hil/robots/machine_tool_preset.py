@@ -1,6 +1,7 @@
 """Machine-tool robot presets for the two-process run: full size, or scaled by (λ_l, λ_Kt, λ_t).
 
-A robot preset of kind ``machine_tool`` is either the full-size preset itself
+A robot preset of kind ``machine_tool`` (or ``lifting_axis``, the single vertical axis of
+the same preset file, SPEC §2.2) is either the full-size preset itself
 (``hil/presets/machine_tool_full.toml``) or a small *scaled preset* that names a base
 preset and the ratios; both processes resolve it the same way here, so the drive
 emulator's plant and the controller's gains, trajectory scaling and plant start agree
@@ -42,6 +43,8 @@ from hil.robots.presets import preset_path
 from hil.similitude import GainSet, derive_scaled
 
 logger = logging.getLogger(__name__)
+
+KINDS = ("machine_tool", "lifting_axis")
 
 
 @dataclass(frozen=True)
@@ -90,8 +93,9 @@ def load_machine_tool_run(name: str | Path) -> MachineToolRun:
     """Resolve robot preset ``name`` (a name under hil/presets or a .toml path)."""
     path = preset_path(name)
     data = tomllib.loads(path.read_text())
-    if data.get("kind") != "machine_tool":
-        raise ValueError(f"robot preset {path}: kind {data.get('kind')!r} is not 'machine_tool'")
+    kind = data.get("kind")
+    if kind not in KINDS:
+        raise ValueError(f"robot preset {path}: kind {kind!r} is not one of {KINDS}")
     base = data.get("base")
     base_path = path if base is None else preset_path(base)
     preset = load_preset(base_path)
@@ -124,8 +128,11 @@ def load_machine_tool_run(name: str | Path) -> MachineToolRun:
         s = derive_scaled(preset, scale.lam_l, scale.lam_kt, lam_t=scale.lam_t)
         params, lifting, gains = s.machine_tool, s.lifting_axis, s.gains
         period, ts, ls = s.period, s.time_scale, s.length_scale
-    first = np.asarray(preset["trajectory"][f"path{trajectory}"][0], dtype=float)
-    q0 = inverse(params, forward(params, params.home_q) + ls * first)
+    if kind == "lifting_axis":
+        q0 = np.array([lifting.home_q])  # the lift starts at rest at home
+    else:
+        first = np.asarray(preset["trajectory"][f"path{trajectory}"][0], dtype=float)
+        q0 = inverse(params, forward(params, params.home_q) + ls * first)
     return MachineToolRun(
         preset, params, lifting, gains, period, ts, ls, int(trajectory), scale, q0
     )
@@ -135,13 +142,16 @@ def scaled_preset_text(
     trajectory: int,
     scale: Scale | None = None,
     base: str | Path = FULL_PRESET,
+    kind: str = "machine_tool",
 ) -> str:
     """The TOML text of a machine-tool preset for ``trajectory`` (full size without ``scale``)."""
     if trajectory not in (1, 2):
         raise ValueError(f"trajectory {trajectory!r}: expected 1 or 2")
+    if kind not in KINDS:
+        raise ValueError(f"kind {kind!r}: expected one of {KINDS}")
     lines = [
         "# Generated machine-tool robot preset (hil.robots.machine_tool_preset).",
-        'kind = "machine_tool"',
+        f'kind = "{kind}"',
         f'base = "{Path(base).resolve()}"',
         f"start_trajectory = {trajectory}",
     ]

@@ -68,8 +68,11 @@ def k_alpha_of(name: str | Path) -> list[float] | None:
         from hil.robots.hexapod import load_hexapod_preset
 
         return [load_hexapod_preset(name).k_alpha] * 6
-    if kind == "machine_tool":
+    if kind in ("machine_tool", "lifting_axis"):
         from hil.robots.machine_tool_preset import load_machine_tool_run
 
-        return [load_machine_tool_run(name).machine_tool.n] * 2
+        run = load_machine_tool_run(name)
+        if kind == "lifting_axis":
+            return [run.lifting_axis.n]
+        return [run.machine_tool.n] * 2
     return None

@@ -68,3 +68,18 @@ def test_lpe_over_the_wire_from_the_recordings(tmp_path, capsys):
     np.testing.assert_allclose(again.peak_deviation, lp.peak_deviation, atol=1e-9)
     # the direct scaled run at 447 µs maps onto the reference too
     assert np.all(res.direct["direct"].peak_deviation < 3.0)
+
+
+@pytest.mark.slow
+def test_lifting_axis_loses_stability_over_the_wire_past_the_critical_period(tmp_path):
+    # the scaled lifting axis with the direct gains, either side of the computed 829.4 µs
+    specs = ls.plan_runs((), mismatch=True, lift_periods=(800e-6, 900e-6))
+    assert [s.role for s in specs] == ["lift", "lift"]
+    dirs = ls.run_all(specs, 1.0, tmp_path, workers=2)
+    stable, unstable = ls.lift_outcomes(specs, dirs)
+    assert stable.root_modulus < 1.0 < unstable.root_modulus
+    # measured here: 7.8 µm peak over the whole rise; 6.8 mm before the trip at 0.40 s
+    assert stable.trip is None and stable.peak_error < 20e-6
+    assert stable.cycles == round(ls.LIFT_DURATION / 800e-6)
+    assert unstable.trip is not None and "following error" in unstable.trip
+    assert unstable.peak_error > 1e-3

@@ -42,7 +42,7 @@ def test_start_pose_is_the_first_key_point(tmp_path):
 @pytest.mark.parametrize(
     ("text", "message"),
     [
-        ('kind = "hexapod"\n', "is not 'machine_tool'"),
+        ('kind = "hexapod"\n', "is not one of ('machine_tool', 'lifting_axis')"),
         ('kind = "machine_tool"\nbase = "machine_tool_full"\nstart_trajectory = 3\n', "1 or 2"),
         (
             'kind = "machine_tool"\nbase = "machine_tool_full"\n[scale]\nlambda_l = 0.2\n',
