@@ -3,6 +3,7 @@ model constants, chosen by the robot preset's kind."""
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -11,6 +12,8 @@ from controller_rt.controllers.base import Controller, ReferenceTable
 from hil.config import RunConfig
 from hil.robots.presets import preset_kind
 from hil.robots.single_axis import load_single_axes
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -73,4 +76,89 @@ def _hexapod(cfg: RunConfig) -> ControlSetup:
     return ControlSetup(ctl, ref, np.full(6, params.k_alpha), g)
 
 
-BUILDERS = {"single_axes": _single_axes, "hexapod": _hexapod}
+def _machine_tool(cfg: RunConfig) -> ControlSetup:
+    from controller_rt.controllers.cascade import CascadeGains, CascadePPI
+    from controller_rt.trajectories.machine_tool import path_from_preset, reference_table
+    from hil.robots.machine_tool import gravity_torque
+    from hil.robots.machine_tool_preset import load_machine_tool_run
+
+    if cfg.controller != "cascade":
+        raise ValueError(
+            f"configuration field 'controller' = {cfg.controller!r} is not allowed for the "
+            f"{cfg.robot} robot: allowed: cascade"
+        )
+    run = load_machine_tool_run(cfg.robot)
+    if cfg.scenario != f"trajectory{run.trajectory}":
+        # the drive emulator starts the plant on the preset's trajectory; another one
+        # would start with a step of the reference
+        raise ValueError(
+            f"configuration field 'scenario' = {cfg.scenario!r} is not allowed for the "
+            f"{cfg.robot} robot: allowed: trajectory{run.trajectory} (the preset's "
+            "start_trajectory, where its plant starts)"
+        )
+    if abs(cfg.period - run.period) > 0.5e-6:
+        log.warning(
+            "robot %s: control period %.1f µs, the similitude laws give %.1f µs "
+            "(period mismatch level %.4f)",
+            cfg.robot,
+            cfg.period * 1e6,
+            run.period * 1e6,
+            cfg.period / run.period,
+        )
+    path = path_from_preset(run.preset, run.trajectory)
+    p = run.machine_tool
+    ref = reference_table(
+        path,
+        p,
+        cfg.period,
+        cfg.duration / (path.duration * run.time_scale),
+        run.time_scale,
+        run.length_scale,
+    )
+    g = run.gains
+    hold = gravity_torque(p, ref.q[0])
+    ctl = CascadePPI(p.n, p.torque_constant, CascadeGains(g.kp, g.kv, g.iv, g.kvff), hold)
+    return ControlSetup(ctl, ref, np.full(2, p.n), hold)
+
+
+#: Rise of the lifting axis on scenario ``lift`` at full size (m), after one dwell.
+LIFT_HEIGHT = 0.2
+
+
+def _lifting_axis(cfg: RunConfig) -> ControlSetup:
+    """Scenario ``lift``: rest, then a jerk-limited rise of LIFT_HEIGHT (full size, scaled by
+    λ_l in length and λ_t in time), then hold."""
+    from controller_rt.controllers.cascade import CascadeGains, CascadePPI
+    from controller_rt.trajectories.machine_tool import DoubleS
+    from hil.robots.machine_tool_preset import load_machine_tool_run
+
+    if cfg.controller != "cascade" or cfg.scenario != "lift":
+        raise ValueError(
+            f"configuration fields controller = {cfg.controller!r}, scenario = "
+            f"{cfg.scenario!r} are not allowed for the {cfg.robot} robot: allowed: cascade, lift"
+        )
+    run = load_machine_tool_run(cfg.robot)
+    p = run.lifting_axis
+    tr = run.preset["trajectory"]
+    prof = DoubleS(LIFT_HEIGHT, float(tr["v_max"]), float(tr["a_max"]), float(tr["j_max"]))
+    t = np.arange(cfg.cycles) * cfg.period
+    s, sd, sdd = prof.sample(t / run.time_scale - float(tr["dwell"]))
+    scale_v = run.length_scale / run.time_scale
+    ref = ReferenceTable(
+        t=t,
+        q=(p.home_q + run.length_scale * s)[:, None],
+        qdot=(scale_v * sd)[:, None],
+        qddot=(scale_v / run.time_scale * sdd)[:, None],
+    )
+    g = run.gains
+    hold = np.array([p.mass * p.gravity / p.n])
+    ctl = CascadePPI(p.n, p.torque_constant, CascadeGains(g.kp, g.kv, g.iv, g.kvff), hold)
+    return ControlSetup(ctl, ref, np.array([p.n]), hold)
+
+
+BUILDERS = {
+    "single_axes": _single_axes,
+    "hexapod": _hexapod,
+    "machine_tool": _machine_tool,
+    "lifting_axis": _lifting_axis,
+}

@@ -20,6 +20,7 @@ FEATURES: tuple[str, ...] = (
     "hil.study",
     "hil.telemetry_cli",
     "hil.faults_schedule",
+    "hil.lpe_cli",
     "hil.bench_rt",
 )
 

@@ -6,11 +6,12 @@ Two paths, chosen with ``offload``:
   sample and copies one frame into a shared-memory ring (:mod:`hil.telemetry.ring`);
   a forwarder process (:mod:`hil.telemetry.forwarder`) batches and puts. The loop's
   process runs no Zenoh and no second thread (MACHINE-NOTES: a second busy Python
-  thread makes every cycle overrun). Measured here (tools/bench_telemetry.py) the
-  per-call cost is a few µs with no periodic spike, because there is no put in it.
-- ``offload=False`` (for processes without a deadline): batches and puts inline; a put
-  costs 17–22 µs median and 90–180 µs at p99 paced at 2 kHz here, too much for the
-  cycle.
+  thread makes every cycle overrun). Measured with tools/bench_telemetry.py (2 kHz
+  paced loop, 9 topics per cycle, 20 000 cycles, on a 2-core VM at load average ~10
+  from other jobs): ``publish`` median 3.5 µs, p99 20.8 µs, p99.9 101 µs per call.
+- ``offload=False`` (for processes without a deadline): batches and puts inline. Same
+  bench: median 6.1 µs but p99 318 µs, p99.9 3.1 ms per call (the put of every 10th
+  call), and 250 samples lost to the ``drop`` policy: too much for the cycle.
 
 Either way a sample that cannot be passed on (ring full; Zenoh congestion with the
 ``drop`` policy) is lost with its sequence number consumed, so the recorder counts the
@@ -23,15 +24,15 @@ import json
 import logging
 import os
 import secrets
-import select
 import subprocess
 import sys
 import tempfile
 import time
-from typing import IO, Any
+from typing import Any
 
 from google.protobuf.message import Message
 
+from hil.telemetry.lines import LineReader
 from hil.telemetry.publisher import BatchPublisher
 from hil.telemetry.ring import FRAME, TOPIC_CLOSE, TOPIC_REGISTER, ShmRing
 from hil.telemetry.sink import TelemetrySink
@@ -88,7 +89,7 @@ class ZenohSink(TelemetrySink):
         self._closed = False
         self._matched = False
         self.forwarder_result: dict[str, Any] = {}
-        self._proc: subprocess.Popen[str] | None = None
+        self._proc: subprocess.Popen[bytes] | None = None
         self._ring: ShmRing | None = None
         self._session: Any = None
         self._pub: BatchPublisher | None = None
@@ -118,8 +119,9 @@ class ZenohSink(TelemetrySink):
                 ],
                 stdout=subprocess.PIPE,
                 stdin=subprocess.DEVNULL,
-                text=True,
             )
+            assert self._proc.stdout is not None
+            self._lines = LineReader(self._proc.stdout.fileno())
             line = self._read_line(start_timeout_s)
             if line != "ready":
                 self._proc.kill()
@@ -163,12 +165,9 @@ class ZenohSink(TelemetrySink):
 
     # -- set-up and tear-down (not real-time) -----------------------------------------
     def _read_line(self, timeout_s: float) -> str:
-        assert self._proc is not None and self._proc.stdout is not None
-        out: IO[str] = self._proc.stdout
-        ready, _, _ = select.select([out], [], [], timeout_s)
-        if not ready:
-            return ""
-        return out.readline().strip()
+        """The forwarder's next line; "" on timeout or end of file."""
+        line = self._lines.readline(timeout_s)
+        return "" if line is None else line.strip()
 
     def wait_matched(self, timeout_s: float = 10.0) -> bool:
         """Wait until a recorder subscribes to this run; True if it did in time."""
