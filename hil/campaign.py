@@ -107,6 +107,7 @@ class EntryResult:
     matches: bool
     problems: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    message: str = ""  # the run's failure message (hil.run.launch), if any
     run_dir: str = ""
     wall_s: float = 0.0
 
@@ -475,6 +476,7 @@ def run_entry(
         if killer is not None:
             killer = Killer(killer.fault, run_dir)
     res.notes = notes
+    res.message = out.message.strip()
     res.wall_s = time.monotonic() - t0
     return res
 
@@ -566,6 +568,7 @@ _COLUMNS = (
     "problems",
     "notes",
     "status",
+    "message",
     "run_dir",
 )
 
@@ -600,6 +603,8 @@ def format_table(c: CampaignResult) -> str:
             lines.append(f"{'':<27}detected by: {r.detected_by}")
         for n in r.notes:
             lines.append(f"{'':<27}note: {n}")
+        if r.status not in (0, 3) and r.message:
+            lines.append(f"{'':<27}run message: {r.message.splitlines()[-1]}")
         if r.problems:
             lines.append(f"{'':<27}NOT AS EXPECTED: {'; '.join(r.problems)}")
     det, inj = c.coverage
