@@ -150,8 +150,8 @@ def main(argv: list[str] | None = None) -> int:
             lockstep_figure="compute",
         )
         sink = make_sink(cfg.run_id, cfg.telemetry_endpoint, "controller")
-        if cfg.telemetry_endpoint and not sink.wait_matched(10.0):  # type: ignore[attr-defined]
-            log.warning("no recorder matched %s within 10 s", cfg.telemetry_endpoint)
+        if cfg.telemetry_endpoint and not sink.wait_matched(30.0):  # type: ignore[attr-defined]
+            log.warning("no recorder matched %s within 30 s", cfg.telemetry_endpoint)
         tel = ControllerTelemetry(sink)
         loop = LockstepLoop(
             master,

@@ -173,7 +173,7 @@ class Master:
             if node == 0 or node in self.bus_nodes[b]:
                 self.send(b, co.NMT_ID, co.encode_nmt(command, node))
 
-    def wait_bootup(self, timeout: float = 10.0, retry: float = 0.25) -> None:
+    def wait_bootup(self, timeout: float = 30.0, retry: float = 0.25) -> None:
         """Reset communication of every node until each has answered with its boot-up."""
         seen: set[int] = set()
         deadline = time.monotonic() + timeout

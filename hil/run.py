@@ -138,7 +138,7 @@ def launch(
             str(run_dir / "recorder.json"),
             listen=endpoint,
         )
-        recorder.wait_ready()
+        recorder.wait_ready(60.0)
     cfg_path = run_dir / "run.json"
     cfg_path.write_text(cfg.to_json())
     env = _children_env()
@@ -219,7 +219,7 @@ def launch(
             if any(p.returncode is not None and p.returncode < 0 for p in procs):
                 # a process killed by a signal never sends its end of stream
                 raise TimeoutError("a publisher was killed")
-            rec_report = recorder.wait_report(20.0)
+            rec_report = recorder.wait_report(60.0)
         except (TimeoutError, RuntimeError, subprocess.TimeoutExpired):
             rec_report = recorder.stop(20.0) if recorder.proc.poll() is None else None
         finally:

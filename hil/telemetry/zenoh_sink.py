@@ -76,7 +76,7 @@ class ZenohSink(TelemetrySink):
         max_delay_s: float = 0.05,
         congestion: str | None = None,
         ring_bytes: int = 8 << 20,
-        start_timeout_s: float = 10.0,
+        start_timeout_s: float = 30.0,
     ) -> None:
         super().__init__()
         if congestion is None:

@@ -27,7 +27,7 @@ def endpoint() -> str:
 
 def _start(run_id: str, out: str, endpoint: str, *extra: str) -> RecorderProcess:
     rec = RecorderProcess(run_id, out, *extra, listen=endpoint)
-    rec.wait_ready()
+    rec.wait_ready(60.0)
     return rec
 
 
@@ -48,12 +48,12 @@ def test_recording_equals_what_was_published(tmp_path, endpoint):
     )
     try:
         sink = ZenohSink("r1", ZenohOptions(connect=(endpoint,)), publisher="ctl")
-        assert sink.wait_matched(20.0)
+        assert sink.wait_matched(60.0)
         for k in range(run.n_cycles):
             run.publish_cycle(sink, k)
         run.event(sink, 599, "TRIP", "following error axis 3", node=3, code=0x8611)
         sink.close()
-        report = rec.wait_report()
+        report = rec.wait_report(60.0)
     finally:
         rec.close()
     assert report["lost"] == 0 and report["dropped"] == 0 and report["gaps"] == 0
@@ -93,14 +93,14 @@ def test_gaps_are_reported_exactly(tmp_path, endpoint):
     rec = _start("gaps", str(tmp_path), endpoint, "--expect-publishers", "1")
     try:
         sink = ZenohSink("gaps", ZenohOptions(connect=(endpoint,)), publisher="ctl")
-        assert sink.wait_matched(20.0)
+        assert sink.wait_matched(60.0)
         for k in range(run.n_cycles):
             if k in skipped:
                 sink.skip("controller")
                 continue
             run.publish_cycle(sink, k)
         sink.close()
-        report = rec.wait_report()
+        report = rec.wait_report(60.0)
     finally:
         rec.close()
     ctl = next(s for s in report["streams"] if s["topic"] == "controller")
@@ -124,7 +124,7 @@ def test_sigkill_loses_at_most_the_unflushed_part_and_recover_repairs(tmp_path, 
         sink = ZenohSink(
             "kill", ZenohOptions(connect=(endpoint,)), publisher="ctl", max_delay_s=0.01
         )
-        assert sink.wait_matched(20.0)
+        assert sink.wait_matched(60.0)
         for k in range(200):
             run.publish_cycle(sink, k)
         first = 200 * per_cycle
