@@ -253,11 +253,13 @@ class Master:
         end = deadline if deadline is not None else time.monotonic() + self.reply_timeout
         fb = self.fb
         while not self._parts.all():
+            # past the deadline, still take what is already queued: a process that was
+            # descheduled for a while must not call frames that did arrive missing
             left = end - time.monotonic()
-            if left <= 0:
-                return False
-            got = self._recv_any(left)
+            got = self._recv_any(max(0.0, left))
             if got is None:
+                if left <= 0:
+                    return False
                 continue
             b, msg = got
             hit = self._tpdo_of.get(msg.arbitration_id)
