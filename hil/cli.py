@@ -15,7 +15,13 @@ import sys
 from collections.abc import Sequence
 
 # module path of each feature that registers a subcommand, in --help order
-FEATURES: tuple[str, ...] = ("hil.run", "hil.study", "hil.telemetry_cli", "hil.faults_schedule")
+FEATURES: tuple[str, ...] = (
+    "hil.run",
+    "hil.study",
+    "hil.telemetry_cli",
+    "hil.faults_schedule",
+    "hil.busload_cli",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
