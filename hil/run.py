@@ -93,8 +93,17 @@ def _tail(path: Path, lines: int = 5) -> str:
     return "\n".join(text[-lines:])
 
 
-def launch(cfg: hcfg.RunConfig, run_dir: Path, timeout: float | None = None) -> RunOutcome:
-    """Run both processes for ``cfg`` with their files in ``run_dir``."""
+def launch(
+    cfg: hcfg.RunConfig,
+    run_dir: Path,
+    timeout: float | None = None,
+    can_log: Path | None = None,
+) -> RunOutcome:
+    """Run both processes for ``cfg`` with their files in ``run_dir``.
+
+    ``can_log``: write every frame on the run's buses there (.log candump, .asc Vector
+    ASCII; see :mod:`hil.canlog`), from listening sockets opened before the processes.
+    """
     cfg = resolve_buses(cfg)
     run_dir.mkdir(parents=True, exist_ok=True)
     recorder = None
@@ -132,6 +141,11 @@ def launch(cfg: hcfg.RunConfig, run_dir: Path, timeout: float | None = None) -> 
     drv_log = open(run_dir / "drive_emulator.log", "wb")  # noqa: SIM115 - closed below
     ctl_log = open(run_dir / "controller.log", "wb")  # noqa: SIM115
     procs: list[subprocess.Popen[bytes]] = []
+    frame_log = None
+    if can_log is not None:
+        from hil.canlog import FrameLog
+
+        frame_log = FrameLog([parse_bus_spec(b, fd=cfg.fd) for b in cfg.buses], can_log)
     limit = timeout if timeout is not None else 120.0 + 20.0 * cfg.duration
     try:
         drv = subprocess.Popen(
@@ -183,6 +197,8 @@ def launch(cfg: hcfg.RunConfig, run_dir: Path, timeout: float | None = None) -> 
         _stop(procs)
         drv_log.close()
         ctl_log.close()
+        if frame_log is not None:
+            frame_log.close()
     rec_report = None
     if recorder is not None:
         try:
@@ -305,8 +321,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     except (hcfg.ConfigError, BusConfigError, ValueError) as exc:
         print(f"hil run: {exc}", file=sys.stderr)
         return 2
-    out = launch(cfg, Path(args.out) / cfg.run_id)
+    can_log = Path(args.can_log) if args.can_log else None
+    if can_log is not None and can_log.suffix.lower() not in (".log", ".asc"):
+        print(f"hil run: --can-log {can_log}: the suffix must be .log or .asc", file=sys.stderr)
+        return 2
+    out = launch(cfg, Path(args.out) / cfg.run_id, can_log=can_log)
     print(format_report(out))
+    if can_log is not None:
+        print(f"frame log: {can_log}")
     if out.status != 0:
         print(f"hil run: failed (exit {out.status}): {out.message}", file=sys.stderr)
     return out.status
@@ -320,4 +342,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_run_options(p)
+    p.add_argument(
+        "--can-log",
+        metavar="FILE",
+        help="write every frame on the buses to FILE: .log (candump) or .asc (Vector ASCII)",
+    )
     p.set_defaults(func=cmd_run)
