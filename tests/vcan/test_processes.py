@@ -1,0 +1,281 @@
+"""The drive emulator and the controller as two real processes on real SocketCAN.
+
+In the VM every Python start costs 10–20 s, so each run here is shared by several
+tests (module-scoped fixtures) and kept short; nothing judges timing. The wall-clock
+supervision limits (reply timeout, lockstep watchdog) are raised so that the slow
+guest cannot trip them by accident; the SYNC-loss test sets its own.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+import pytest
+
+from hil.bus import socketcan_available
+from hil.canlog import read_log
+from hil.config import LoadStep, RunConfig
+from hil.run import RunOutcome, _children_env, launch
+from protocols import canopen as co
+
+pytestmark = pytest.mark.vcan
+
+VM = os.environ.get("HIL_VCAN_MODE") == "vm"
+WAIT_S = 240.0 if VM else 30.0  # process start-up in the guest is slow; a pass returns early
+SLOW_GUEST = {"reply_timeout": 20.0, "lockstep_watchdog": 20.0, "heartbeat_consumer_ms": 0}
+
+
+@pytest.fixture(scope="module")
+def vcan_fd() -> None:
+    """vcan0 and vcan1 up with mtu 72, checked once for the module's shared runs (the
+    conftest's checks are per test and would come after a module-scoped run)."""
+    problems = []
+    for ch in ("vcan0", "vcan1"):
+        ok, why = socketcan_available(ch)
+        mtu = Path(f"/sys/class/net/{ch}/mtu")
+        if not ok:
+            problems.append(why)
+        elif int(mtu.read_text()) != 72:
+            problems.append(f"{ch} has mtu {mtu.read_text().strip()}, CAN FD needs 72")
+    if not problems:
+        return
+    if os.environ.get("HIL_VCAN_REQUIRED") == "1":
+        pytest.fail(f"HIL_VCAN_REQUIRED=1 but SocketCAN is not usable: {'; '.join(problems)}")
+    pytest.skip(f"needs vcan0/vcan1 (mtu 72): {'; '.join(problems)}; run tools/vcan_run.py")
+
+
+def _out_dir(tmp_path_factory: pytest.TempPathFactory, name: str) -> Path:
+    """Run folders go to the runner's shared directory when there is one (kept after
+    the VM), else to pytest's temporary directory."""
+    base = os.environ.get("HIL_VCAN_OUT")
+    if base:
+        d = Path(base) / name
+        d.mkdir(parents=True, exist_ok=True)
+        return d
+    return tmp_path_factory.mktemp(name)
+
+
+@pytest.fixture(scope="module")
+def mistral_run(tmp_path_factory: pytest.TempPathFactory, vcan_fd: None) -> RunOutcome:
+    """One short MISTRAL run: 6 drives, 3 on vcan0 and 3 on vcan1, with a frame log."""
+    d = _out_dir(tmp_path_factory, "mistral")
+    cfg = RunConfig(
+        robot="mistral",
+        buses=("socketcan:vcan0", "socketcan:vcan1"),
+        duration=0.05,
+        record=False,
+        **SLOW_GUEST,  # type: ignore[arg-type]
+    )
+    t0 = time.monotonic()
+    out = launch(cfg, d, timeout=WAIT_S * 2, can_log=d / "frames.log")
+    (d / "wall_s.txt").write_text(f"{time.monotonic() - t0:.1f}\n")
+    return out
+
+
+def test_mistral_two_buses_brings_up_and_tracks(mistral_run: RunOutcome, canfd: None) -> None:
+    out = mistral_run
+    assert out.status == 0, out.message
+    r, d = out.result, out.drives
+    assert r is not None and d is not None
+    assert out.config.buses == ("socketcan:vcan0", "socketcan:vcan1")
+    assert r["cycles"] == out.config.cycles == 100
+    assert r["enable_cycles"] == 3  # shutdown, switch on, enable operation: one SYNC each
+    sw = np.load(out.run_dir / "samples.npz")["statusword"]
+    assert sw.shape == (100, 6)
+    assert np.all((sw & 0x6F) == 0x27)  # Operation Enabled in every cycle of the run
+    assert np.all(sw & (1 << 12))  # CST: target torque applied
+    syncs = r["enable_cycles"] + r["cycles"] + r["stop_cycles"]
+    for node in map(str, range(1, 7)):
+        drive = d["drives"][node]
+        assert drive["syncs"] == drive["rpdos"] == syncs, node
+        assert drive["missed_rpdos"] == 0 and drive["rpdo_length_errors"] == 0, node
+        assert drive["state"] == "SWITCH_ON_DISABLED" and drive["nmt"] == "STOPPED", node
+    assert d["unknown_frames"] == 0 and d["malformed_frames"] == 0
+    assert d["sync_losses"] == 0
+    # same numbers as the host run of the same seed (lockstep is reproducible): 5.86 µm
+    assert r["rmse_q"] < 10e-6
+
+
+def test_mistral_frame_log_has_fd_pdos_per_bus(mistral_run: RunOutcome, canfd: None) -> None:
+    out = mistral_run
+    assert out.status == 0, out.message
+    r, d = out.result, out.drives
+    assert r is not None and d is not None
+    msgs = read_log(out.run_dir / "frames.log")
+    counts = Counter((m.channel, m.arbitration_id) for m in msgs)
+    syncs = r["enable_cycles"] + r["cycles"] + r["stop_cycles"]
+    buses = {"vcan0": (1, 2, 3), "vcan1": (4, 5, 6)}
+    for ch, nodes in buses.items():
+        assert counts[(ch, co.SYNC_ID)] == syncs, ch
+        for n in range(1, 7):
+            here = n in nodes
+            assert counts[(ch, 0x180 + n)] == (syncs if here else 0), (ch, n)
+            assert counts[(ch, 0x200 + n)] == (d["drives"][str(n)]["rpdos"] if here else 0)
+    tpdos = [m for m in msgs if 0x181 <= m.arbitration_id <= 0x186]
+    rpdos = [m for m in msgs if 0x201 <= m.arbitration_id <= 0x206]
+    assert len(tpdos) == len(rpdos) == 6 * syncs
+    assert all(m.is_fd and m.bitrate_switch and not m.error_state_indicator for m in tpdos)
+    assert all(m.is_fd and m.bitrate_switch for m in rpdos)
+    assert {len(m.data) for m in tpdos} == {12} and {len(m.data) for m in rpdos} == {4}
+    services = [m for m in msgs if m.arbitration_id in (0x000, 0x080) or m.arbitration_id > 0x580]
+    assert services and not any(m.is_fd for m in services)
+
+
+@pytest.fixture(scope="module")
+def fault_stop_run(tmp_path_factory: pytest.TempPathFactory, vcan_fd: None) -> RunOutcome:
+    """demo2 with 5 kN down on the vertical axis at 50 ms: more than the motor holds."""
+    d = _out_dir(tmp_path_factory, "fault_stop")
+    cfg = RunConfig(
+        robot="demo2",
+        buses=("socketcan:vcan0",),
+        duration=0.3,
+        record=False,
+        load_step=LoadStep(0.05, 1, -5000.0),
+        **SLOW_GUEST,  # type: ignore[arg-type]
+    )
+    return launch(cfg, d, timeout=WAIT_S * 2)
+
+
+def test_following_error_fault_stop_exits_3(fault_stop_run: RunOutcome, canfd: None) -> None:
+    out = fault_stop_run
+    assert out.status == 3, out.message
+    r, d = out.result, out.drives
+    assert r is not None and d is not None
+    trip = r["trip"]
+    assert trip["kind"] == "following_error" and trip["node"] == 2
+    assert abs(trip["value"]) > out.config.following_error_window
+    assert 0.05 < trip["t"] < 0.15
+    for node in ("1", "2"):
+        assert d["drives"][node]["state"] != "OPERATION_ENABLED"
+        assert d["drives"][node]["brake"] is True
+    assert d["plant_events"][0]["what"].startswith("load step -5000 N")
+
+
+def _wait_for_line(path: Path, text: str, timeout: float, proc: subprocess.Popen[bytes]) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if path.exists() and text in path.read_text(errors="replace"):
+            return
+        if proc.poll() is not None:
+            break
+        time.sleep(0.05)
+    raise AssertionError(f"{text!r} not in {path} within {timeout} s:\n{path.read_text()}")
+
+
+FOREIGN = (0x189, 0x209, 0x609, 0x089, 0x709, 0x185, 0x205, 0x605)  # nodes 9 and 5
+
+
+@pytest.fixture(scope="module")
+def sync_loss(tmp_path_factory: pytest.TempPathFactory, vcan_fd: None) -> Iterator[dict[str, Any]]:
+    """demo2 on vcan0; while it runs the test puts other nodes' frames on the bus, then
+    SIGKILLs the controller; a third socket, filtered to EMCY, sees the drives react."""
+    d = _out_dir(tmp_path_factory, "sync_loss")
+    cfg = RunConfig(
+        robot="demo2",
+        buses=("socketcan:vcan0",),
+        duration=600.0,
+        record=False,
+        reply_timeout=20.0,
+        lockstep_watchdog=3.0,
+        heartbeat_consumer_ms=0,  # off: the SYNC watchdog alone detects the loss
+    )
+    (d / "run.json").write_text(cfg.to_json())
+    emcy_ids = [co.emcy_id(n) for n in (1, 2)]
+    observer = can.Bus(
+        interface="socketcan",
+        channel="vcan0",
+        fd=True,
+        can_filters=[{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in emcy_ids],
+    )
+    injector = can.Bus(interface="socketcan", channel="vcan0", fd=True)
+    env = _children_env()
+    drv_log, ctl_log = d / "drive_emulator.log", d / "controller.log"
+    procs: list[subprocess.Popen[bytes]] = []
+    with open(drv_log, "wb") as dl, open(ctl_log, "wb") as cl:
+        try:
+            drv = subprocess.Popen(
+                [sys.executable, "-m", "drive_emulator", "--config", str(d / "run.json"),
+                 "--report", str(d / "drives.json")],
+                stdout=dl, stderr=subprocess.STDOUT, env=env,
+            )  # fmt: skip
+            procs.append(drv)
+            ctl = subprocess.Popen(
+                [sys.executable, "-m", "controller_rt", "--config", str(d / "run.json")],
+                stdout=cl, stderr=subprocess.STDOUT, env=env,
+            )  # fmt: skip
+            procs.append(ctl)
+            _wait_for_line(ctl_log, "cyclic loop started", WAIT_S, ctl)
+            for _ in range(20):
+                for cob in FOREIGN:
+                    fd = 0x180 <= cob < 0x580
+                    injector.send(
+                        can.Message(arbitration_id=cob, data=bytes(12 if fd else 8),
+                                    is_extended_id=False, is_fd=fd, bitrate_switch=fd)
+                    )  # fmt: skip
+            os.kill(ctl.pid, signal.SIGKILL)
+            ctl.wait(WAIT_S)
+            emcys: list[can.Message] = []
+            deadline = time.monotonic() + WAIT_S
+            while {m.arbitration_id for m in emcys} != set(emcy_ids) and (
+                time.monotonic() < deadline
+            ):
+                msg = observer.recv(1.0)
+                if msg is not None:
+                    emcys.append(msg)
+            drv.send_signal(signal.SIGTERM)
+            drv_status = drv.wait(WAIT_S)
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
+            observer.shutdown()
+            injector.shutdown()
+    report = json.loads((d / "drives.json").read_text())
+    yield {"emcys": emcys, "report": report, "drv_status": drv_status, "log": drv_log}
+
+
+def test_sync_loss_faults_every_drive_with_emcy_8100(
+    sync_loss: dict[str, Any], canfd: None
+) -> None:
+    assert sync_loss["drv_status"] == 0
+    report = sync_loss["report"]
+    assert report["sync_losses"] >= 1 and report["heartbeat_losses"] == 0
+    assert "SYNC timeout" in sync_loss["log"].read_text()
+    for node in ("1", "2"):
+        d = report["drives"][node]
+        assert d["state"] == "FAULT", node  # 0x6007 = 1: fault; 0x605E = 0: torque off
+        assert d["brake"] is True, node
+        assert d["emcy"][0] == "0x8100", node
+        assert d["error_code"] == "0x8100", node
+    # the EMCY frames themselves, seen by a third socket on vcan0
+    emcys = sync_loss["emcys"]
+    assert {m.arbitration_id for m in emcys} == {0x081, 0x082}
+    for m in emcys:
+        e = co.decode_emcy(bytes(m.data))
+        assert e.code == 0x8100
+        assert e.register & 0x10  # communication error bit of 0x1001
+        assert not m.is_fd
+
+
+def test_kernel_filters_keep_other_nodes_frames_from_the_drives(
+    sync_loss: dict[str, Any], canfd: None
+) -> None:
+    # 160 frames of nodes 5 and 9 (TPDO, RPDO, SDO request, EMCY, heartbeat), which the
+    # drive group counts as unknown when it receives them, went over vcan0 while the
+    # drives ran; the drive emulator's sockets carry CAN_RAW_FILTER lists of what its
+    # nodes consume, so it counted none
+    report = sync_loss["report"]
+    assert report["unknown_frames"] == 0, report["unknown_ids"]
+    assert report["malformed_frames"] == 0
