@@ -15,6 +15,7 @@ from hil.config import RunConfig
 from hil.run import launch
 
 
+@pytest.mark.slow
 def test_candump_log_of_a_run_counts_one_sync_rpdo_tpdo_per_cycle(
     udp_spec: BusSpec, tmp_path: Path
 ) -> None:

@@ -1,0 +1,155 @@
+"""Interoperability: the stock ``canopen`` package (unmodified) as master of our drives.
+
+The drive emulator runs as its own process (``python -m drive_emulator``); the master
+is python ``canopen``'s ``BaseNode402`` built from the EDS our object dictionary exports
+(``ObjectDictionary.to_eds()``), on a python-can bus from ``hil.bus.make_bus``. It reads
+and writes objects over SDO (and gets the abort for a refused value), reads the PDO
+configuration back from the drive, brings NMT to OPERATIONAL and the CiA 402 state
+machine to Operation Enabled through canopen's own state logic, selects CST, and
+exchanges PDOs on SYNC: a target torque sent in RPDO1 appears as torque actual in the
+TPDO of the next SYNC (SPEC §1.4), never in the one before.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import canopen
+import pytest
+from canopen.sdo.exceptions import SdoAbortedError
+
+from drive_emulator.__main__ import build_group
+from hil.bus import BusSpec, make_bus
+from hil.config import RunConfig, resolve
+from hil.run import _children_env
+
+NODE = 1
+WAIT_S = 240.0 if os.environ.get("HIL_VCAN_MODE") == "vm" else 20.0
+
+
+@pytest.fixture
+def drive_process(udp_spec: BusSpec, tmp_path: Path) -> Iterator[dict[str, Any]]:
+    """A canopen network on a fresh bus, with ``python -m drive_emulator`` serving demo2
+    (nodes 1 and 2) on it; the EDS of node 1 exported from the same object dictionary
+    the emulator builds."""
+    cfg = resolve(RunConfig(robot="demo2", buses=(str(udp_spec),), record=False))
+    (tmp_path / "run.json").write_text(cfg.to_json())
+    eds = tmp_path / "drive1.eds"
+    eds.write_text(build_group(cfg).drives[NODE].od.to_eds())
+    network = canopen.Network(make_bus(udp_spec))
+    network.connect()  # with a bus given: only starts canopen's notifier on it
+    node = canopen.BaseNode402(NODE, str(eds))
+    network.add_node(node)
+    log = tmp_path / "drive_emulator.log"
+    with open(log, "wb") as out:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "drive_emulator", "--config", str(tmp_path / "run.json"),
+             "--report", str(tmp_path / "drives.json")],
+            stdout=out, stderr=subprocess.STDOUT, env=_children_env(),
+        )  # fmt: skip
+        try:
+            node.nmt.wait_for_bootup(WAIT_S)
+            yield {"node": node, "network": network, "proc": proc, "log": log, "dir": tmp_path}
+        finally:
+            network.sync.stop()
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+            network.disconnect()
+
+
+def test_canopen_master_sdo_402_cst_and_pdo_exchange(drive_process: dict[str, Any]) -> None:
+    node: canopen.BaseNode402 = drive_process["node"]
+    network: canopen.Network = drive_process["network"]
+    od = node.object_dictionary
+
+    # --- SDO: reads against the EDS, writes, and a refused value --------------------
+    assert node.sdo[0x1000].raw == 0x00020192 == od[0x1000].default
+    assert node.sdo[0x1018][4].raw == NODE  # identity: serial number
+    rated = node.sdo[0x6076].raw
+    assert rated == od[0x6076].default > 0
+    assert node.sdo[0x6502].raw & (1 << 9)  # CST supported
+    node.sdo[0x1017].raw = 250
+    assert node.sdo[0x1017].raw == 250
+    with pytest.raises(SdoAbortedError) as refused:
+        node.sdo[0x6060].raw = 8  # CSP: the drive only does CST
+    assert refused.value.code == 0x06090030  # value range exceeded
+    with pytest.raises(SdoAbortedError) as missing:
+        node.sdo.upload(0x2345, 0)
+    assert missing.value.code == 0x06020000  # object does not exist
+
+    # --- PDO configuration read back from the drive over SDO ------------------------
+    node.setup_402_state_machine(read_pdos=True)
+    tpdo, rpdo = node.tpdo[1], node.rpdo[1]
+    assert tpdo.cob_id == 0x180 + NODE and tpdo.trans_type == 1
+    assert [v.name for v in tpdo.map] == [
+        "Statusword",
+        "Position actual value",
+        "Velocity actual value",
+        "Torque actual value",
+    ]
+    assert tpdo.length == 96  # bits: 12 bytes, a CAN FD frame
+    assert rpdo.cob_id == 0x200 + NODE
+    assert [v.name for v in rpdo.map] == ["Controlword", "Target torque"]
+
+    # --- NMT, CST, and the 402 state machine driven by canopen's BaseNode402 --------
+    node.nmt.state = "OPERATIONAL"
+    node.op_mode = "CYCLIC SYNCHRONOUS TORQUE"  # SDO write 0x6060, waits for 0x6061
+    assert node.sdo[0x6061].raw == 10
+    received: queue.Queue[tuple[int, int]] = queue.Queue()
+    tpdo.add_callback(lambda m: received.put((m["Statusword"].raw, m["Torque actual value"].raw)))
+    rpdo["Target torque"].raw = 0
+    # RPDO1 is synchronous (type 1), so BaseNode402 leaves sending it to periodic
+    # transmission; canopen's own SYNC producer paces the drive meanwhile
+    rpdo.start(0.01)
+    network.sync.start(0.01)
+    node.state = "OPERATION ENABLED"  # shutdown, switch on, enable operation
+    network.sync.stop()
+    rpdo.stop()
+    assert node.state == "OPERATION ENABLED"
+    assert node.sdo[0x6041].raw & 0x6F == 0x27
+
+    # --- PDO exchange on SYNC, one frame at a time ----------------------------------
+    def cycle() -> tuple[int, int]:
+        network.sync.transmit()
+        return received.get(timeout=WAIT_S)
+
+    while not received.empty():
+        received.get_nowait()
+    status, torque = cycle()
+    assert status & 0x6F == 0x27 and torque == 0
+    for target in (150, -275, 40):
+        rpdo["Target torque"].raw = target
+        rpdo.transmit()
+        status, torque = cycle()  # the TPDO of the SYNC after the RPDO carries it
+        assert torque == target, (target, torque)
+        assert status & 0x6F == 0x27 and status & (1 << 12)  # CST: torque applied
+    status, torque = cycle()  # no new RPDO: the drive holds the latched command
+    assert torque == 40
+
+    # --- and back down: disable voltage, then NMT stop ends the emulator ------------
+    rpdo.start(0.01)
+    network.sync.start(0.01)
+    node.state = "SWITCH ON DISABLED"
+    network.sync.stop()
+    rpdo.stop()
+    node.nmt.state = "STOPPED"
+    proc: subprocess.Popen[bytes] = drive_process["proc"]
+    node2 = network.add_node(2)  # the other drive of demo2 was never started
+    node2.nmt.state = "STOPPED"
+    deadline = time.monotonic() + WAIT_S
+    while proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert proc.poll() == 0, drive_process["log"].read_text()
