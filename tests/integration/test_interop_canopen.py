@@ -75,11 +75,17 @@ def test_canopen_master_sdo_402_cst_and_pdo_exchange(drive_process: dict[str, An
     network: canopen.Network = drive_process["network"]
     od = node.object_dictionary
 
+    def eds_default(index: int) -> Any:
+        var = od[index]
+        assert isinstance(var, canopen.objectdictionary.ODVariable)
+        return var.default
+
     # --- SDO: reads against the EDS, writes, and a refused value --------------------
-    assert node.sdo[0x1000].raw == 0x00020192 == od[0x1000].default
+    assert node.sdo[0x1000].raw == 0x00020192 == eds_default(0x1000)
     assert node.sdo[0x1018][4].raw == NODE  # identity: serial number
     rated = node.sdo[0x6076].raw
-    assert rated == od[0x6076].default > 0
+    assert rated == eds_default(0x6076)
+    assert rated > 0
     assert node.sdo[0x6502].raw & (1 << 9)  # CST supported
     node.sdo[0x1017].raw = 250
     assert node.sdo[0x1017].raw == 250
