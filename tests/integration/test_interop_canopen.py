@@ -12,6 +12,7 @@ TPDO of the next SYNC (SPEC §1.4), never in the one before.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import queue
 import signal
@@ -32,22 +33,28 @@ from hil.config import RunConfig, resolve
 from hil.run import _children_env
 
 NODE = 1
-WAIT_S = 240.0 if os.environ.get("HIL_VCAN_MODE") == "vm" else 20.0
+VM = os.environ.get("HIL_VCAN_MODE") == "vm"
+WAIT_S = 240.0 if VM else 20.0  # a wait that succeeds returns at once
+WATCHDOG_S = 30.0 if VM else 2.0  # the slow guest must not trip the drives' SYNC watchdog
 
 
-@pytest.fixture
-def drive_process(udp_spec: BusSpec, tmp_path: Path) -> Iterator[dict[str, Any]]:
-    """A canopen network on a fresh bus, with ``python -m drive_emulator`` serving demo2
+@contextlib.contextmanager
+def canopen_and_drives(spec: BusSpec, tmp_path: Path) -> Iterator[dict[str, Any]]:
+    """A canopen network on ``spec``, with ``python -m drive_emulator`` serving demo2
     (nodes 1 and 2) on it; the EDS of node 1 exported from the same object dictionary
-    the emulator builds."""
-    cfg = resolve(RunConfig(robot="demo2", buses=(str(udp_spec),), record=False))
+    the emulator builds. (Also used by tests/vcan with ``socketcan:vcan0``.)"""
+    cfg = resolve(
+        RunConfig(robot="demo2", buses=(str(spec),), record=False, lockstep_watchdog=WATCHDOG_S)
+    )
     (tmp_path / "run.json").write_text(cfg.to_json())
     eds = tmp_path / "drive1.eds"
     eds.write_text(build_group(cfg).drives[NODE].od.to_eds())
-    network = canopen.Network(make_bus(udp_spec))
+    network = canopen.Network(make_bus(spec))
     network.connect()  # with a bus given: only starts canopen's notifier on it
     node = canopen.BaseNode402(NODE, str(eds))
     network.add_node(node)
+    if VM:
+        node.sdo.RESPONSE_TIMEOUT = 10.0  # canopen's 0.3 s is tight for the emulated guest
     log = tmp_path / "drive_emulator.log"
     with open(log, "wb") as out:
         proc = subprocess.Popen(
@@ -70,7 +77,18 @@ def drive_process(udp_spec: BusSpec, tmp_path: Path) -> Iterator[dict[str, Any]]
             network.disconnect()
 
 
+@pytest.fixture
+def drive_process(udp_spec: BusSpec, tmp_path: Path) -> Iterator[dict[str, Any]]:
+    with canopen_and_drives(udp_spec, tmp_path) as ctx:
+        yield ctx
+
+
 def test_canopen_master_sdo_402_cst_and_pdo_exchange(drive_process: dict[str, Any]) -> None:
+    exercise_as_canopen_master(drive_process)
+
+
+def exercise_as_canopen_master(drive_process: dict[str, Any]) -> None:
+    """The whole master sequence against the drive emulator; asserts as it goes."""
     node: canopen.BaseNode402 = drive_process["node"]
     network: canopen.Network = drive_process["network"]
     od = node.object_dictionary

@@ -89,10 +89,11 @@ def test_mistral_two_buses_brings_up_and_tracks(mistral_run: RunOutcome, canfd: 
     r, d = out.result, out.drives
     assert r is not None and d is not None
     assert out.config.buses == ("socketcan:vcan0", "socketcan:vcan1")
-    assert r["cycles"] == out.config.cycles == 100
+    # 0.05 s at 2 kHz: 100 cycles, and the trajectory's end point (101 on the host, too)
+    assert r["cycles"] == 101
     assert r["enable_cycles"] == 3  # shutdown, switch on, enable operation: one SYNC each
     sw = np.load(out.run_dir / "samples.npz")["statusword"]
-    assert sw.shape == (100, 6)
+    assert sw.shape == (101, 6)
     assert np.all((sw & 0x6F) == 0x27)  # Operation Enabled in every cycle of the run
     assert np.all(sw & (1 << 12))  # CST: target torque applied
     syncs = r["enable_cycles"] + r["cycles"] + r["stop_cycles"]
