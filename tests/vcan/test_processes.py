@@ -23,10 +23,10 @@ import can
 import numpy as np
 import pytest
 
-from hil.bus import socketcan_available
-from hil.canlog import read_log
+from hil.bus import parse_bus_spec, socketcan_available
+from hil.canlog import FrameLog, read_log
 from hil.config import LoadStep, RunConfig
-from hil.run import RunOutcome, _children_env, launch
+from hil.run import RunOutcome, _children_env, resolve_buses
 from protocols import canopen as co
 
 pytestmark = pytest.mark.vcan
@@ -66,6 +66,53 @@ def _out_dir(tmp_path_factory: pytest.TempPathFactory, name: str) -> Path:
     return tmp_path_factory.mktemp(name)
 
 
+def _start(args: list[str], log: Path) -> subprocess.Popen[bytes]:
+    with open(log, "wb") as out:
+        return subprocess.Popen(
+            [sys.executable, "-m", *args], stdout=out, stderr=subprocess.STDOUT, env=_children_env()
+        )
+
+
+def run_pair(cfg: RunConfig, d: Path, can_log: Path | None = None) -> RunOutcome:
+    """``hil run``'s two processes, but the controller only once the drive emulator is
+    ready: ``launch`` starts both at once, and in the guest the drive emulator's start-up
+    can outlast the controller's 10 s boot-up wait (seen: "no boot-up from node(s)")."""
+    cfg = resolve_buses(cfg)
+    (d / "run.json").write_text(cfg.to_json())
+    flog = FrameLog([parse_bus_spec(b) for b in cfg.buses], can_log) if can_log else None
+    procs: list[subprocess.Popen[bytes]] = []
+    try:
+        drv = _start(
+            ["drive_emulator", "--config", str(d / "run.json"), "--report", str(d / "drives.json")],
+            d / "drive_emulator.log",
+        )
+        procs.append(drv)
+        _wait_for_line(d / "drive_emulator.log", ", ready", WAIT_S, drv)
+        ctl = _start(
+            ["controller_rt", "--config", str(d / "run.json"), "--result", str(d / "result.json"),
+             "--samples", str(d / "samples.npz")],
+            d / "controller.log",
+        )  # fmt: skip
+        procs.append(ctl)
+        ctl.wait(WAIT_S * 2)
+        drv.wait(WAIT_S)  # the drives exit once NMT has stopped them all
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        if flog is not None:
+            flog.close()
+
+    def load(name: str) -> dict[str, Any] | None:
+        return json.loads((d / name).read_text()) if (d / name).exists() else None
+
+    log = (d / "controller.log").read_text(errors="replace").strip().splitlines()
+    return RunOutcome(
+        int(ctl.returncode), d, cfg, load("result.json"), load("drives.json"), "\n".join(log[-3:])
+    )
+
+
 @pytest.fixture(scope="module")
 def mistral_run(tmp_path_factory: pytest.TempPathFactory, vcan_fd: None) -> RunOutcome:
     """One short MISTRAL run: 6 drives, 3 on vcan0 and 3 on vcan1, with a frame log."""
@@ -78,7 +125,7 @@ def mistral_run(tmp_path_factory: pytest.TempPathFactory, vcan_fd: None) -> RunO
         **SLOW_GUEST,  # type: ignore[arg-type]
     )
     t0 = time.monotonic()
-    out = launch(cfg, d, timeout=WAIT_S * 2, can_log=d / "frames.log")
+    out = run_pair(cfg, d, can_log=d / "frames.log")
     (d / "wall_s.txt").write_text(f"{time.monotonic() - t0:.1f}\n")
     return out
 
@@ -145,7 +192,7 @@ def fault_stop_run(tmp_path_factory: pytest.TempPathFactory, vcan_fd: None) -> R
         load_step=LoadStep(0.05, 1, -5000.0),
         **SLOW_GUEST,  # type: ignore[arg-type]
     )
-    return launch(cfg, d, timeout=WAIT_S * 2)
+    return run_pair(cfg, d)
 
 
 def test_following_error_fault_stop_exits_3(fault_stop_run: RunOutcome, canfd: None) -> None:
@@ -211,6 +258,7 @@ def sync_loss(tmp_path_factory: pytest.TempPathFactory, vcan_fd: None) -> Iterat
                 stdout=dl, stderr=subprocess.STDOUT, env=env,
             )  # fmt: skip
             procs.append(drv)
+            _wait_for_line(drv_log, ", ready", WAIT_S, drv)
             ctl = subprocess.Popen(
                 [sys.executable, "-m", "controller_rt", "--config", str(d / "run.json")],
                 stdout=cl, stderr=subprocess.STDOUT, env=env,
