@@ -53,8 +53,12 @@ def canopen_and_drives(spec: BusSpec, tmp_path: Path) -> Iterator[dict[str, Any]
     network.connect()  # with a bus given: only starts canopen's notifier on it
     node = canopen.BaseNode402(NODE, str(eds))
     network.add_node(node)
-    if VM:
-        node.sdo.RESPONSE_TIMEOUT = 10.0  # canopen's 0.3 s is tight for the emulated guest
+    if VM:  # canopen's timeouts (0.2-0.8 s) are tight for the emulated guest
+        node.sdo.RESPONSE_TIMEOUT = 10.0
+        node.TIMEOUT_SWITCH_OP_MODE = 20.0
+        node.TIMEOUT_SWITCH_STATE_SINGLE = 20.0
+        node.TIMEOUT_SWITCH_STATE_FINAL = 60.0
+        node.TIMEOUT_CHECK_TPDO = 5.0
     log = tmp_path / "drive_emulator.log"
     with open(log, "wb") as out:
         proc = subprocess.Popen(

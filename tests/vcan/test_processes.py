@@ -73,6 +73,23 @@ def _start(args: list[str], log: Path) -> subprocess.Popen[bytes]:
         )
 
 
+def keep_alive_until_master(channels: list[str], ctl: subprocess.Popen[bytes], log: Path) -> None:
+    """Send master heartbeats (0x77F, pre-operational) until the controller has opened
+    its buses. The drive emulator exits after 30 s without a frame, and in the guest the
+    controller's start-up can take longer than that (seen: the drives gave up 10 s
+    before the first NMT command arrived)."""
+    buses = [can.Bus(interface="socketcan", channel=ch, fd=True) for ch in channels]
+    try:
+        beat = can.Message(arbitration_id=0x77F, data=b"\x7f", is_extended_id=False)
+        while ctl.poll() is None and "Created a socket" not in log.read_text(errors="replace"):
+            for b in buses:
+                b.send(beat)
+            time.sleep(1.0)  # a 1 Hz heartbeat, not a synchronisation
+    finally:
+        for b in buses:
+            b.shutdown()
+
+
 def run_pair(cfg: RunConfig, d: Path, can_log: Path | None = None) -> RunOutcome:
     """``hil run``'s two processes, but the controller only once the drive emulator is
     ready: ``launch`` starts both at once, and in the guest the drive emulator's start-up
@@ -94,6 +111,9 @@ def run_pair(cfg: RunConfig, d: Path, can_log: Path | None = None) -> RunOutcome
             d / "controller.log",
         )  # fmt: skip
         procs.append(ctl)
+        keep_alive_until_master(
+            [parse_bus_spec(b).channel for b in cfg.buses], ctl, d / "controller.log"
+        )
         ctl.wait(WAIT_S * 2)
         drv.wait(WAIT_S)  # the drives exit once NMT has stopped them all
     finally:
@@ -264,6 +284,7 @@ def sync_loss(tmp_path_factory: pytest.TempPathFactory, vcan_fd: None) -> Iterat
                 stdout=cl, stderr=subprocess.STDOUT, env=env,
             )  # fmt: skip
             procs.append(ctl)
+            keep_alive_until_master(["vcan0"], ctl, ctl_log)
             _wait_for_line(ctl_log, "cyclic loop started", WAIT_S, ctl)
             for _ in range(20):
                 for cob in FOREIGN:
