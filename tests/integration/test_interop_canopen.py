@@ -39,12 +39,14 @@ WATCHDOG_S = 30.0 if VM else 2.0  # the slow guest must not trip the drives' SYN
 
 
 @contextlib.contextmanager
-def canopen_and_drives(spec: BusSpec, tmp_path: Path) -> Iterator[dict[str, Any]]:
+def canopen_and_drives(
+    spec: BusSpec, tmp_path: Path, watchdog: float = WATCHDOG_S
+) -> Iterator[dict[str, Any]]:
     """A canopen network on ``spec``, with ``python -m drive_emulator`` serving demo2
     (nodes 1 and 2) on it; the EDS of node 1 exported from the same object dictionary
     the emulator builds. (Also used by tests/vcan with ``socketcan:vcan0``.)"""
     cfg = resolve(
-        RunConfig(robot="demo2", buses=(str(spec),), record=False, lockstep_watchdog=WATCHDOG_S)
+        RunConfig(robot="demo2", buses=(str(spec),), record=False, lockstep_watchdog=watchdog)
     )
     (tmp_path / "run.json").write_text(cfg.to_json())
     eds = tmp_path / "drive1.eds"
@@ -91,8 +93,10 @@ def test_canopen_master_sdo_402_cst_and_pdo_exchange(drive_process: dict[str, An
     exercise_as_canopen_master(drive_process)
 
 
-def exercise_as_canopen_master(drive_process: dict[str, Any]) -> None:
-    """The whole master sequence against the drive emulator; asserts as it goes."""
+def exercise_as_canopen_master(drive_process: dict[str, Any], finish: bool = True) -> None:
+    """The whole master sequence against the drive emulator; asserts as it goes.
+    ``finish=False`` returns after the PDO exchange with node 1 still in Operation
+    Enabled and no SYNC running (tests/vcan then lets the SYNC watchdog trip)."""
     node: canopen.BaseNode402 = drive_process["node"]
     network: canopen.Network = drive_process["network"]
     od = node.object_dictionary
@@ -166,6 +170,8 @@ def exercise_as_canopen_master(drive_process: dict[str, Any]) -> None:
         assert status & 0x6F == 0x27 and status & (1 << 12)  # CST: torque applied
     status, torque = cycle()  # no new RPDO: the drive holds the latched command
     assert torque == 40
+    if not finish:
+        return
 
     # --- and back down: disable voltage, then NMT stop ends the emulator ------------
     rpdo.start(0.01)

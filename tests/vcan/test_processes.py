@@ -10,12 +10,10 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
 from collections import Counter
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -239,113 +237,3 @@ def _wait_for_line(path: Path, text: str, timeout: float, proc: subprocess.Popen
             break
         time.sleep(0.05)
     raise AssertionError(f"{text!r} not in {path} within {timeout} s:\n{path.read_text()}")
-
-
-FOREIGN = (0x189, 0x209, 0x609, 0x089, 0x709, 0x185, 0x205, 0x605)  # nodes 9 and 5
-
-
-@pytest.fixture(scope="module")
-def sync_loss(tmp_path_factory: pytest.TempPathFactory, vcan_fd: None) -> Iterator[dict[str, Any]]:
-    """demo2 on vcan0; while it runs the test puts other nodes' frames on the bus, then
-    SIGKILLs the controller; a third socket, filtered to EMCY, sees the drives react."""
-    d = _out_dir(tmp_path_factory, "sync_loss")
-    cfg = RunConfig(
-        robot="demo2",
-        buses=("socketcan:vcan0",),
-        duration=600.0,
-        record=False,
-        reply_timeout=20.0,
-        lockstep_watchdog=3.0,
-        heartbeat_consumer_ms=0,  # off: the SYNC watchdog alone detects the loss
-    )
-    (d / "run.json").write_text(cfg.to_json())
-    emcy_ids = [co.emcy_id(n) for n in (1, 2)]
-    observer = can.Bus(
-        interface="socketcan",
-        channel="vcan0",
-        fd=True,
-        can_filters=[{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in emcy_ids],
-    )
-    injector = can.Bus(interface="socketcan", channel="vcan0", fd=True)
-    env = _children_env()
-    drv_log, ctl_log = d / "drive_emulator.log", d / "controller.log"
-    procs: list[subprocess.Popen[bytes]] = []
-    with open(drv_log, "wb") as dl, open(ctl_log, "wb") as cl:
-        try:
-            drv = subprocess.Popen(
-                [sys.executable, "-m", "drive_emulator", "--config", str(d / "run.json"),
-                 "--report", str(d / "drives.json")],
-                stdout=dl, stderr=subprocess.STDOUT, env=env,
-            )  # fmt: skip
-            procs.append(drv)
-            _wait_for_line(drv_log, ", ready", WAIT_S, drv)
-            ctl = subprocess.Popen(
-                [sys.executable, "-m", "controller_rt", "--config", str(d / "run.json")],
-                stdout=cl, stderr=subprocess.STDOUT, env=env,
-            )  # fmt: skip
-            procs.append(ctl)
-            keep_alive_until_master(["vcan0"], ctl, ctl_log)
-            _wait_for_line(ctl_log, "cyclic loop started", WAIT_S, ctl)
-            for _ in range(20):
-                for cob in FOREIGN:
-                    fd = 0x180 <= cob < 0x580
-                    injector.send(
-                        can.Message(arbitration_id=cob, data=bytes(12 if fd else 8),
-                                    is_extended_id=False, is_fd=fd, bitrate_switch=fd)
-                    )  # fmt: skip
-            os.kill(ctl.pid, signal.SIGKILL)
-            ctl.wait(WAIT_S)
-            emcys: list[can.Message] = []
-            deadline = time.monotonic() + WAIT_S
-            while {m.arbitration_id for m in emcys} != set(emcy_ids) and (
-                time.monotonic() < deadline
-            ):
-                msg = observer.recv(1.0)
-                if msg is not None:
-                    emcys.append(msg)
-            drv.send_signal(signal.SIGTERM)
-            drv_status = drv.wait(WAIT_S)
-        finally:
-            for p in procs:
-                if p.poll() is None:
-                    p.kill()
-                    p.wait()
-            observer.shutdown()
-            injector.shutdown()
-    report = json.loads((d / "drives.json").read_text())
-    yield {"emcys": emcys, "report": report, "drv_status": drv_status, "log": drv_log}
-
-
-def test_sync_loss_faults_every_drive_with_emcy_8100(
-    sync_loss: dict[str, Any], canfd: None
-) -> None:
-    assert sync_loss["drv_status"] == 0
-    report = sync_loss["report"]
-    assert report["sync_losses"] >= 1 and report["heartbeat_losses"] == 0
-    assert "SYNC timeout" in sync_loss["log"].read_text()
-    for node in ("1", "2"):
-        d = report["drives"][node]
-        assert d["state"] == "FAULT", node  # 0x6007 = 1: fault; 0x605E = 0: torque off
-        assert d["brake"] is True, node
-        assert d["emcy"][0] == "0x8100", node
-        assert d["error_code"] == "0x8100", node
-    # the EMCY frames themselves, seen by a third socket on vcan0
-    emcys = sync_loss["emcys"]
-    assert {m.arbitration_id for m in emcys} == {0x081, 0x082}
-    for m in emcys:
-        e = co.decode_emcy(bytes(m.data))
-        assert e.code == 0x8100
-        assert e.register & 0x10  # communication error bit of 0x1001
-        assert not m.is_fd
-
-
-def test_kernel_filters_keep_other_nodes_frames_from_the_drives(
-    sync_loss: dict[str, Any], canfd: None
-) -> None:
-    # 160 frames of nodes 5 and 9 (TPDO, RPDO, SDO request, EMCY, heartbeat), which the
-    # drive group counts as unknown when it receives them, went over vcan0 while the
-    # drives ran; the drive emulator's sockets carry CAN_RAW_FILTER lists of what its
-    # nodes consume, so it counted none
-    report = sync_loss["report"]
-    assert report["unknown_frames"] == 0, report["unknown_ids"]
-    assert report["malformed_frames"] == 0
