@@ -45,6 +45,7 @@ from typing import Any, BinaryIO
 
 from mcap.writer import CompressionType, Writer
 
+from hil.telemetry.lines import LineReader
 from hil.telemetry.zenoh_config import DEFAULT_ENDPOINT, EOS_PREFIX, ZenohOptions
 from protocols.telemetry.schemas import (
     FILE_DESCRIPTOR_SET,
@@ -501,27 +502,24 @@ class RecorderProcess:
         if listen is not None:
             cmd += ["--listen", listen]
         self.proc = subprocess.Popen(
-            [*cmd, *extra], stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True
+            [*cmd, *extra], stdout=subprocess.PIPE, stdin=subprocess.DEVNULL
         )
+        assert self.proc.stdout is not None
+        self._reader = LineReader(self.proc.stdout.fileno())
         self.lines: list[str] = []
         self.report: dict[str, Any] | None = None
 
     def wait_line(self, prefix: str, timeout_s: float = 20.0) -> str:
         """Read lines until one starts with ``prefix``; TimeoutError if none comes in time."""
-        import select
-
-        assert self.proc.stdout is not None
         deadline = time.monotonic() + timeout_s
         while (left := deadline - time.monotonic()) > 0:
-            ready, _, _ = select.select([self.proc.stdout], [], [], left)
-            if not ready:
+            line = self._reader.readline(left)
+            if line is None:
                 break
-            line = self.proc.stdout.readline()
-            if line == "":
+            if line == "" and self._reader.eof:
                 raise RuntimeError(
                     f"recorder exited ({self.proc.wait()}) before printing {prefix!r}"
                 )
-            line = line.rstrip("\n")
             self.lines.append(line)
             if line.startswith("recorder report "):
                 self.report = json.loads(line[len("recorder report ") :])

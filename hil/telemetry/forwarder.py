@@ -92,11 +92,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--parent", type=int, default=os.getppid())
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    with contextlib.suppress(OSError):
+    with contextlib.suppress(OSError):  # lower priority is a wish, not a requirement
         os.nice(5)
     import zenoh
 
     ring = ShmRing(args.ring)
+    # Both ends have it mapped now: remove the name so that no crash can leak the file.
+    ring.unlink()
     session = zenoh.open(ZenohOptions.from_json(args.zenoh).build())
     pub = BatchPublisher(
         session,

@@ -125,5 +125,5 @@ class ShmRing:
 
     def unlink(self) -> None:
         """Remove the backing file (either end may; the mapping stays valid)."""
-        with contextlib.suppress(FileNotFoundError):
+        with contextlib.suppress(FileNotFoundError):  # the other end was first
             os.unlink(self.path)

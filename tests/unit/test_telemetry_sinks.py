@@ -109,3 +109,24 @@ def test_zenoh_options_round_trip_and_defaults():
     assert '"enabled":false' in cfg.get_json("scouting/multicast").replace(" ", "")
     with pytest.raises(ValueError, match="mode"):
         ZenohOptions(mode="broker")
+
+
+def test_line_reader_returns_lines_written_together_and_times_out():
+    from hil.telemetry.lines import LineReader
+
+    r, w = os.pipe()
+    try:
+        reader = LineReader(r)
+        os.write(w, b"ready\nmatched\npart")
+        assert reader.readline(1.0) == "ready"
+        assert reader.readline(0.0) == "matched"  # already buffered: no wait needed
+        assert reader.readline(0.01) is None  # "part" has no newline yet
+        os.write(w, b"ial\n")
+        assert reader.readline(1.0) == "partial"
+        os.close(w)
+        w = -1
+        assert reader.readline(1.0) == "" and reader.eof
+    finally:
+        os.close(r)
+        if w >= 0:
+            os.close(w)
