@@ -72,7 +72,8 @@ def canopen_and_drives(
             node.nmt.wait_for_bootup(WAIT_S)
             yield {"node": node, "network": network, "proc": proc, "log": log, "dir": tmp_path}
         finally:
-            network.sync.stop()
+            # (no second network.sync.stop(): on SocketCAN the kernel's BCM refuses to
+            # delete a cyclic task twice, and canopen's SyncProducer does not forget it)
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
                 try:
@@ -93,10 +94,16 @@ def test_canopen_master_sdo_402_cst_and_pdo_exchange(drive_process: dict[str, An
     exercise_as_canopen_master(drive_process)
 
 
-def exercise_as_canopen_master(drive_process: dict[str, Any], finish: bool = True) -> None:
+def exercise_as_canopen_master(
+    drive_process: dict[str, Any], finish: bool = True, plain_402: bool = False
+) -> None:
     """The whole master sequence against the drive emulator; asserts as it goes.
+
     ``finish=False`` returns after the PDO exchange with node 1 still in Operation
-    Enabled and no SYNC running (tests/vcan then lets the SYNC watchdog trip)."""
+    Enabled and no SYNC running (tests/vcan then lets the SYNC watchdog trip).
+    ``plain_402`` walks the 402 state machine with explicit RPDO controlwords and one
+    SYNC per step instead of BaseNode402's state setter (which needs canopen's
+    periodic RPDO/SYNC tasks and its sub-second timeouts)."""
     node: canopen.BaseNode402 = drive_process["node"]
     network: canopen.Network = drive_process["network"]
     od = node.object_dictionary
@@ -143,21 +150,35 @@ def exercise_as_canopen_master(drive_process: dict[str, Any], finish: bool = Tru
     received: queue.Queue[tuple[int, int]] = queue.Queue()
     tpdo.add_callback(lambda m: received.put((m["Statusword"].raw, m["Torque actual value"].raw)))
     rpdo["Target torque"].raw = 0
-    # RPDO1 is synchronous (type 1), so BaseNode402 leaves sending it to periodic
-    # transmission; canopen's own SYNC producer paces the drive meanwhile
-    rpdo.start(0.01)
-    network.sync.start(0.01)
-    node.state = "OPERATION ENABLED"  # shutdown, switch on, enable operation
-    network.sync.stop()
-    rpdo.stop()
-    assert node.state == "OPERATION ENABLED"
+
+    def cycle() -> tuple[int, int]:
+        """One SYNC and the TPDO it brings (statusword, torque actual)."""
+        network.sync.transmit()
+        try:
+            return received.get(timeout=WAIT_S)
+        except queue.Empty:
+            log = drive_process["log"].read_text(errors="replace")
+            raise AssertionError(f"no TPDO{NODE} within {WAIT_S} s of a SYNC:\n{log}") from None
+
+    if plain_402:
+        # the same transitions by hand: controlword in RPDO1, one SYNC, the TPDO's state
+        for cw, mask, value in ((0x06, 0x6F, 0x21), (0x07, 0x6F, 0x23), (0x0F, 0x6F, 0x27)):
+            rpdo["Controlword"].raw = cw
+            rpdo.transmit()
+            status, _ = cycle()
+            assert status & mask == value, (hex(cw), hex(status))
+    else:
+        # RPDO1 is synchronous (type 1), so BaseNode402 leaves sending it to periodic
+        # transmission; canopen's own SYNC producer paces the drive meanwhile
+        rpdo.start(0.01)
+        network.sync.start(0.01)
+        node.state = "OPERATION ENABLED"  # shutdown, switch on, enable operation
+        network.sync.stop()
+        rpdo.stop()
+        assert node.state == "OPERATION ENABLED"
     assert node.sdo[0x6041].raw & 0x6F == 0x27
 
     # --- PDO exchange on SYNC, one frame at a time ----------------------------------
-    def cycle() -> tuple[int, int]:
-        network.sync.transmit()
-        return received.get(timeout=WAIT_S)
-
     while not received.empty():
         received.get_nowait()
     status, torque = cycle()

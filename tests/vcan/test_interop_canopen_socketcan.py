@@ -19,6 +19,7 @@ One drive emulator process (every Python start costs 10–20 s in the VM) serves
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 from pathlib import Path
@@ -42,6 +43,9 @@ WATCHDOG_S = 5.0 if VM else 1.0  # lockstep SYNC watchdog (wall time), longer th
 
 
 def test_canopen_master_then_sync_loss_on_vcan0(tmp_path: Path, canfd: None) -> None:
+    if os.environ.get("HIL_VCAN_OUT"):  # keep the drive's log and report after the VM
+        tmp_path = Path(os.environ["HIL_VCAN_OUT"]) / "canopen"
+        tmp_path.mkdir(parents=True, exist_ok=True)
     observer = can.Bus(
         interface="socketcan",
         channel="vcan0",
@@ -51,7 +55,7 @@ def test_canopen_master_then_sync_loss_on_vcan0(tmp_path: Path, canfd: None) -> 
     injector = can.Bus(interface="socketcan", channel="vcan0", fd=True)
     try:
         with canopen_and_drives(BusSpec("socketcan", "vcan0"), tmp_path, WATCHDOG_S) as ctx:
-            exercise_as_canopen_master(ctx, finish=False)
+            exercise_as_canopen_master(ctx, finish=False, plain_402=VM)
             for _ in range(20):
                 for cob in FOREIGN:
                     fd = 0x180 <= cob < 0x580

@@ -133,13 +133,17 @@ def run_pair(cfg: RunConfig, d: Path, can_log: Path | None = None) -> RunOutcome
 
 @pytest.fixture(scope="module")
 def mistral_run(tmp_path_factory: pytest.TempPathFactory, vcan_fd: None) -> RunOutcome:
-    """One short MISTRAL run: 6 drives, 3 on vcan0 and 3 on vcan1, with a frame log."""
+    """One short MISTRAL run, 6 drives, 3 on vcan0 and 3 on vcan1, with a frame log:
+    bring-up, 30 ms of tracking, then 200 kN down on leg 1 (node 2), far more than
+    its motor holds: a following-error fault-stop (one pair of processes for both,
+    as each Python start costs 10-20 s in the guest)."""
     d = _out_dir(tmp_path_factory, "mistral")
     cfg = RunConfig(
         robot="mistral",
         buses=("socketcan:vcan0", "socketcan:vcan1"),
-        duration=0.05,
+        duration=0.1,
         record=False,
+        load_step=LoadStep(0.03, 1, -2e5),
         **SLOW_GUEST,  # type: ignore[arg-type]
     )
     t0 = time.monotonic()
@@ -148,36 +152,43 @@ def mistral_run(tmp_path_factory: pytest.TempPathFactory, vcan_fd: None) -> RunO
     return out
 
 
-def test_mistral_two_buses_brings_up_and_tracks(mistral_run: RunOutcome, canfd: None) -> None:
+def test_mistral_two_buses_bring_up_track_then_fault_stop(
+    mistral_run: RunOutcome, canfd: None
+) -> None:
     out = mistral_run
-    assert out.status == 0, out.message
+    assert out.status == 3, out.message  # fault-stop
     r, d = out.result, out.drives
     assert r is not None and d is not None
     assert out.config.buses == ("socketcan:vcan0", "socketcan:vcan1")
-    # 0.05 s at 2 kHz: 100 cycles, and the trajectory's end point (101 on the host, too)
-    assert r["cycles"] == 101
     assert r["enable_cycles"] == 3  # shutdown, switch on, enable operation: one SYNC each
-    sw = np.load(out.run_dir / "samples.npz")["statusword"]
-    assert sw.shape == (101, 6)
-    assert np.all((sw & 0x6F) == 0x27)  # Operation Enabled in every cycle of the run
-    assert np.all(sw & (1 << 12))  # CST: target torque applied
+    trip = r["trip"]
+    assert trip["kind"] == "following_error" and trip["node"] == 2 and trip["axis"] == 1
+    assert abs(trip["value"]) > out.config.following_error_window
+    assert 0.03 < trip["t"] < 0.05
+    s = np.load(out.run_dir / "samples.npz")
+    sw = s["statusword"]
+    assert sw.shape == (r["cycles"], 6)
+    before = slice(0, 55)  # samples before the load step reaches the measurement
+    assert np.all((sw[before] & 0x6F) == 0x27)  # Operation Enabled, every drive, every cycle
+    assert np.all(sw[before] & (1 << 12))  # CST: target torque applied
+    # tracking until the step: 2.3 µm at most on the host (lockstep: the same here)
+    assert np.abs(s["q"][before] - s["q_d"][before]).max() < 5e-6
     syncs = r["enable_cycles"] + r["cycles"] + r["stop_cycles"]
     for node in map(str, range(1, 7)):
         drive = d["drives"][node]
-        assert drive["syncs"] == drive["rpdos"] == syncs, node
-        assert drive["missed_rpdos"] == 0 and drive["rpdo_length_errors"] == 0, node
+        assert drive["syncs"] == syncs, node
+        assert drive["rpdo_length_errors"] == 0, node
         assert drive["state"] == "SWITCH_ON_DISABLED" and drive["nmt"] == "STOPPED", node
+        assert drive["brake"] is True, node
+    assert d["plant_events"][0]["what"].startswith("load step -200000 N on axis 1")
     assert d["unknown_frames"] == 0 and d["malformed_frames"] == 0
     assert d["sync_losses"] == 0
-    # same numbers as the host run of the same seed (lockstep is reproducible): 5.86 µm
-    assert r["rmse_q"] < 10e-6
 
 
 def test_mistral_frame_log_has_fd_pdos_per_bus(mistral_run: RunOutcome, canfd: None) -> None:
     out = mistral_run
-    assert out.status == 0, out.message
     r, d = out.result, out.drives
-    assert r is not None and d is not None
+    assert r is not None and d is not None, out.message
     msgs = read_log(out.run_dir / "frames.log")
     counts = Counter((m.channel, m.arbitration_id) for m in msgs)
     syncs = r["enable_cycles"] + r["cycles"] + r["stop_cycles"]
@@ -190,42 +201,12 @@ def test_mistral_frame_log_has_fd_pdos_per_bus(mistral_run: RunOutcome, canfd: N
             assert counts[(ch, 0x200 + n)] == (d["drives"][str(n)]["rpdos"] if here else 0)
     tpdos = [m for m in msgs if 0x181 <= m.arbitration_id <= 0x186]
     rpdos = [m for m in msgs if 0x201 <= m.arbitration_id <= 0x206]
-    assert len(tpdos) == len(rpdos) == 6 * syncs
+    assert len(tpdos) == 6 * syncs
     assert all(m.is_fd and m.bitrate_switch and not m.error_state_indicator for m in tpdos)
     assert all(m.is_fd and m.bitrate_switch for m in rpdos)
     assert {len(m.data) for m in tpdos} == {12} and {len(m.data) for m in rpdos} == {4}
     services = [m for m in msgs if m.arbitration_id in (0x000, 0x080) or m.arbitration_id > 0x580]
     assert services and not any(m.is_fd for m in services)
-
-
-@pytest.fixture(scope="module")
-def fault_stop_run(tmp_path_factory: pytest.TempPathFactory, vcan_fd: None) -> RunOutcome:
-    """demo2 with 5 kN down on the vertical axis at 50 ms: more than the motor holds."""
-    d = _out_dir(tmp_path_factory, "fault_stop")
-    cfg = RunConfig(
-        robot="demo2",
-        buses=("socketcan:vcan0",),
-        duration=0.3,
-        record=False,
-        load_step=LoadStep(0.05, 1, -5000.0),
-        **SLOW_GUEST,  # type: ignore[arg-type]
-    )
-    return run_pair(cfg, d)
-
-
-def test_following_error_fault_stop_exits_3(fault_stop_run: RunOutcome, canfd: None) -> None:
-    out = fault_stop_run
-    assert out.status == 3, out.message
-    r, d = out.result, out.drives
-    assert r is not None and d is not None
-    trip = r["trip"]
-    assert trip["kind"] == "following_error" and trip["node"] == 2
-    assert abs(trip["value"]) > out.config.following_error_window
-    assert 0.05 < trip["t"] < 0.15
-    for node in ("1", "2"):
-        assert d["drives"][node]["state"] != "OPERATION_ENABLED"
-        assert d["drives"][node]["brake"] is True
-    assert d["plant_events"][0]["what"].startswith("load step -5000 N")
 
 
 def _wait_for_line(path: Path, text: str, timeout: float, proc: subprocess.Popen[bytes]) -> None:
