@@ -22,6 +22,7 @@ FEATURES: tuple[str, ...] = (
     "hil.faults_schedule",
     "hil.lpe_cli",
     "hil.bench_rt",
+    "hil.busload_cli",
 )
 
 
