@@ -335,6 +335,7 @@ class EmulatorLoop:
         sync_timeout: float,
         heartbeat_consumer_timeout: float = 0.0,  # s; 0 = as each drive's 0x1016 says
         idle_timeout: float = 30.0,
+        startup_timeout: float = 300.0,
         exit_on_stop: bool = True,
     ) -> None:
         if len(buses) != len(group.bus_nodes):
@@ -344,6 +345,8 @@ class EmulatorLoop:
         self.sync_timeout = sync_timeout
         self.hb_timeout = heartbeat_consumer_timeout
         self.idle_timeout = idle_timeout
+        # before the first frame the master may still be starting (slow machines, VMs)
+        self.startup_timeout = startup_timeout
         self.exit_on_stop = exit_on_stop
         self._stop = False
         self.sync_losses = 0
@@ -389,6 +392,7 @@ class EmulatorLoop:
         sync_lost = [False] * len(self.buses)
         hb_lost = [False] * len(self.buses)
         last_frame = now
+        heard = False
         while not self._stop:
             now = time.monotonic()
             timeout = max(0.0, min(next_hb - now, 0.05))
@@ -401,6 +405,7 @@ class EmulatorLoop:
                 msg = self.buses[b].recv(wait)
                 while msg is not None:
                     last_frame = time.monotonic()
+                    heard = True
                     if msg.arbitration_id == co.SYNC_ID:
                         last_sync[b] = last_frame
                         sync_lost[b] = False
@@ -437,8 +442,9 @@ class EmulatorLoop:
             if self.exit_on_stop and g.all_stopped():
                 self.exit_reason = "all nodes stopped by NMT"
                 return self.exit_reason
-            if now - last_frame > self.idle_timeout:
-                self.exit_reason = f"no frame for {self.idle_timeout:.0f} s"
+            limit = self.idle_timeout if heard else self.startup_timeout
+            if now - last_frame > limit:
+                self.exit_reason = f"no frame for {limit:.0f} s"
                 return self.exit_reason
         self.exit_reason = "signal"
         return self.exit_reason
