@@ -40,19 +40,12 @@ from typing import Any, Literal
 
 import numpy as np
 
+from hil.analysis.timing import distribution, longest_run
+
 log = logging.getLogger(__name__)
 
 FIGURES = ("wake_latency_ns", "compute_ns", "end_to_end_ns", "slack_ns")
 """Names of the recorded figures (the same field names as the telemetry TimingSample)."""
-
-
-def longest_run(flags: np.ndarray) -> int:
-    """Length of the longest run of consecutive true values (0 if none)."""
-    f = np.asarray(flags, dtype=bool)
-    if not f.any():
-        return 0
-    d = np.diff(np.concatenate(([0], f.astype(np.int8), [0])))
-    return int((np.flatnonzero(d == -1) - np.flatnonzero(d == 1)).max())
 
 
 def histogram_ns(x: np.ndarray, period_ns: int, bin_ns: int = 10_000) -> dict[str, Any]:
@@ -81,16 +74,8 @@ def histogram_ns(x: np.ndarray, period_ns: int, bin_ns: int = 10_000) -> dict[st
 
 
 def _distribution_us(x: np.ndarray) -> dict[str, float]:
-    a = np.asarray(x, dtype=float)
-    p50, p99, p999 = np.percentile(a, [50.0, 99.0, 99.9])
-    return {
-        "min": float(a.min()) / 1e3,
-        "mean": float(a.mean()) / 1e3,
-        "p50": float(p50) / 1e3,
-        "p99": float(p99) / 1e3,
-        "p999": float(p999) / 1e3,
-        "max": float(a.max()) / 1e3,
-    }
+    d = distribution(x)
+    return {k: getattr(d, k) / 1e3 for k in ("min", "mean", "p50", "p99", "p999", "max")}
 
 
 def timing_stats(
