@@ -21,7 +21,7 @@ import can
 import numpy as np
 
 from drive_emulator.drive import AxisUnits, EmulatedDrive, Frame
-from drive_emulator.plants.base import Plant
+from drive_emulator.plants.base import Plant, PlantTruth
 from hil.bus import to_message
 from hil.telemetry.loop_publish import DriveTelemetry
 from protocols import canopen as co
@@ -100,6 +100,7 @@ class DriveGroup:
         self.cycle = 0
         self._synced = [False] * len(self.bus_nodes)
         self._sample: tuple[np.ndarray, np.ndarray] | None = None
+        self._truth: PlantTruth | None = None
         self._events = sorted(events, key=lambda e: e[0])
         self.telemetry = telemetry
         self.sensor_faults = list(sensor_faults)
@@ -178,7 +179,7 @@ class DriveGroup:
         if self._sample is None:
             s = self.plant.measure()
             self._sample = (self._faulty(t, s.q), s.qdot)
-            truth = self.plant.truth()
+            truth = self._truth = self.plant.truth()
             self.truth_t.append(t)
             self.truth_q.append(truth.q)
             if truth.pose is not None:
@@ -250,7 +251,8 @@ class DriveGroup:
             for c in d.counters.emcy_sent[self._seen_emcy[n] :]:
                 tel.event(t_ns, "EMCY", f"EMCY 0x{c:04X}", n, c)
             self._seen_emcy[n] = len(d.counters.emcy_sent)
-        truth = self.plant.truth()
+        # the truth sampled at this cycle's first SYNC: the plant has not moved since
+        truth = self._truth if self._truth is not None else self.plant.truth()
         tel.truth(t_ns, truth.q, truth.qdot, truth.pose, truth.twist)
 
     def _advance(self) -> None:
@@ -267,6 +269,7 @@ class DriveGroup:
         self.counters.cycles += 1
         self._synced = [False] * len(self._synced)
         self._sample = None
+        self._truth = None
 
     def comm_loss(self, code: int, bus_index: int | None = None) -> list[tuple[int, Frame]]:
         """Apply a communication-loss reaction to every drive (of one bus)."""
