@@ -9,9 +9,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller_rt.controllers.base import Controller, ReferenceTable
-from hil.config import RunConfig
-from hil.robots.presets import preset_kind
-from hil.robots.single_axis import load_single_axes
+from hil.core.config import RunConfig
+from hil.core.robots.presets import preset_kind
+from hil.core.robots.single_axis import load_single_axes
 
 log = logging.getLogger(__name__)
 
@@ -58,8 +58,8 @@ def _single_axes(cfg: RunConfig) -> ControlSetup:
 def _hexapod(cfg: RunConfig) -> ControlSetup:
     from controller_rt.controllers.registry import controller_names, make_controller
     from controller_rt.trajectories.reference import build_reference
-    from hil.robots.hexapod import HexapodModel, load_hexapod_preset
-    from hil.scenarios import resolve_scenario
+    from hil.core.robots.hexapod import HexapodModel, load_hexapod_preset
+    from hil.core.scenarios import resolve_scenario
 
     params = load_hexapod_preset(cfg.robot)
     if cfg.controller not in controller_names():
@@ -79,8 +79,8 @@ def _hexapod(cfg: RunConfig) -> ControlSetup:
 def _machine_tool(cfg: RunConfig) -> ControlSetup:
     from controller_rt.controllers.cascade import CascadeGains, CascadePPI
     from controller_rt.trajectories.machine_tool import path_from_preset, reference_table
-    from hil.robots.machine_tool import gravity_torque
-    from hil.robots.machine_tool_preset import load_machine_tool_run
+    from hil.core.robots.machine_tool import gravity_torque
+    from hil.core.robots.machine_tool_preset import load_machine_tool_run
 
     if cfg.controller != "cascade":
         raise ValueError(
@@ -130,7 +130,7 @@ def _lifting_axis(cfg: RunConfig) -> ControlSetup:
     λ_l in length and λ_t in time), then hold."""
     from controller_rt.controllers.cascade import CascadeGains, CascadePPI
     from controller_rt.trajectories.machine_tool import DoubleS
-    from hil.robots.machine_tool_preset import load_machine_tool_run
+    from hil.core.robots.machine_tool_preset import load_machine_tool_run
 
     if cfg.controller != "cascade" or cfg.scenario != "lift":
         raise ValueError(

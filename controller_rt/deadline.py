@@ -1,4 +1,4 @@
-"""Deadline monitoring of the cyclic loop and its timing statistics (SPEC §5).
+"""Deadline monitoring of the cyclic loop and its timing statistics (docs/design.md §5).
 
 This module owns the per-cycle timing record and the overrun policy:
 
@@ -20,13 +20,13 @@ Definitions (all integer ns; "deadline" is the time SYNC_k was due):
   The cycle is judged on its measured time against the budget of one period: by
   default the end-to-end time, which contains the compute time (what a real bus at
   this period would have to fit); with ``lockstep_figure="compute"`` the compute time
-  alone (SPEC §1.4 wording; leaves out the TPDO wait, which in lockstep includes the
+  alone (docs/design.md §1.4 wording; leaves out the TPDO wait, which in lockstep includes the
   emulator's plant step and the transport). slack = period − judged time, missed if
   slack ≤ 0, lateness = −slack.
 - hard limit: a cycle with lateness > ``hard_limit_periods`` × period trips at once.
 
 The statistics use the definitions of the telemetry side's pure timing function
-(``hil.analysis.timing``): percentiles by ``numpy.percentile`` with its default linear
+(``hil.core.timing``): percentiles by ``numpy.percentile`` with its default linear
 interpolation at 50 / 99 / 99.9, the arithmetic mean, the longest run of consecutive
 misses, and the time of the last miss as ``t`` of that cycle with ``t`` the cycle
 deadline in seconds from the first recorded cycle. A unit test checks that the two agree
@@ -40,7 +40,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from hil.analysis.timing import distribution, longest_run
+from hil.core.timing import distribution, longest_run
 
 log = logging.getLogger(__name__)
 

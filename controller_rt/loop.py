@@ -1,6 +1,6 @@
 """The cyclic loop: enable the drives, track the reference, stop (orderly or fault-stop).
 
-Lockstep (SPEC §1.4): SYNC_{k+1} goes out as soon as RPDO_k is sent, so emulated time
+Lockstep (docs/design.md §1.4): SYNC_{k+1} goes out as soon as RPDO_k is sent, so emulated time
 advances by exactly T per cycle and a run is bit-for-bit reproducible for a seed; its
 deadline monitor judges the controller's compute time against the period. Realtime:
 SYNC on absolute CLOCK_MONOTONIC deadlines, judged on when the last RPDO went out.
@@ -21,7 +21,7 @@ from controller_rt.deadline import DeadlineMonitor
 from controller_rt.master import Master, MasterError
 from controller_rt.rt import AbsoluteClock
 from controller_rt.supervisor import Supervisor, Trip
-from hil.telemetry.loop_publish import ControllerTelemetry
+from hil.core.telemetry.loop_publish import ControllerTelemetry
 from protocols import canopen as co
 from protocols.cia402 import (
     CW_DISABLE_VOLTAGE,

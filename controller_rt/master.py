@@ -18,17 +18,16 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
-from hil.bus import to_message
+from hil.core.bus import to_message
 from protocols import canopen as co
 from protocols import sdo
 from protocols.cia402 import State, state_from_statusword
 from protocols.drive_od import default_maps
 from protocols.od import AbortCode, DataType, pack_value, unpack_value
 from protocols.pdo import PdoLengthError
+from protocols.units import COUNTS_PER_REV, permille_from_torque, torque_from_permille
 
 log = logging.getLogger(__name__)
-
-COUNTS_PER_REV = 1 << 20
 
 
 class MasterError(RuntimeError):
@@ -280,7 +279,7 @@ class Master:
                 elif idx == 0x606C:
                     fb.qdot[axis] = v / self.counts_per_m[axis]
                 elif idx == 0x6077:
-                    fb.torque[axis] = v * 1e-3 * self.rated_torque[axis]
+                    fb.torque[axis] = torque_from_permille(v, self.rated_torque[axis])
             self._parts[axis, part] = True
         fb.fresh[:] = True
         self._maybe_heartbeat()
@@ -293,7 +292,9 @@ class Master:
         return [state_from_statusword(int(w)) for w in self.fb.statusword]
 
     def torque_permille(self, torques: np.ndarray) -> np.ndarray:
-        return np.clip(np.rint(torques / self.rated_torque * 1e3), -32768, 32767).astype(int)
+        return np.clip(
+            np.rint(permille_from_torque(torques, self.rated_torque)), -32768, 32767
+        ).astype(int)
 
     def send_rpdos(self, controlwords: Sequence[int], torques: np.ndarray) -> None:
         """RPDO_k of every drive: controlword and target torque (N·m -> per mille)."""

@@ -1,4 +1,4 @@
-"""The safety supervisor of the controller (SPEC §3): following error, NaN/Inf guard,
+"""The safety supervisor of the controller (docs/design.md §3): following error, NaN/Inf guard,
 drive faults. It only decides; the cyclic loop carries out the fault-stop."""
 
 from __future__ import annotations

@@ -18,13 +18,13 @@ import numpy as np
 from drive_emulator.emulator import SENSOR_FAULTS, DriveGroup, EmulatorLoop, PlantEvent, SensorFault
 from drive_emulator.plants.base import Plant
 from drive_emulator.plants.registry import make_plant
-from hil import config as hcfg
-from hil.bus import BusConfigError, make_bus, parse_bus_spec
-from hil.faults import injection_log, wrap_buses
-from hil.robots.hexapod import Body
-from hil.robots.presets import preset_kind
-from hil.scenarios import resolve_scenario, to_body
-from hil.telemetry.loop_publish import DriveTelemetry, make_sink
+from hil.core import config as hcfg
+from hil.core.bus import BusConfigError, make_bus, parse_bus_spec
+from hil.core.faults.bus import injection_log, wrap_buses
+from hil.core.robots.hexapod import Body
+from hil.core.robots.presets import preset_kind
+from hil.core.scenarios import resolve_scenario, to_body
+from hil.core.telemetry.loop_publish import DriveTelemetry, make_sink
 
 log = logging.getLogger("drive_emulator")
 

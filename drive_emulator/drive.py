@@ -31,10 +31,10 @@ from protocols.drive_od import build_drive_od, map_from_od
 from protocols.od import AbortCode, Entry, SdoAbortError
 from protocols.pdo import PdoLengthError, PdoMap
 from protocols.sdo import SdoServer
+from protocols.units import COUNTS_PER_REV, permille_from_torque, torque_from_permille
 
 log = logging.getLogger(__name__)
 
-COUNTS_PER_REV = 1 << 20
 _REMOTE = int(Status.REMOTE)
 _INTERNAL_LIMIT = int(Status.INTERNAL_LIMIT)
 _TORQUE_APPLIED = int(Status.TORQUE_APPLIED)
@@ -74,10 +74,10 @@ class AxisUnits:
         return ((c + (1 << 31)) % (1 << 32)) - (1 << 31)  # I32 wraps like an encoder
 
     def torque_nm(self, permille: float) -> float:
-        return permille * 1e-3 * self.rated_torque
+        return torque_from_permille(permille, self.rated_torque)
 
     def torque_permille(self, torque: float) -> int:
-        return max(-32768, min(32767, round(torque / self.rated_torque * 1e3)))
+        return max(-32768, min(32767, round(permille_from_torque(torque, self.rated_torque))))
 
 
 class EmulatedDrive:

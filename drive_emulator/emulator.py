@@ -1,7 +1,7 @@
 """N emulated drives around one shared plant, on one or more CAN buses.
 
 :class:`DriveGroup` is the pure core: frames in, frames out, the plant stepped once per
-SYNC cycle (SPEC §1.4): on SYNC_k every drive applies its latched RPDO, samples the
+SYNC cycle (docs/design.md §1.4): on SYNC_k every drive applies its latched RPDO, samples the
 plant at t_k and answers its TPDO; when every bus has seen SYNC_k the plant evolves
 over [t_k, t_k + T] under the applied torques (zero-order hold).
 :class:`EmulatorLoop` is the I/O edge: it receives from the buses, runs the wall-clock
@@ -22,8 +22,8 @@ import numpy as np
 
 from drive_emulator.drive import AxisUnits, EmulatedDrive, Frame
 from drive_emulator.plants.base import Plant, PlantTruth
-from hil.bus import to_message
-from hil.telemetry.loop_publish import DriveTelemetry
+from hil.core.bus import to_message
+from hil.core.telemetry.loop_publish import DriveTelemetry
 from protocols import canopen as co
 from protocols.cia402 import State
 

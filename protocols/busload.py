@@ -1,4 +1,4 @@
-"""Bus-time arithmetic for classic CAN and CAN FD (SPEC §1.6).
+"""Bus-time arithmetic for classic CAN and CAN FD (docs/design.md §1.6).
 
 Worst-case bit stuffing throughout. Times are in seconds; bit rates in bit/s.
 """
@@ -8,7 +8,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+from protocols.units import FD_LENGTHS
+
 FD_NOMINAL_BITS = 34  # SOF, 11-bit id, RRS, IDE, FDF, res, BRS, then ACK, EOF, IFS at nominal
 
 
@@ -92,7 +93,7 @@ def servo_cycle_frames(
 ) -> list[Frame]:
     """The frames of one CST servo cycle on one bus: SYNC (classic, empty), the RPDOs
     (one per axis, or one shared frame carrying every axis' slot) and the TPDOs (on
-    classic CAN the 12-byte TPDO is split in two 6-byte frames, SPEC §1.1)."""
+    classic CAN the 12-byte TPDO is split in two 6-byte frames, docs/design.md §1.1)."""
     frames = [Frame("SYNC", 0, fd=False)]
     if shared_rpdo:
         frames.append(Frame(f"RPDO x{axes}", axes * rpdo_bytes, fd=fd))

@@ -1,4 +1,4 @@
-"""The CiA 402 drive state machine, as a table (SPEC §1.3).
+"""The CiA 402 drive state machine, as a table (docs/design.md §1.3).
 
 Pure functions: :func:`decode_command` maps a controlword (and the previous one, for
 the fault-reset edge) to a :class:`Command`; :func:`next_state` looks the transition up
@@ -77,7 +77,7 @@ CW_DISABLE_VOLTAGE = 0x00
 CW_QUICK_STOP = 0x02
 CW_FAULT_RESET = 0x80
 
-# (mask, value) that identifies each state in the statusword (SPEC §1.3)
+# (mask, value) that identifies each state in the statusword (docs/design.md §1.3)
 STATE_CODES: dict[State, tuple[int, int]] = {
     State.NOT_READY_TO_SWITCH_ON: (0x4F, 0x00),
     State.SWITCH_ON_DISABLED: (0x4F, 0x40),

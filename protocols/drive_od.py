@@ -1,4 +1,4 @@
-"""The object dictionary of an emulated CiA 402 CST servo drive (SPEC §1.1) and the
+"""The object dictionary of an emulated CiA 402 CST servo drive (docs/design.md §1.1) and the
 default PDO mappings both sides build their :class:`~protocols.pdo.PdoMap` from."""
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ def build_drive_od(
     master_node: int = 0,
     master_heartbeat_ms: int = 0,
 ) -> ObjectDictionary:
-    """The object dictionary of one drive with the default mappings of SPEC §1.1."""
+    """The object dictionary of one drive with the default mappings of docs/design.md §1.1."""
     check_node_id(node)
     od = ObjectDictionary(f"drive{node}")
     od.add_var(0x1000, "Device type", U32, access=Access.CONST, default=DEVICE_TYPE_CST_SERVO)

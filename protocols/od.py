@@ -1,4 +1,4 @@
-"""The object dictionary of an emulated CiA 402 drive (SPEC §1.1), with EDS export.
+"""The object dictionary of an emulated CiA 402 drive (docs/design.md §1.1), with EDS export.
 
 An :class:`ObjectDictionary` holds typed entries keyed by (index, subindex). Reads and
 writes check existence, access and range and raise :class:`SdoAbortError` with the

@@ -6,7 +6,7 @@ import random
 
 import pytest
 
-from hil.bus import BusSpec, fresh_multicast_group
+from hil.core.bus import BusSpec, fresh_multicast_group
 
 
 @pytest.fixture

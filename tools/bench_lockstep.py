@@ -30,9 +30,9 @@ from controller_rt.master import Master
 from controller_rt.supervisor import Supervisor
 from drive_emulator.__main__ import build_group
 from drive_emulator.emulator import EmulatorLoop
-from hil import config as hcfg
-from hil.bus import BusSpec, fresh_multicast_group, make_bus
-from hil.run import launch
+from hil.apps.run import launch
+from hil.core import config as hcfg
+from hil.core.bus import BusSpec, fresh_multicast_group, make_bus
 from protocols import canopen as co
 
 

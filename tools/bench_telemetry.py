@@ -40,12 +40,12 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from hil.analysis.reader import read_recording
-from hil.recorder import RecorderProcess
-from hil.telemetry import ZenohOptions, ZenohSink
-from hil.telemetry.sink import TelemetrySink
-from hil.telemetry.synthetic import SyntheticRun
-from hil.telemetry.zenoh_config import free_tcp_endpoint
+from hil.apps.analysis.reader import read_recording
+from hil.apps.recorder import RecorderProcess
+from hil.core.telemetry import ZenohOptions, ZenohSink
+from hil.core.telemetry.sink import TelemetrySink
+from hil.core.telemetry.synthetic import SyntheticRun
+from hil.core.telemetry.zenoh_config import free_tcp_endpoint
 
 PERIOD_NS = 500_000
 NOMINAL = 2000 * 9  # samples/s of a 2 kHz 6-axis loop with every topic
@@ -176,10 +176,10 @@ def _generate(cycles: int, speed: float, tmp: str, run_id: str) -> dict[str, obj
     samples, so the producer is not the bottleneck) and see whether the recorder keeps up."""
     import zenoh
 
-    from hil.telemetry.publisher import BatchPublisher
+    from hil.core.telemetry.publisher import BatchPublisher
 
     run = SyntheticRun(n_cycles=1, seed=2)
-    mem = __import__("hil.telemetry", fromlist=["MemorySink"]).MemorySink()
+    mem = __import__("hil.core.telemetry", fromlist=["MemorySink"]).MemorySink()
     run.publish_cycle(mem, 0)
     payloads = {t: mem.messages(t)[0] for t in run.topics()}
     ep = free_tcp_endpoint()

@@ -1,4 +1,4 @@
-"""AFbSMC (SPEC §3, the MISTRAL paper's proposed law).
+"""AFbSMC (docs/design.md §3, the MISTRAL paper's proposed law).
 
 Γ = Γ_ff + K(t) s + K_s(t) tanh(s/φ), s = ė + λ e, with K(t) = Δ₁ ν + K₁,
 K_s(t) = Δ₂ ν + K₂, ν = diag(|σ|) and τ σ̇ = tanh(s/φ) − σ discretised exactly:

@@ -1,4 +1,4 @@
-"""Per-axis cascade P–PI position controller with velocity feedforward (SPEC §3).
+"""Per-axis cascade P–PI position controller with velocity feedforward (docs/design.md §3).
 
 This is the machine-tool controller of the similitude study. Everything acts on the
 motor side, θ = n q (rad), per axis:
@@ -10,9 +10,9 @@ motor side, θ = n q (rad), per axis:
     i_k   = K_v e_k + T I_v s_k                           G_v(z) = K_v + T I_v z/(z − 1)
     τ_k   = K_t i_k                                       current loop ≈ 1
 
-Units (decided here, SPEC §3 gives only the numbers): K_p in 1/s (the same value on the
+Units (decided here, docs/design.md §3 gives only the numbers): K_p in 1/s (the same value on the
 joint side, since θ = n q is linear), K_v in A·s/rad, I_v in A/rad, K_vff dimensionless,
-K_t in N·m/A. These are the units the control-side similitude laws of SPEC §7 assume
+K_t in N·m/A. These are the units the control-side similitude laws of docs/design.md §7 assume
 (λ_θ̇ λ_Kv = λ_i, λ_θ̇ λ_Iv λ_t = λ_i, λ_θc λ_Kp = λ_θ̇, λ_θc λ_Kvff = λ_t λ_θ̇).
 
 The velocity is the backward difference of the measured position, as in the published
@@ -52,7 +52,7 @@ class CascadeGains:
             raise ValueError(f"cascade gain kvff = {self.kvff} must be finite and >= 0")
 
 
-#: The published gain groups (SPEC §3); the high-gain group keeps K_v and I_v.
+#: The published gain groups (docs/design.md §3); the high-gain group keeps K_v and I_v.
 PUBLISHED_GAINS = CascadeGains(kp=100.0, kv=0.8, iv=67.0, kvff=1.0)
 HIGH_GAINS = CascadeGains(kp=500.0, kv=0.8, iv=67.0, kvff=1.0)
 

@@ -1,11 +1,11 @@
-"""Building blocks shared by the hexapod controllers of SPEC §3.
+"""Building blocks shared by the hexapod controllers of docs/design.md §3.
 
 What lives here:
 - :func:`smooth_sign`: the tanh(s/φ) that replaces every sign() of a control law.
 - :func:`lyapunov_p`: P of P D + Dᵀ P + Q = 0 for the MRAC reference error model.
 - :func:`project_frobenius`: the convex projection operator on vec(K) (FF-MRAC).
 - :class:`SigmaFilter`: the exactly discretised first-order filter of AFbSMC.
-- :class:`NominalModel`: the adapter from ``hil.robots.hexapod.HexapodModel`` to what a
+- :class:`NominalModel`: the adapter from ``hil.core.robots.hexapod.HexapodModel`` to what a
   controller needs (joint-space M, C q̇, G, the nominal friction, the feedforward table
   and the warm-started forward kinematics). The controllers only ever see the nominal
   model without payloads: payloads are the unknown disturbance of the experiments.
@@ -73,7 +73,7 @@ def projection_g(theta: np.ndarray, k_b: float, beta: float) -> float:
 def project_frobenius(
     theta: np.ndarray, y: np.ndarray, k_b: float, beta: float, out: np.ndarray | None = None
 ) -> np.ndarray:
-    """Proj(θ, y) of SPEC §3 on vec(θ) (any shape, Frobenius norm).
+    """Proj(θ, y) of docs/design.md §3 on vec(θ) (any shape, Frobenius norm).
 
     Proj(θ, y) = y − (∇g ∇gᵀ / ‖∇g‖²) y g(θ) when g(θ) > 0 and yᵀ∇g > 0, else y. ∇g is
     parallel to θ, so the correction is the component of y along θ scaled by g. Inside
@@ -197,7 +197,7 @@ def batch_jdot_xdot(kin: dict[str, np.ndarray], twist: np.ndarray) -> np.ndarray
 def batch_joint_dynamics(
     model: Any, X: np.ndarray, twist: np.ndarray, kin: dict[str, np.ndarray] | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(M (N,6,6), C q̇ (N,6), G (N,6)) of SPEC §2.1 (corrected) at N poses and twists.
+    """(M (N,6,6), C q̇ (N,6), G (N,6)) of docs/design.md §2.1 (corrected) at N poses and twists.
 
     The platform terms use the closed form for ``model.body`` (platform plus the
     model's own payloads): M_p = [[m I, −m D], [m D, R I_c Rᵀ − m D D]], D = skew(R d),
@@ -246,7 +246,7 @@ def batch_joint_dynamics(
 class NominalModel:
     """The controller-side view of the nominal hexapod model (no payloads).
 
-    Wraps ``hil.robots.hexapod.HexapodModel``: joint-space dynamics at a pose and
+    Wraps ``hil.core.robots.hexapod.HexapodModel``: joint-space dynamics at a pose and
     twist, the nominal friction with its sign() replaced by tanh(q̇/φ_f), the pose and
     twist from a joint sample (warm-started FK), and the feedforward of a reference.
 
@@ -281,7 +281,7 @@ class NominalModel:
     def dynamics(
         self, X: np.ndarray, twist: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(M, C q̇, G) in motor torque units at a pose and twist (SPEC §2.1 corrected)."""
+        """(M, C q̇, G) in motor torque units at a pose and twist (docs/design.md §2.1 corrected)."""
         M, Cqd, G = self.model.joint_dynamics(X, twist)
         return np.asarray(M), np.asarray(Cqd), np.asarray(G)
 

@@ -1,4 +1,4 @@
-"""FF-MRAC (SPEC §3, the FOEHN paper's proposed law): Γ = K_p(t) e + K_d(t) ė + Γ_ff.
+"""FF-MRAC (docs/design.md §3, the FOEHN paper's proposed law): Γ = K_p(t) e + K_d(t) ė + Γ_ff.
 
 The adaptive laws are those of :mod:`.mrac` passed through the convex projection
 operator on vec(K): K̇_p = Π₁ Proj(K_p, Ω eᵀ), K̇_d = Π₂ Proj(K_d, Ω ėᵀ), which keeps

@@ -1,4 +1,4 @@
-"""FF-PD (SPEC §3, baseline of the FOEHN experiments): Γ = Γ_ff + K_p e + K_d ė.
+"""FF-PD (docs/design.md §3, baseline of the FOEHN experiments): Γ = Γ_ff + K_p e + K_d ė.
 
 Γ_ff is the nominal-model feedforward precomputed in :meth:`prepare`. ``update`` is
 real-time safe: preallocated arrays and in-place numpy operations only.

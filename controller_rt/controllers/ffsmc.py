@@ -1,4 +1,4 @@
-"""FFSMC (SPEC §3): Γ = Γ_ff + K s + K_s tanh(s/φ), s = ė + λ e.
+"""FFSMC (docs/design.md §3): Γ = Γ_ff + K s + K_s tanh(s/φ), s = ė + λ e.
 
 The feedforward Γ_ff comes from the nominal model and the reference only, precomputed
 in :meth:`prepare`; the feedback is per axis with scalar gains (× I₆).

@@ -1,4 +1,4 @@
-"""Direct MRAC (SPEC §3, baseline of the FOEHN experiments): Γ = K_p(t) e + K_d(t) ė.
+"""Direct MRAC (docs/design.md §3, baseline of the FOEHN experiments): Γ = K_p(t) e + K_d(t) ė.
 
 Full 6×6 adaptive gains, K̇_p = Π₁ Ω eᵀ, K̇_d = Π₂ Ω ėᵀ with Ω = P₂ e + P₃ ė, where
 P = [[P₁ P₂], [P₂ P₃]] solves P D + Dᵀ P + Q = 0 for the reference error model

@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from controller_rt.controllers.base import Controller, ReferenceTable
-from hil.robots.single_axis import SingleAxesParams
+from hil.core.robots.single_axis import SingleAxesParams
 
 
 class PdGravityController(Controller):

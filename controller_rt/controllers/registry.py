@@ -1,6 +1,6 @@
 """Controllers by name, with the published gains of hil/presets/controllers.toml.
 
-``make_controller("afbsmc", model, 0.0005)`` builds the AFbSMC of SPEC §3 with its
+``make_controller("afbsmc", model, 0.0005)`` builds the AFbSMC of docs/design.md §3 with its
 published gains; keyword overrides replace single preset values (for studies and
 tests) and unknown names or parameters raise a ValueError listing what is allowed.
 The model is the nominal ``HexapodModel`` (or a ready :class:`NominalModel`); a model
@@ -13,10 +13,8 @@ import inspect
 import logging
 import tomllib
 from functools import cache
-from pathlib import Path
 from typing import Any
 
-import hil
 from controller_rt.controllers.afbsmc import AFbSMC
 from controller_rt.controllers.common import NominalModel, ReferenceController
 from controller_rt.controllers.ffmrac import FFMRAC
@@ -24,10 +22,11 @@ from controller_rt.controllers.ffpd import FFPD
 from controller_rt.controllers.ffsmc import FFSMC
 from controller_rt.controllers.mrac import MRAC
 from controller_rt.controllers.smc import SMC
+from hil.presets import PRESET_DIR
 
 log = logging.getLogger(__name__)
 
-PRESET_FILE = Path(hil.__file__).resolve().parent / "presets" / "controllers.toml"
+PRESET_FILE = PRESET_DIR / "controllers.toml"
 
 CLASSES: dict[str, type[ReferenceController]] = {
     "SMC": SMC,

@@ -1,4 +1,4 @@
-"""SMC (SPEC §3, computed-torque sliding mode, baseline of the MISTRAL experiments).
+"""SMC (docs/design.md §3, computed-torque sliding mode, baseline of the MISTRAL experiments).
 
 s = ė + λ e,  Γ = M(q)(q̈_d + λ ė + K tanh(s/φ)) + C(q, q̇) q̇ + G(q) + Γ_f(q̇).
 

@@ -1,4 +1,4 @@
-"""Cartesian reference paths of the hexapod experiments (SPEC §4), C² by construction.
+"""Cartesian reference paths of the hexapod experiments (docs/design.md §4), C² by construction.
 
 Every path is a function of time returning the pose X_d = [x y z φ θ ψ] (relative to the
 home pose; the reference builder adds the home height), its first and second time
@@ -12,7 +12,7 @@ segment geometry. Periodic components (rotation sinusoids, circles, helicoids) a
 multiplied by a C² envelope w(t) that rises from 0 to 1 and falls back with the same
 minimum-jerk polynomial, so every path starts and ends at home at rest.
 
-Assumed values (SPEC marks the point coordinates and segment timing as not published):
+Assumed values (the papers do not publish the point coordinates and segment timing):
 - MISTRAL path S: key points A=(0,0,0), B=(0,0,0.05), C=(0.05,0,0.15), D=(0,0,0.10); the
   rising spiral is a conical spiral about the z axis whose radius grows from 0 at B to
   0.05 m at C over 3 turns (the only spiral of radius 0.05 m that joins B and C on the
@@ -311,7 +311,7 @@ def mistral_path_s() -> PiecewisePath:
 
 
 def mistral_circle(f: float, duration: float = 60.0, fade: float = 5.0) -> PeriodicPath:
-    """MISTRAL high-dynamics horizontal circle at ``f`` Hz (SPEC §4 scenario 4)."""
+    """MISTRAL high-dynamics horizontal circle at ``f`` Hz (docs/design.md §4 scenario 4)."""
     if f <= 0.0:
         raise ValueError(f"circle frequency must be positive, got {f}")
     return PeriodicPath(
@@ -338,7 +338,7 @@ def foehn_path_e() -> PiecewisePath:
 
 
 def foehn_helicoid(f: float, duration: float = 60.0, fade: float = 5.0) -> PeriodicPath:
-    """FOEHN helicoid at ``f`` Hz with a 5 s fade-in/out (SPEC §4 scenario 3)."""
+    """FOEHN helicoid at ``f`` Hz with a 5 s fade-in/out (docs/design.md §4 scenario 3)."""
     if f <= 0.0:
         raise ValueError(f"helicoid frequency must be positive, got {f}")
     return PeriodicPath(f"foehn_helicoid_{f:g}hz", duration, fade, _helicoid_raw(f))

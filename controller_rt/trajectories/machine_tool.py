@@ -1,4 +1,5 @@
-"""Periodic point-to-point paths of the 2-DOF machine tool (SPEC §4), time- and length-scalable.
+"""Periodic point-to-point paths of the 2-DOF machine tool (docs/design.md §4), time- and
+length-scalable.
 
 A path is a closed polygon of key points of the platform centre (relative to home). Each
 edge is a straight line travelled with a jerk-limited trapezoidal-acceleration ("double S")
@@ -22,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller_rt.controllers.base import ReferenceTable
-from hil.robots.machine_tool import MachineToolParams, forward, inverse
+from hil.core.robots.machine_tool import MachineToolParams, forward, inverse
 
 logger = logging.getLogger(__name__)
 

@@ -1,6 +1,6 @@
 """The true hexapod plant: pose integration with the effects the controllers do not know.
 
-SPEC §2.1 "For simulation integrate the pose": the state is the platform pose (P, R) and
+docs/design.md §2.1 "For simulation integrate the pose": the state is the platform pose (P, R) and
 the base-frame twist ẋ = [v; ω]; each servo period is split into ``substeps`` steps of a
 linearly implicit (semi-implicit Euler) scheme
 
@@ -61,7 +61,7 @@ import numpy as np
 from scipy.linalg import lapack
 
 from drive_emulator.plants.base import JointSample, Plant, PlantTruth
-from hil.robots.hexapod import (
+from hil.core.robots.hexapod import (
     Body,
     HexapodModel,
     HexapodParams,
@@ -103,7 +103,7 @@ class HexapodPlant(Plant):
         payloads: payload bodies fixed to the platform at reset.
         effects: true-plant effect settings; default ``params.plant``.
         initial_pose: pose at reset; default the home pose.
-        substeps: overrides ``effects.substeps`` (≥ 1; the SPEC asks for ≥ 4).
+        substeps: overrides ``effects.substeps`` (≥ 1; docs/design.md §2.1 asks for ≥ 4).
 
     ``step`` is real-time safe in the sense of doing no I/O; it allocates only small
     temporaries.
@@ -304,7 +304,7 @@ class HexapodPlant(Plant):
         return rigid_body_inertia(self._R, self._m, self._d, self._Ic_l)
 
     def _bias(self, r: list[float], Iw: list[list[float]]) -> list[float]:
-        """C_pẋ + G_p (closed form, SPEC §2.1) in plain floats."""
+        """C_pẋ + G_p (closed form, docs/design.md §2.1) in plain floats."""
         return rigid_body_bias(self._m, self._g, r, Iw, self._tw[3:])
 
     # -- dynamics ------------------------------------------------------------------------

@@ -1,9 +1,10 @@
-"""Plants for the 2-DOF parallel machine tool and the single-axis lifting system (SPEC §2.2).
+"""Plants for the 2-DOF parallel machine tool and the single-axis lifting system (docs/design.md
+§2.2).
 
 Both integrate the joint coordinates directly (the 2-DOF forward kinematics is closed
 form, so no pose integration is needed) with fixed-step RK4, ``substeps`` steps per call
 of :meth:`step`, in plain floats because numpy's per-call overhead dominates 2×2 algebra.
-The models live in :mod:`hil.robots.machine_tool`; these classes add state, time, the
+The models live in :mod:`hil.core.robots.machine_tool`; these classes add state, time, the
 holding brake and the :class:`Plant` interface. There are no random effects: the seed of
 :meth:`reset` only reseeds a generator kept for interface symmetry, so runs are
 deterministic for any seed.
@@ -16,7 +17,7 @@ import logging
 import numpy as np
 
 from drive_emulator.plants.base import JointSample, Plant, PlantTruth
-from hil.robots.machine_tool import (
+from hil.core.robots.machine_tool import (
     LiftingAxisParams,
     MachineToolParams,
     accel_fast,

@@ -5,26 +5,26 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from drive_emulator.plants.base import Plant
-from hil.robots.presets import preset_kind
+from hil.core.robots.presets import preset_kind
 
 
 def _single_axes(name: str) -> Plant:
     from drive_emulator.plants.single_axis import SingleAxesPlant
-    from hil.robots.single_axis import load_single_axes
+    from hil.core.robots.single_axis import load_single_axes
 
     return SingleAxesPlant(load_single_axes(name))
 
 
 def _hexapod(name: str) -> Plant:
     from drive_emulator.plants.hexapod import HexapodPlant
-    from hil.robots.hexapod import load_hexapod_preset
+    from hil.core.robots.hexapod import load_hexapod_preset
 
     return HexapodPlant(load_hexapod_preset(name))
 
 
 def _machine_tool(name: str) -> Plant:
     from drive_emulator.plants.machine_tool import MachineToolPlant
-    from hil.robots.machine_tool_preset import load_machine_tool_run
+    from hil.core.robots.machine_tool_preset import load_machine_tool_run
 
     run = load_machine_tool_run(name)
     return MachineToolPlant(run.machine_tool, q0=run.q0)
@@ -32,7 +32,7 @@ def _machine_tool(name: str) -> Plant:
 
 def _lifting_axis(name: str) -> Plant:
     from drive_emulator.plants.machine_tool import LiftingAxisPlant
-    from hil.robots.machine_tool_preset import load_machine_tool_run
+    from hil.core.robots.machine_tool_preset import load_machine_tool_run
 
     return LiftingAxisPlant(load_machine_tool_run(name).lifting_axis)
 

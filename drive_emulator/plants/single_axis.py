@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from drive_emulator.plants.base import JointSample, Plant
-from hil.robots.single_axis import SingleAxesParams
+from hil.core.robots.single_axis import SingleAxesParams
 
 
 class SingleAxesPlant(Plant):

@@ -7,7 +7,7 @@ import threading
 import can
 import pytest
 
-from hil.bus_timing import TimedMedium, arbitration_key
+from hil.core.bus_timing import TimedMedium, arbitration_key
 from protocols import busload
 
 

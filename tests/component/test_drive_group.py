@@ -7,7 +7,7 @@ import pytest
 
 from drive_emulator.emulator import DriveGroup
 from drive_emulator.plants.single_axis import SingleAxesPlant
-from hil.robots.single_axis import load_single_axes
+from hil.core.robots.single_axis import load_single_axes
 from protocols import canopen as co
 from protocols import sdo
 from protocols.cia402 import State, Status, state_from_statusword

@@ -12,9 +12,9 @@ from typing import Any
 import can
 import pytest
 
-from hil.bus import BusSpec, make_bus
-from hil.faults import FaultyBus, injection_log, wrap_buses
-from hil.faults_schedule import WireFault, parse_fault, parse_schedule
+from hil.core.bus import BusSpec, make_bus
+from hil.core.faults.bus import FaultyBus, injection_log, wrap_buses
+from hil.core.faults.schedule import WireFault, parse_fault, parse_schedule
 
 
 class Clock:

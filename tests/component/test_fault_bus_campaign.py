@@ -20,16 +20,16 @@ from controller_rt.supervisor import Supervisor
 from controller_rt.trajectories.demo import demo_reference
 from drive_emulator.emulator import DriveGroup, EmulatorLoop
 from drive_emulator.plants.single_axis import SingleAxesPlant
-from hil.bus import BusSpec, make_bus
-from hil.faults import FaultyBus
-from hil.faults_schedule import (
+from hil.core.bus import BusSpec, make_bus
+from hil.core.faults.bus import FaultyBus
+from hil.core.faults.schedule import (
     FaultSchedule,
     WireFault,
     default_campaign_path,
     load_schedule,
     schedule_from_specs,
 )
-from hil.robots.single_axis import load_single_axes
+from hil.core.robots.single_axis import load_single_axes
 from protocols import canopen as co
 from protocols.od import DataType
 

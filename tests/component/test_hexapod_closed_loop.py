@@ -1,6 +1,6 @@
-"""Every hexapod controller closes the loop on the true plant (hil.inprocess).
+"""Every hexapod controller closes the loop on the true plant (hil.apps.inprocess).
 
-Short runs (1 s) of the SPEC §4 scenarios through ``run_closed_loop`` with the one-cycle
+Short runs (1 s) of the docs/design.md §4 scenarios through ``run_closed_loop`` with the one-cycle
 torque delay: each controller must keep the error bounded and finite and stay within the
 motor torque limit, and the unknown payload must hurt FF-PD at least as much as FF-MRAC.
 """
@@ -13,8 +13,8 @@ import pytest
 from controller_rt.controllers.common import NominalModel
 from controller_rt.controllers.mrac import MRAC
 from controller_rt.controllers.registry import make_controller
-from hil.inprocess import run_closed_loop
-from hil.study_inprocess import PERIOD, Case, build_case, payload_switcher, run_case
+from hil.apps.inprocess import run_closed_loop
+from hil.apps.study_inprocess import PERIOD, Case, build_case, payload_switcher, run_case
 
 DURATION = 1.0
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from drive_emulator.plants.hexapod import HexapodPlant, effects_off
-from hil.robots.hexapod import Body, HexapodModel, load_hexapod_preset
+from hil.core.robots.hexapod import Body, HexapodModel, load_hexapod_preset
 
 T = 0.5e-3  # 2 kHz servo period
 NAMES = ("mistral", "foehn")

@@ -1,11 +1,11 @@
-"""In-process similitude and LPE study of the 2-DOF machine tool (SPEC §7), and its tests.
+"""In-process similitude and LPE study of the 2-DOF machine tool (docs/design.md §7), and its tests.
 
 Runs the full-size machine (T = 1 ms), the direct scaled model (λ_l = 0.2, λ_Kt = 0.588,
 λ_t = λ_l^0.5, period λ_t · 1 ms), the LPE experiments (λ_t ∈ {0.531, 0.632, 0.751, 0.894},
 period ⁱλ_t · 1 ms, all reachable by a 0.5 ms controller) through
-:func:`hil.inprocess.run_closed_loop`, and compares the LPE prediction with the
+:func:`hil.apps.inprocess.run_closed_loop`, and compares the LPE prediction with the
 full-size ground truth. ``python3 tests/component/test_lpe_inprocess.py`` prints the
-whole table; the helpers live in :mod:`hil.lpe_study` (``hil lpe`` runs the same study
+whole table; the helpers live in :mod:`hil.apps.lpe_study` (``hil lpe`` runs the same study
 over the wire).
 """
 
@@ -23,8 +23,7 @@ if __name__ == "__main__":  # run as a script from anywhere: put the repository 
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from controller_rt.trajectories.machine_tool import path_from_preset
-from hil.lpe import peak_deviation, resample, rms_deviation
-from hil.lpe_study import (
+from hil.apps.lpe_study import (
     LAM_KT,
     LAM_L,
     LPE_SET,
@@ -39,7 +38,8 @@ from hil.lpe_study import (
     run_setup,
     study,
 )
-from hil.similitude import (
+from hil.core.lpe import peak_deviation, resample, rms_deviation
+from hil.core.similitude import (
     GainSet,
     cascade_root_modulus,
     critical_period,

@@ -16,8 +16,8 @@ from controller_rt.supervisor import Supervisor
 from controller_rt.trajectories.demo import demo_reference
 from drive_emulator.emulator import DriveGroup, EmulatorLoop
 from drive_emulator.plants.single_axis import SingleAxesPlant
-from hil.bus import BusSpec, make_bus
-from hil.robots.single_axis import load_single_axes
+from hil.core.bus import BusSpec, make_bus
+from hil.core.robots.single_axis import load_single_axes
 from protocols import canopen as co
 from protocols.od import AbortCode, DataType
 

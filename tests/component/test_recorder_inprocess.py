@@ -11,14 +11,14 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from hil.analysis.reader import read_recording, recover
-from hil.analysis.report import analyze_recording
-from hil.analysis.timing import timing_stats
-from hil.metrics import tracking_metrics
-from hil.recorder import Recorder, RecorderConfig
-from hil.telemetry import MemorySink, ZenohOptions, ZenohSink
-from hil.telemetry.synthetic import SyntheticRun
-from hil.telemetry.zenoh_config import free_tcp_endpoint
+from hil.apps.analysis.reader import read_recording, recover
+from hil.apps.analysis.report import analyze_recording
+from hil.apps.recorder import Recorder, RecorderConfig
+from hil.core.metrics import tracking_metrics
+from hil.core.telemetry import MemorySink, ZenohOptions, ZenohSink
+from hil.core.telemetry.synthetic import SyntheticRun
+from hil.core.telemetry.zenoh_config import free_tcp_endpoint
+from hil.core.timing import timing_stats
 
 
 def _record(tmp_path, run: SyntheticRun, run_id: str, **cfg_kw) -> dict:

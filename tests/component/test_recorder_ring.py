@@ -13,12 +13,12 @@ import subprocess
 import sys
 import textwrap
 
-from hil.telemetry.ring import FRAME, ShmRing
+from hil.core.telemetry.ring import FRAME, ShmRing
 
 WRITER = textwrap.dedent(
     """
     import sys
-    from hil.telemetry.ring import FRAME, ShmRing
+    from hil.core.telemetry.ring import FRAME, ShmRing
     ring = ShmRing(sys.argv[1])
     n = int(sys.argv[2])
     s = 0

@@ -1,5 +1,5 @@
 """The fault campaign end to end: two real processes per run over udp_multicast, lockstep
-(deterministic), judged by hil.campaign. Every trip path ends in its documented state,
+(deterministic), judged by hil.apps.campaign. Every trip path ends in its documented state,
 every fault class the default campaign expects to be detected is detected within its
 bound, and a run without faults never trips."""
 
@@ -10,11 +10,11 @@ from typing import Any
 
 import pytest
 
-from hil.bus import BusSpec
-from hil.campaign import CAMPAIGN_DEFAULTS, format_table, run_campaign, run_entry
-from hil.config import LoadStep, RunConfig
-from hil.faults_schedule import Fault, default_campaign_path, load_schedule
-from hil.run import launch
+from hil.apps.campaign import CAMPAIGN_DEFAULTS, format_table, run_campaign, run_entry
+from hil.apps.run import launch
+from hil.core.bus import BusSpec
+from hil.core.config import LoadStep, RunConfig
+from hil.core.faults.schedule import Fault, default_campaign_path, load_schedule
 
 pytestmark = pytest.mark.slow
 

@@ -8,11 +8,11 @@ from pathlib import Path
 import can
 import pytest
 
-from hil.bus import BusSpec
-from hil.canlog import FrameLog, read_log
-from hil.cli import main
-from hil.config import RunConfig
-from hil.run import launch
+from hil.apps.cli import main
+from hil.apps.run import launch
+from hil.core.bus import BusSpec
+from hil.core.canlog import FrameLog, read_log
+from hil.core.config import RunConfig
 
 
 @pytest.mark.slow

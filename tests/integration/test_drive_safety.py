@@ -10,9 +10,9 @@ import sys
 import time
 from pathlib import Path
 
-from hil.bus import BusSpec
-from hil.config import RunConfig
-from hil.run import _children_env, resolve_buses
+from hil.apps.run import _children_env, resolve_buses
+from hil.core.bus import BusSpec
+from hil.core.config import RunConfig
 
 
 def wait_for_line(path: Path, text: str, timeout: float) -> str:

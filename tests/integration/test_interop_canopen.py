@@ -2,12 +2,12 @@
 
 The drive emulator runs as its own process (``python -m drive_emulator``); the master
 is python ``canopen``'s ``BaseNode402`` built from the EDS our object dictionary exports
-(``ObjectDictionary.to_eds()``), on a python-can bus from ``hil.bus.make_bus``. It reads
+(``ObjectDictionary.to_eds()``), on a python-can bus from ``hil.core.bus.make_bus``. It reads
 and writes objects over SDO (and gets the abort for a refused value), reads the PDO
 configuration back from the drive, brings NMT to OPERATIONAL and the CiA 402 state
 machine to Operation Enabled through canopen's own state logic, selects CST, and
 exchanges PDOs on SYNC: a target torque sent in RPDO1 appears as torque actual in the
-TPDO of the next SYNC (SPEC §1.4), never in the one before.
+TPDO of the next SYNC (docs/design.md §1.4), never in the one before.
 """
 
 from __future__ import annotations
@@ -28,9 +28,9 @@ import pytest
 from canopen.sdo.exceptions import SdoAbortedError
 
 from drive_emulator.__main__ import build_group
-from hil.bus import BusSpec, make_bus
-from hil.config import RunConfig, resolve
-from hil.run import _children_env
+from hil.apps.run import _children_env
+from hil.core.bus import BusSpec, make_bus
+from hil.core.config import RunConfig, resolve
 
 NODE = 1
 VM = os.environ.get("HIL_VCAN_MODE") == "vm"

@@ -1,4 +1,4 @@
-"""The LPE study over the wire (SPEC §7): a reduced ``hil lpe`` of real two-process runs.
+"""The LPE study over the wire (docs/design.md §7): a reduced ``hil lpe`` of real two-process runs.
 
 ``hil lpe`` on trajectory 2 (the rectangle), 0.1 trajectory period (the dwell and the
 first edge, both axes moving): the full-size reference, the direct scaled run and three
@@ -13,9 +13,9 @@ import math
 import numpy as np
 import pytest
 
-from hil import lpe_study as ls
-from hil.cli import main
-from hil.robots.machine_tool_preset import Scale, load_machine_tool_run, scaled_preset_text
+from hil.apps import lpe_study as ls
+from hil.apps.cli import main
+from hil.core.robots.machine_tool_preset import Scale, load_machine_tool_run, scaled_preset_text
 
 N_PERIODS = 0.1
 LAM_SET = (0.531, 0.751, 0.894)

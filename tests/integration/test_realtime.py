@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from hil.bench_rt import format_table, run_one
-from hil.bus import BusSpec
-from hil.config import RunConfig
+from hil.apps.bench_rt import format_table, run_one
+from hil.core.bus import BusSpec
+from hil.core.config import RunConfig
 
 pytestmark = pytest.mark.slow
 

@@ -12,12 +12,12 @@ import os
 import numpy as np
 import pytest
 
-from hil.analysis.reader import field_array, read_recording
-from hil.recorder import RecorderProcess
-from hil.telemetry import ZenohOptions, ZenohSink
-from hil.telemetry.synthetic import SyntheticRun
-from hil.telemetry.zenoh_config import free_tcp_endpoint
-from hil.telemetry_cli import register
+from hil.apps.analysis.reader import field_array, read_recording
+from hil.apps.recorder import RecorderProcess
+from hil.apps.telemetry_cli import register
+from hil.core.telemetry import ZenohOptions, ZenohSink
+from hil.core.telemetry.synthetic import SyntheticRun
+from hil.core.telemetry.zenoh_config import free_tcp_endpoint
 
 
 @pytest.fixture

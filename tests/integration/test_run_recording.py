@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.analysis.reader import field_array, read_recording
-from hil.analysis.report import analyze
-from hil.bus import BusSpec
-from hil.config import RunConfig
-from hil.run import launch
+from hil.apps.analysis.reader import field_array, read_recording
+from hil.apps.analysis.report import analyze
+from hil.apps.run import launch
+from hil.core.bus import BusSpec
+from hil.core.config import RunConfig
 
 
 def test_recording_of_a_run_reproduces_its_metrics(udp_spec: BusSpec, tmp_path: Path) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from hil.study import format_tables, run_matrix
+from hil.apps.study import format_tables, run_matrix
 
 
 def test_a_small_study_tabulates_every_case_with_cartesian_errors(tmp_path: Path) -> None:

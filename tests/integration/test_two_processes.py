@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.bus import BusSpec
-from hil.config import LoadStep, RunConfig
-from hil.run import launch
+from hil.apps.run import launch
+from hil.core.bus import BusSpec
+from hil.core.config import LoadStep, RunConfig
 
 
 def cfg_for(spec: BusSpec, **kw: object) -> RunConfig:
@@ -73,7 +73,7 @@ def test_bad_configuration_stops_start_up_naming_the_field(tmp_path: Path) -> No
         [
             sys.executable,
             "-m",
-            "hil.cli",
+            "hil.apps.cli",
             "run",
             "--robot",
             "demo2",
@@ -89,7 +89,7 @@ def test_bad_configuration_stops_start_up_naming_the_field(tmp_path: Path) -> No
     assert r.returncode == 2
     assert "'rate_hz' = 3.0" in r.stderr and "10 .. 20000 Hz" in r.stderr
     r = subprocess.run(
-        [sys.executable, "-m", "hil.cli", "run", "--robot", "nosuch", "--out", str(tmp_path)],
+        [sys.executable, "-m", "hil.apps.cli", "run", "--robot", "nosuch", "--out", str(tmp_path)],
         capture_output=True,
         text=True,
         timeout=60,

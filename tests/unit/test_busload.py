@@ -1,4 +1,4 @@
-"""Bus-time arithmetic against the worked figures of SPEC §1.6."""
+"""Bus-time arithmetic against the worked figures of docs/design.md §1.6."""
 
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ def test_classic_frame_times_at_1_mbit(n: int, us: int) -> None:
 
 
 def test_classic_formula_at_other_lengths() -> None:
-    # 47 + 8n + floor((34 + 8n - 1)/4), SPEC §1.6
+    # 47 + 8n + floor((34 + 8n - 1)/4), docs/design.md §1.6
     assert [classic_bits(n) for n in range(9)] == [55, 65, 75, 85, 95, 105, 115, 125, 135]
     assert frame_time(8, fd=False, nominal=500e3) == pytest.approx(270 * US, rel=1e-12)
 

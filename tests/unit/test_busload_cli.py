@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from hil.busload_cli import bus_budgets
-from hil.cli import main
+from hil.apps.busload_cli import bus_budgets
+from hil.apps.cli import main
 
 
 def test_mistral_auto_picks_two_fd_buses_of_three_drives() -> None:
@@ -14,7 +14,8 @@ def test_mistral_auto_picks_two_fd_buses_of_three_drives() -> None:
     b = reports[0].budget
     names = [f.name for f in b.frames]
     assert names == ["SYNC", "RPDO1", "RPDO2", "RPDO3", "TPDO1", "TPDO2", "TPDO3"]
-    # SYNC classic 0 B = 55 µs at 1 Mbit/s; 12-byte FD TPDO at 5 Mbit/s ≈ 64.6 µs (SPEC §1.6)
+    # SYNC classic 0 B = 55 µs at 1 Mbit/s; 12-byte FD TPDO at 5 Mbit/s ≈ 64.6 µs (docs/design.md
+    # §1.6)
     assert b.times[0] == pytest.approx(55e-6)
     assert b.times[4] == pytest.approx(64.6e-6, abs=0.1e-6)
     assert b.total == pytest.approx(sum(b.times))
@@ -34,7 +35,7 @@ def test_classic_splits_the_tpdo_and_faster_data_rate_is_shorter(
 ) -> None:
     classic = bus_budgets("demo2", fd=False, buses=2)[0].budget
     assert [f.name for f in classic.frames] == ["SYNC", "RPDO1", "TPDO1.1", "TPDO2.1"]
-    assert classic.times[1] == pytest.approx(95e-6)  # 4-byte classic frame (SPEC §1.6)
+    assert classic.times[1] == pytest.approx(95e-6)  # 4-byte classic frame (docs/design.md §1.6)
     slow = bus_budgets("demo2", data=5e6, buses=1)[0].budget.total
     fast = bus_budgets("demo2", data=8e6, buses=1)[0].budget.total
     assert fast < slow

@@ -1,13 +1,13 @@
-"""hil.campaign.judge on report dictionaries shaped like the processes' (pure: no run)."""
+"""hil.apps.campaign.judge on report dictionaries shaped like the processes' (pure: no run)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Any
 
-from hil.campaign import judge
-from hil.config import RunConfig
-from hil.faults_schedule import default_campaign_path, load_schedule
+from hil.apps.campaign import judge
+from hil.core.config import RunConfig
+from hil.core.faults.schedule import default_campaign_path, load_schedule
 
 
 def fault(name: str) -> Any:

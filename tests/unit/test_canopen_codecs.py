@@ -1,4 +1,4 @@
-"""CANopen COB-IDs and the NMT / SYNC / heartbeat / EMCY codecs (SPEC §1.2, CiA 301)."""
+"""CANopen COB-IDs and the NMT / SYNC / heartbeat / EMCY codecs (docs/design.md §1.2, CiA 301)."""
 
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ from protocols.canopen import (
 
 # --- COB-IDs --------------------------------------------------------------------------
 
-# function -> (SPEC §1.2 base, helper that builds the COB-ID of a node)
+# function -> (docs/design.md §1.2 base, helper that builds the COB-ID of a node)
 BASES = {
     Function.EMCY: (0x080, emcy_id),
     Function.TPDO1: (0x180, lambda n: tpdo_id(1, n)),

@@ -1,6 +1,6 @@
 """CiA 402 state machine: every commanded transition, the fault edge, statusword coding.
 
-Expected values are written out from SPEC §1.3, not read back from the module's own
+Expected values are written out from docs/design.md §1.3, not read back from the module's own
 tables, so a wrong entry in ``TRANSITIONS`` or ``STATE_CODES`` fails here.
 """
 
@@ -27,7 +27,7 @@ from protocols.cia402 import (
 
 S = State
 
-# (transition number, from state, controlword, to state) — SPEC §1.3
+# (transition number, from state, controlword, to state) — docs/design.md §1.3
 COMMANDED = [
     (2, S.SWITCH_ON_DISABLED, 0x06, S.READY_TO_SWITCH_ON),
     (3, S.READY_TO_SWITCH_ON, 0x07, S.SWITCHED_ON),
@@ -46,7 +46,7 @@ COMMANDED = [
     (16, S.QUICK_STOP_ACTIVE, 0x0F, S.OPERATION_ENABLED),
 ]
 
-# state -> (mask, value) of SPEC §1.3, and whether bit 4 (voltage enabled) is set
+# state -> (mask, value) of docs/design.md §1.3, and whether bit 4 (voltage enabled) is set
 STATUS_TABLE = {
     S.NOT_READY_TO_SWITCH_ON: (0x4F, 0x00, False),
     S.SWITCH_ON_DISABLED: (0x4F, 0x40, False),
@@ -73,7 +73,7 @@ def test_commanded_transition(number: int, start: State, cw: int, end: State) ->
 def test_transition_table_has_exactly_the_spec_transitions() -> None:
     numbers = {n for _, n in TRANSITIONS.values()}
     assert numbers == {2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 15, 16}
-    # every SPEC pair is in the table, plus only the documented 0x0F shortcut (3)
+    # every pair of docs/design.md §1.3 is in the table, plus only the documented 0x0F shortcut (3)
     spec_pairs = {(s, decode_command(cw)) for _, s, cw, _ in COMMANDED}
     extra = set(TRANSITIONS) - spec_pairs
     assert extra == {(S.READY_TO_SWITCH_ON, Command.ENABLE_OPERATION)}

@@ -1,4 +1,4 @@
-"""Unit tests of the six SPEC §3 hexapod controllers, each with its inputs fixed."""
+"""Unit tests of the six docs/design.md §3 hexapod controllers, each with its inputs fixed."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from controller_rt.controllers.registry import (
     make_controller,
 )
 from controller_rt.trajectories.reference import build_reference
-from hil.robots.hexapod import Body, HexapodModel, load_hexapod_preset
+from hil.core.robots.hexapod import Body, HexapodModel, load_hexapod_preset
 
 T = 0.0005
 

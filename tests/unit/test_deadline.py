@@ -1,4 +1,4 @@
-"""Deadline monitor (SPEC §5): miss flags, leaky counter, hard limit, statistics."""
+"""Deadline monitor (docs/design.md §5): miss flags, leaky counter, hard limit, statistics."""
 
 from __future__ import annotations
 
@@ -239,7 +239,7 @@ def test_monitor_stats_match_the_pure_function():
 
 
 def test_agrees_with_the_telemetry_timing_function():
-    timing = pytest.importorskip("hil.analysis.timing")
+    timing = pytest.importorskip("hil.core.timing")
     rng = np.random.default_rng(3)
     n = 5000
     q = {f: rng.integers(-50_000, 900_000, n) for f in FIGURES}

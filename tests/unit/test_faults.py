@@ -7,8 +7,8 @@ from typing import Any
 import can
 import pytest
 
-from hil.faults import RX, TX, FaultInjector
-from hil.faults_schedule import WireFault, parse_fault
+from hil.core.faults.injector import RX, TX, FaultInjector
+from hil.core.faults.schedule import WireFault, parse_fault
 
 SYNC = 0x080
 

@@ -7,7 +7,7 @@ from typing import Any
 
 import pytest
 
-from hil.faults_schedule import (
+from hil.core.faults.schedule import (
     OTHER_KINDS,
     WIRE_KINDS,
     FaultScheduleError,
@@ -194,10 +194,10 @@ def test_the_faults_subcommand_lists_the_campaign_and_refuses_a_bad_spec(
 ) -> None:
     import argparse
 
-    from hil import faults_schedule
+    from hil.apps import faults_cli
 
     parser = argparse.ArgumentParser()
-    faults_schedule.register(parser.add_subparsers())
+    faults_cli.register(parser.add_subparsers())
     args = parser.parse_args(["faults"])
     assert args.func(args) == 0
     out = capsys.readouterr().out

@@ -8,7 +8,7 @@ import itertools
 import numpy as np
 import pytest
 
-from hil.robots.hexapod import (
+from hil.core.robots.hexapod import (
     Body,
     HexapodModel,
     SingularPoseError,
@@ -163,7 +163,7 @@ def test_pairing_and_singular_geometries(name):
     m = HexapodModel(p)
     home = m.home_pose()
     # The preset pairing is the nearest-joint one: each A_i's closest platform joint at
-    # home is B_i. (SPEC §2.1 says the nearest pairing is singular; it is not: it is the
+    # home is B_i. (docs/design.md §2.1 says the nearest pairing is singular; it is not: it is the
     # well-conditioned preset pairing. Reported to the lead.)
     Bh = m.B + home[:3]
     dist = np.linalg.norm(m.A[:, None, :] - Bh[None, :, :], axis=2)

@@ -1,4 +1,5 @@
-"""Hexapod presets: every SPEC §2.1 number is carried, and bad files are refused clearly."""
+"""Hexapod presets: every docs/design.md §2.1 number is carried, and bad files are refused
+clearly."""
 
 from __future__ import annotations
 
@@ -7,14 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.robots.hexapod import (
+from hil.core.robots.hexapod import (
     PRESET_DIR,
     Body,
     PresetError,
     composite_body,
     load_hexapod_preset,
 )
-from hil.robots.presets import preset_kind
+from hil.core.robots.presets import preset_kind
 
 
 @pytest.mark.parametrize(

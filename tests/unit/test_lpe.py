@@ -1,4 +1,5 @@
-"""The LPE solver (SPEC §7): design matrix, Moore–Penrose components, resampling, deviations."""
+"""The LPE solver (docs/design.md §7): design matrix, Moore–Penrose components, resampling,
+deviations."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from hil.lpe import (
+from hil.core.lpe import (
     design_matrix,
     lpe_from_runs,
     peak_deviation,

@@ -1,4 +1,5 @@
-"""Machine-tool and lifting-axis models, plants, cascade controller, paths (SPEC §2.2, §3, §4)."""
+"""Machine-tool and lifting-axis models, plants, cascade controller, paths (docs/design.md §2.2,
+§3, §4)."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from controller_rt.trajectories.machine_tool import (
     reference_table,
 )
 from drive_emulator.plants.machine_tool import LiftingAxisPlant, MachineToolPlant
-from hil.robots.machine_tool import (
+from hil.core.robots.machine_tool import (
     FULL_PRESET,
     accel_fast,
     forward,
@@ -59,7 +60,7 @@ def test_full_size_machine_is_about_6_6_m_and_heavy():
 def test_forward_inverse_round_trip_and_closed_loop(q):
     r = forward(MT, q)
     np.testing.assert_allclose(inverse(MT, r), q, atol=1e-12)
-    # both link loops of SPEC §2.2 close with length l_k
+    # both link loops of docs/design.md §2.2 close with length l_k
     for qi, yi in ((q[0], MT.c), (q[1], -MT.c)):
         assert math.hypot(r[0] - qi, r[1] - yi) == pytest.approx(MT.link_length, abs=1e-12)
 
@@ -279,7 +280,7 @@ def test_reference_table_joint_derivatives_and_scaling():
         np.testing.assert_allclose(r_dd, rdd[0], atol=1e-10)
     # the scaled reference is λ_l q_full(t/λ_t) on the scaled machine
     lam_l, lam_t = 0.2, math.sqrt(0.2)
-    from hil.similitude import derive_scaled
+    from hil.core.similitude import derive_scaled
 
     small = derive_scaled(PRESET, lam_l, 0.588).machine_tool
     ref_s = reference_table(path, small, dt * lam_t, 0.15, lam_t, lam_l)

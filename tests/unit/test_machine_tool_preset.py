@@ -1,4 +1,4 @@
-"""Machine-tool robot presets for the two-process run (hil.robots.machine_tool_preset)."""
+"""Machine-tool robot presets for the two-process run (hil.core.robots.machine_tool_preset)."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from hil.robots.machine_tool import forward, load_preset
-from hil.robots.machine_tool_preset import Scale, load_machine_tool_run, rate_for
-from hil.robots.presets import axis_count, k_alpha_of, known_robots, preset_kind
-from hil.similitude import derive_scaled
+from hil.core.robots.machine_tool import forward, load_preset
+from hil.core.robots.machine_tool_preset import Scale, load_machine_tool_run, rate_for
+from hil.core.robots.presets import axis_count, k_alpha_of, known_robots, preset_kind
+from hil.core.similitude import derive_scaled
 
 
 def test_named_presets_resolve_full_size_and_direct_scaled():

@@ -1,7 +1,7 @@
 """EDS export of the drive object dictionary, read back with the stock ``canopen`` parser.
 
 The reference reader is python-canopen's own EDS importer (and its PDO reader), so these
-tests check that a standard tool sees the objects of SPEC §1.1 the way the drive does.
+tests check that a standard tool sees the objects of docs/design.md §1.1 the way the drive does.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ def var(d: canopen.ObjectDictionary, index: int, sub: int = 0):  # type: ignore[
     return obj[sub] if isinstance(obj, canopen.objectdictionary.ODRecord) else obj
 
 
-# (index, sub, canopen data type) of SPEC §1.1
+# (index, sub, canopen data type) of docs/design.md §1.1
 SPEC_TYPES = [
     (0x1000, 0, dt.UNSIGNED32),
     (0x1001, 0, dt.UNSIGNED8),

@@ -1,4 +1,5 @@
-"""PDO mapping codec: default maps of SPEC §1.1, dummy entries, length errors, OD mappings."""
+"""PDO mapping codec: default maps of docs/design.md §1.1, dummy entries, length errors, OD
+mappings."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The SPEC §4 scenario presets load into frozen dataclasses with the published masses."""
+"""The docs/design.md §4 scenario presets load into frozen dataclasses with the published masses."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 
 from controller_rt.trajectories.hexapod_paths import PATHS
-from hil.scenarios import load_scenario, scenario_names
+from hil.core.scenarios import load_scenario, scenario_names
 
 
 def test_every_scenario_names_a_known_path_and_fits_its_duration() -> None:

@@ -1,4 +1,5 @@
-"""Similitude laws, their dimensional analysis and the discrete cascade roots (SPEC §7)."""
+"""Similitude laws, their dimensional analysis and the discrete cascade roots (docs/design.md
+§7)."""
 
 from __future__ import annotations
 
@@ -7,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from hil.robots.machine_tool import load_preset
-from hil.similitude import (
+from hil.core.robots.machine_tool import load_preset
+from hil.core.similitude import (
     LAWS,
     VARIABLES,
     GainSet,
@@ -40,7 +41,7 @@ SYMBOLIC_DIRECT = {
 
 @pytest.mark.parametrize(
     ("quantity", "exponent"),
-    [  # SPEC §7 with λ_ρ = λ_g = 1
+    [  # docs/design.md §7 with λ_ρ = λ_g = 1
         ("mass", 3.0),
         ("force", 3.0),
         ("time", 0.5),
@@ -72,7 +73,7 @@ def test_dimension_check_catches_a_wrong_law(monkeypatch):
     # the published-looking but wrong 'θ̇·Iv = i' (missing t) must be flagged
     bad = dict(LAWS)
     bad["θ̇·Iv·t = i"] = {"theta_dot": 1, "Iv": 1, "i": -1}
-    monkeypatch.setattr("hil.similitude.LAWS", bad)
+    monkeypatch.setattr("hil.core.similitude.LAWS", bad)
     res = law_dimension_residuals()
     assert np.any(res["θ̇·Iv·t = i"] != 0)
 

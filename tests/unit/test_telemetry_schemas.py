@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 from google.protobuf import descriptor_pb2
 
-from hil.analysis.layout import foxglove_layout
-from hil.telemetry.batch import TopicBatcher, decode_batch
+from hil.apps.analysis.layout import foxglove_layout
+from hil.core.telemetry.batch import TopicBatcher, decode_batch
 from protocols.telemetry import schemas
 from protocols.telemetry.schemas import (
     FILE_DESCRIPTOR_SET,

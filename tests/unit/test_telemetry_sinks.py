@@ -6,10 +6,10 @@ import os
 
 import pytest
 
-from hil.recorder import StreamStats
-from hil.telemetry import MemorySink, NullSink
-from hil.telemetry.ring import FRAME, ShmRing
-from hil.telemetry.zenoh_config import ZenohOptions, key_expr
+from hil.apps.recorder import StreamStats
+from hil.core.telemetry import MemorySink, NullSink
+from hil.core.telemetry.ring import FRAME, ShmRing
+from hil.core.telemetry.zenoh_config import ZenohOptions, key_expr
 from protocols.telemetry import DriveState
 
 
@@ -112,7 +112,7 @@ def test_zenoh_options_round_trip_and_defaults():
 
 
 def test_line_reader_returns_lines_written_together_and_times_out():
-    from hil.telemetry.lines import LineReader
+    from hil.core.telemetry.lines import LineReader
 
     r, w = os.pipe()
     try:

@@ -1,11 +1,11 @@
-"""Timing statistics (SPEC §5) as a pure function."""
+"""Timing statistics (docs/design.md §5) as a pure function."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from hil.analysis.timing import distribution, longest_run, timing_stats
+from hil.core.timing import distribution, longest_run, timing_stats
 
 
 def test_distribution_matches_numpy_definitions():

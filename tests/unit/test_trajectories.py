@@ -1,4 +1,4 @@
-"""The SPEC §4 Cartesian paths: C² continuity and exact analytic derivatives."""
+"""The docs/design.md §4 Cartesian paths: C² continuity and exact analytic derivatives."""
 
 from __future__ import annotations
 
@@ -121,7 +121,7 @@ def test_unknown_path_lists_known_ones() -> None:
 
 def test_reference_builder_matches_the_model_per_sample() -> None:
     from controller_rt.trajectories.reference import build_reference
-    from hil.robots.hexapod import HexapodModel, load_hexapod_preset
+    from hil.core.robots.hexapod import HexapodModel, load_hexapod_preset
 
     model = HexapodModel(load_hexapod_preset("foehn"))
     T = 0.0005

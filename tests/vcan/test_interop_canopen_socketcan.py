@@ -27,7 +27,7 @@ from pathlib import Path
 import can
 import pytest
 
-from hil.bus import BusSpec
+from hil.core.bus import BusSpec
 from protocols import canopen as co
 from tests.integration.test_interop_canopen import (
     VM,

@@ -21,10 +21,10 @@ import can
 import numpy as np
 import pytest
 
-from hil.bus import parse_bus_spec, socketcan_available
-from hil.canlog import FrameLog, read_log
-from hil.config import LoadStep, RunConfig
-from hil.run import RunOutcome, _children_env, resolve_buses
+from hil.apps.run import RunOutcome, _children_env, resolve_buses
+from hil.core.bus import parse_bus_spec, socketcan_available
+from hil.core.canlog import FrameLog, read_log
+from hil.core.config import LoadStep, RunConfig
 from protocols import canopen as co
 
 pytestmark = pytest.mark.vcan

@@ -4,7 +4,7 @@ What these pin down for the drive emulator and the master, which will talk over 
 same python-can ``socketcan`` interface: a 12-byte TPDO and a 64-byte frame arrive
 intact with their bit-rate-switch flag; classic frames (standard, extended, remote)
 arrive intact; a classic-only socket never sees CAN FD frames; vcan0 and vcan1 are
-two separate buses (the two-bus layout of SPEC §1.6).
+two separate buses (the two-bus layout of docs/design.md §1.6).
 """
 
 from __future__ import annotations

@@ -1,0 +1,306 @@
+"""Analysis of one recorded run, and the side-by-side comparison of two.
+
+The tracking figures come from :func:`hil.core.metrics.tracking_metrics` (docs/design.md §6) applied
+to the arrays read back from the ``/controller`` channel, the timing figures from
+:func:`hil.core.timing.timing_stats` on ``/timing``: the same functions the
+in-process report uses, so a recording and the run it came from give the same numbers.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from hil.apps.analysis.reader import Recording, field_array, read_recording
+from hil.core.metrics import TrackingMetrics, improvement, tracking_metrics
+from hil.core.timing import TimingStats, timing_stats
+
+TIMING_FIELDS = ("wake_latency_ns", "compute_ns", "end_to_end_ns", "slack_ns")
+
+
+@dataclass
+class ControllerArrays:
+    """The ``/controller`` channel as arrays (SI units, time in s from the first sample)."""
+
+    t: np.ndarray
+    q_d: np.ndarray
+    q: np.ndarray
+    qdot: np.ndarray
+    e: np.ndarray
+    torque: np.ndarray
+    gains: np.ndarray
+    gain_names: list[str]
+    x_d: np.ndarray
+    x: np.ndarray
+
+
+def controller_arrays(rec: Recording, topic: str = "/controller") -> ControllerArrays | None:
+    """Arrays of the controller channel, or None if the recording has none."""
+    msgs = rec.messages(topic)
+    if not msgs:
+        return None
+    t_ns = field_array(msgs, "t_ns").astype(np.int64)
+    names = list(msgs[0].gain_names)
+    return ControllerArrays(
+        t=(t_ns - t_ns[0]) * 1e-9,
+        q_d=field_array(msgs, "q_d"),
+        q=field_array(msgs, "q"),
+        qdot=field_array(msgs, "qdot"),
+        e=field_array(msgs, "e"),
+        torque=field_array(msgs, "torque"),
+        gains=field_array(msgs, "gains"),
+        gain_names=names,
+        x_d=field_array(msgs, "x_d"),
+        x=field_array(msgs, "x"),
+    )
+
+
+@dataclass
+class RunAnalysis:
+    """Everything ``hil analyze`` reports for one file."""
+
+    path: str
+    counts: dict[str, int]
+    period: float | None
+    tracking: TrackingMetrics | None
+    true_pose: dict[str, float] | None
+    timing: TimingStats | None
+    events: list[dict[str, Any]] = field(default_factory=list)
+    recorder: dict[str, Any] | None = None
+    truncated: str | None = None
+    k_alpha: Any = 1.0
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "path": self.path,
+            "counts": self.counts,
+            "period": self.period,
+            "tracking": None if self.tracking is None else asdict(self.tracking),
+            "true_pose": self.true_pose,
+            "timing": None if self.timing is None else self.timing.as_dict(),
+            "events": self.events,
+            "recorder": self.recorder,
+            "truncated": self.truncated,
+        }
+
+
+def _k_alpha(rec: Recording, override: float | None) -> Any:
+    if override is not None:
+        return override
+    cfg = rec.config()
+    robot = cfg.get("robot")
+    if robot:
+        from hil.core.robots.presets import k_alpha_of
+
+        try:
+            ka = k_alpha_of(robot)
+        except ValueError:
+            ka = None
+        if ka is not None:
+            return np.asarray(ka, dtype=float)
+    for key in ("k_alpha",):
+        if key in cfg:
+            return np.asarray(cfg[key], dtype=float)
+        plant = cfg.get("plant", {})
+        if isinstance(plant, dict) and key in plant:
+            return np.asarray(plant[key], dtype=float)
+    return 1.0
+
+
+def _fk_from_joints(rec: Recording, q: np.ndarray, x_d: np.ndarray) -> np.ndarray:
+    """The pose from the measured joints by forward kinematics (warm-started along the
+    run, as on the hardware) when the recording's robot is a hexapod; else empty."""
+    robot = rec.config().get("robot")
+    try:
+        from hil.core.robots.hexapod import HexapodModel, SingularPoseError, load_hexapod_preset
+        from hil.core.robots.presets import preset_kind
+
+        if not robot or preset_kind(robot) != "hexapod":
+            return np.zeros((0, 6))
+        return HexapodModel(load_hexapod_preset(robot)).fk_series(q, x_d[0])
+    except (ValueError, SingularPoseError):
+        return np.zeros((0, 6))
+
+
+def analyze_recording(rec: Recording, k_alpha: float | None = None) -> RunAnalysis:
+    """Metrics and timing of a decoded recording (see the module docstring)."""
+    counts = {topic: len(s) for topic, s in sorted(rec.topics.items())}
+    ka = _k_alpha(rec, k_alpha)
+    c = controller_arrays(rec)
+    tracking = None
+    true_pose = None
+    period = None
+    if c is not None and len(c.t) > 1 and c.q.size and c.q.shape == c.q_d.shape:
+        period = float(np.median(np.diff(c.t)))
+        if c.x_d.size and not c.x.size:
+            c.x = _fk_from_joints(rec, c.q, c.x_d)
+        pose_error = c.x_d - c.x if c.x.size and c.x.shape == c.x_d.shape else None
+        # a sample without velocities has no energy figure: zeros make it 0 J, not NaN
+        qdot = c.qdot if c.qdot.shape == c.q.shape else np.zeros_like(c.q)
+        torque = c.torque if c.torque.shape == c.q.shape else np.zeros_like(c.q)
+        tracking = tracking_metrics(c.q_d, c.q, torque, qdot, ka, period, pose_error)
+        truth = rec.messages("/truth")
+        if truth and c.x_d.size:
+            # align the true pose on the controller's cycle times
+            tt = field_array(truth, "t_ns").astype(np.int64)
+            pose = field_array(truth, "pose")
+            ct = field_array(rec.messages("/controller"), "t_ns").astype(np.int64)
+            idx = np.searchsorted(tt, ct).clip(0, len(tt) - 1)
+            ok = tt[idx] == ct
+            if ok.any() and pose.shape[1:] == c.x_d.shape[1:]:
+                from hil.core.metrics import rmse_rotation, rmse_translation
+
+                err = c.x_d[ok] - pose[idx[ok]]
+                true_pose = {
+                    "rmse_t": rmse_translation(err),
+                    "rmse_r": rmse_rotation(err),
+                    "samples": int(ok.sum()),
+                }
+    timing = None
+    tm = rec.messages("/timing")
+    if tm:
+        t = field_array(tm, "t_ns").astype(np.int64)
+        timing = timing_stats(
+            {f: field_array(tm, f) for f in TIMING_FIELDS},
+            field_array(tm, "missed").astype(bool),
+            (t - t[0]) * 1e-9,
+        )
+    events = [
+        {
+            "t_ns": m.t_ns,
+            "kind": type(m)
+            .DESCRIPTOR.fields_by_name["kind"]
+            .enum_type.values_by_number[m.kind]
+            .name,
+            "text": m.text,
+            "node": m.node,
+            "code": m.code,
+        }
+        for m in rec.messages("/events")
+    ]
+    return RunAnalysis(
+        path=rec.path,
+        counts=counts,
+        period=period,
+        tracking=tracking,
+        true_pose=true_pose,
+        timing=timing,
+        events=events,
+        recorder=rec.report(),
+        truncated=rec.truncated,
+        k_alpha=ka,
+    )
+
+
+def analyze(path: str, k_alpha: float | None = None) -> RunAnalysis:
+    """Read and analyze one MCAP file."""
+    return analyze_recording(read_recording(path), k_alpha)
+
+
+# -- text output ---------------------------------------------------------------------
+def _um(v: float | None) -> str:
+    return "—" if v is None else f"{v * 1e6:.2f} µm"
+
+
+def _mdeg(v: float | None) -> str:
+    return "—" if v is None else f"{np.degrees(v) * 1e3:.2f} mdeg"
+
+
+def _us(v: float) -> str:
+    return f"{v / 1e3:.1f}"
+
+
+def format_analysis(a: RunAnalysis) -> str:
+    """Human-readable report of one run."""
+    lines = [f"recording {a.path}"]
+    if a.truncated:
+        lines.append(f"  TRUNCATED: {a.truncated} (run `hil recover` to repair)")
+    lines.append("  samples: " + ", ".join(f"{k} {v}" for k, v in a.counts.items()))
+    if a.recorder:
+        r = a.recorder
+        lines.append(
+            f"  recorder: received {r['received']}, gaps {r['gaps']}, dropped {r['dropped']}, "
+            f"lost {r['lost']} (publishers finished: {', '.join(r['publishers_finished']) or '-'})"
+        )
+    t = a.tracking
+    if t is not None:
+        period = "?" if a.period is None else f"{a.period * 1e3:.3f}"
+        lines.append(f"  tracking (period {period} ms, {t.samples} samples):")
+        lines.append(
+            f"    RMSE_q {_um(t.rmse_q)}   RMSE_t {_um(t.rmse_t)}   RMSE_r {_mdeg(t.rmse_r)}"
+        )
+        lines.append(
+            "    RMSE per axis: " + " ".join(f"{v * 1e6:.2f}" for v in t.rmse_axis) + " µm"
+        )
+        lines.append(
+            "    max |e| per axis: " + " ".join(f"{v * 1e6:.2f}" for v in t.max_abs_axis) + " µm"
+        )
+        lines.append(f"    peak torque {t.peak_torque:.3f} N·m   energy {t.energy:.3f} J")
+    if a.true_pose:
+        lines.append(
+            f"    true-pose error: RMSE_t {_um(a.true_pose['rmse_t'])}   "
+            f"RMSE_r {_mdeg(a.true_pose['rmse_r'])}"
+        )
+    tm = a.timing
+    if tm is not None:
+        last = "-" if tm.last_miss_time is None else f"{tm.last_miss_time:.4f} s"
+        lines.append(
+            f"  timing ({tm.cycles} cycles): misses {tm.misses}, "
+            f"longest run {tm.longest_miss_run}, last miss at {last}"
+        )
+        lines.append("    µs            min     mean      p50      p99    p99.9      max")
+        for name, d in tm.quantities.items():
+            lines.append(
+                f"    {name:<13}"
+                + "".join(f"{_us(v):>9}" for v in (d.min, d.mean, d.p50, d.p99, d.p999, d.max))
+            )
+    if a.events:
+        lines.append(f"  events ({len(a.events)}):")
+        for e in a.events[:20]:
+            lines.append(
+                f"    {e['t_ns'] / 1e9:10.4f} s  {e['kind']:<14} node {e['node']} "
+                f"code 0x{e['code']:04X} {e['text']}"
+            )
+    return "\n".join(lines)
+
+
+def format_comparison(a: RunAnalysis, b: RunAnalysis) -> str:
+    """Side-by-side figures of A and B, with the improvement of A over B (%)."""
+    rows: list[tuple[str, str, str, str]] = []
+
+    def add(
+        name: str, va: float | None, vb: float | None, fmt: Any, better_low: bool = True
+    ) -> None:
+        imp = ""
+        if va is not None and vb is not None and better_low and vb != 0.0:
+            imp = f"{improvement(va, vb):+.1f} %"
+        rows.append((name, fmt(va), fmt(vb), imp))
+
+    ta, tb = a.tracking, b.tracking
+    if ta is not None and tb is not None:
+        add("RMSE_q", ta.rmse_q, tb.rmse_q, _um)
+        add("RMSE_t", ta.rmse_t, tb.rmse_t, _um)
+        add("RMSE_r", ta.rmse_r, tb.rmse_r, _mdeg)
+        add("peak torque", ta.peak_torque, tb.peak_torque, lambda v: f"{v:.3f} N·m")
+        add("energy", ta.energy, tb.energy, lambda v: f"{v:.3f} J")
+    if a.timing is not None and b.timing is not None:
+        for q in ("compute_ns", "end_to_end_ns"):
+            if q in a.timing.quantities and q in b.timing.quantities:
+                add(
+                    f"{q} p99",
+                    a.timing.quantities[q].p99,
+                    b.timing.quantities[q].p99,
+                    lambda v: f"{v / 1e3:.1f} µs",
+                )
+        add("misses", a.timing.misses, b.timing.misses, lambda v: f"{v}", better_low=False)
+    w = max([len(r[0]) for r in rows] + [10])
+    out = [f"A = {a.path}", f"B = {b.path}", f"{'':<{w}}  {'A':>16}  {'B':>16}  {'A over B':>10}"]
+    out += [f"{n:<{w}}  {x:>16}  {y:>16}  {z:>10}" for n, x, y, z in rows]
+    return "\n".join(out)
+
+
+def to_json(a: RunAnalysis) -> str:
+    return json.dumps(a.as_dict(), indent=2, default=float)

@@ -1,0 +1,248 @@
+"""``hil bench rt``: the real-time loop measured — the 6-axis hexapod (MISTRAL) at 2 kHz
+in realtime mode with AFbSMC and with FF-MRAC, each with the RT process settings off
+and on (``rt_settings``: SCHED_FIFO, CPU affinity, mlockall, when permitted).
+
+Prints the deadline monitor's figures side by side (wake latency, compute, end-to-end,
+slack: p50 / p99 / p99.9 / max in µs; misses, longest run of misses, skipped cycles)
+and, per run, how long it ran and what ended it. No pass/fail: on a shared 2-core
+machine a Python loop misses deadlines, the drives' SYNC timeout (1.5 periods) fires
+and the deadline policy may fault-stop the run; that is reported as it happened. To
+measure past those limits relax them with ``--set``, e.g.
+``--set deadline_leaky_limit=1000000 --set deadline_hard_periods=1000
+--set sync_timeout_periods=1000``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hil.apps.run import _parse_sets, launch
+from hil.core import config as hcfg
+
+log = logging.getLogger(__name__)
+
+FIGURES = (
+    ("wake_latency_ns", "wake latency"),
+    ("compute_ns", "compute"),
+    ("end_to_end_ns", "end-to-end"),
+    ("slack_ns", "slack"),
+)
+STATS = (("p50", "p50"), ("p99", "p99"), ("p999", "p99.9"), ("max", "max"))
+
+
+@dataclass
+class BenchRun:
+    """One realtime run of the bench."""
+
+    label: str
+    controller: str
+    rt_settings: bool
+    status: int
+    message: str
+    result: dict[str, Any] | None
+    drives: dict[str, Any] | None
+    rt_applied: str
+    wall_s: float
+    run_dir: str
+
+    def summary(self) -> dict[str, Any]:
+        """The figures of the run (for the JSON file)."""
+        r = self.result or {}
+        d = r.get("deadline") or {}
+        drv = self.drives or {}
+        return {
+            "label": self.label,
+            "controller": self.controller,
+            "rt_settings": self.rt_settings,
+            "rt_applied": self.rt_applied,
+            "status": self.status,
+            "message": self.message,
+            "cycles": r.get("cycles"),
+            "emulated_s": r.get("emulated_s"),
+            "wall_s": self.wall_s,
+            "trip": r.get("trip"),
+            "deadline": d,
+            "drive_sync_losses": drv.get("sync_losses"),
+            "drive_missed_rpdos": sum(
+                int(v.get("missed_rpdos", 0)) for v in drv.get("drives", {}).values()
+            )
+            if drv
+            else None,
+            "drive_emcy": {n: v.get("emcy") for n, v in drv.get("drives", {}).items()},
+            "run_dir": self.run_dir,
+        }
+
+
+def _rt_line(run_dir: Path) -> str:
+    path = run_dir / "controller.log"
+    if not path.exists():
+        return ""
+    for line in path.read_text(errors="replace").splitlines():
+        if "real-time settings" in line:
+            return line.split("real-time settings", 1)[1].lstrip(": ").strip()
+    return ""
+
+
+def run_one(base: hcfg.RunConfig, controller: str, rt: bool, out_dir: Path) -> BenchRun:
+    """One realtime run of ``controller`` with ``rt_settings = rt``."""
+    label = f"{controller} rt={'on' if rt else 'off'}"
+    cfg = hcfg.from_mapping(
+        {
+            "controller": controller,
+            "rt_settings": rt,
+            "mode": "realtime",
+            "run_id": uuid.uuid4().hex[:8],
+        },
+        base,
+    )
+    run_dir = out_dir / f"{controller}_rt_{'on' if rt else 'off'}"
+    t0 = time.monotonic()
+    out = launch(cfg, run_dir)
+    return BenchRun(
+        label,
+        controller,
+        rt,
+        out.status,
+        out.message.strip().splitlines()[-1] if out.message.strip() else "",
+        out.result,
+        out.drives,
+        _rt_line(run_dir),
+        time.monotonic() - t0,
+        str(run_dir),
+    )
+
+
+def _cell(v: Any, fmt: str = "{:.1f}") -> str:
+    if v is None:
+        return "-"
+    return fmt.format(v) if isinstance(v, float | int) and not isinstance(v, bool) else str(v)
+
+
+def format_table(runs: list[BenchRun]) -> str:
+    """The figures side by side, one column per run, then what ended each run."""
+    w = max(16, *(len(r.label) + 2 for r in runs))
+    lines = [f"{'':<22}" + "".join(f"{r.label:>{w}}" for r in runs)]
+    for key, name in FIGURES:
+        for st, st_name in STATS:
+            cells = []
+            for r in runs:
+                fig = ((r.result or {}).get("deadline") or {}).get("figures", {}).get(key, {})
+                cells.append(_cell(fig.get(st)))
+            label = f"{name} {st_name} µs"
+            lines.append(f"{label:<22}" + "".join(f"{c:>{w}}" for c in cells))
+    rows: list[tuple[str, list[str]]] = []
+    for name, get in (
+        ("cycles run", lambda d, r: _cell(r.get("cycles"), "{:d}")),
+        ("emulated s", lambda d, r: _cell(r.get("emulated_s"), "{:.2f}")),
+        ("misses", lambda d, r: _cell(d.get("misses"), "{:d}")),
+        ("misses %", lambda d, r: _cell(_pct(d.get("miss_fraction")), "{:.3f}")),
+        ("longest miss run", lambda d, r: _cell(d.get("longest_miss_run"), "{:d}")),
+        ("skipped cycles", lambda d, r: _cell(d.get("skipped"), "{:d}")),
+    ):
+        rows.append(
+            (
+                name,
+                [get(((x.result or {}).get("deadline") or {}), (x.result or {})) for x in runs],
+            )
+        )
+    rows.append(
+        (
+            "drive SYNC losses",
+            [_cell((x.drives or {}).get("sync_losses"), "{:d}") for x in runs],
+        )
+    )
+    for name, cells in rows:
+        lines.append(f"{name:<22}" + "".join(f"{c:>{w}}" for c in cells))
+    lines.append("")
+    for r in runs:
+        res = r.result or {}
+        trip = res.get("trip")
+        if trip:
+            end = f"fault-stop {trip['kind']} at t = {trip['t']:.4f} s: {trip['message']}"
+        elif r.status == 0:
+            end = "completed"
+        else:
+            end = f"failed (exit {r.status}): {r.message}"
+        ran = f"{res['emulated_s']:.2f} s emulated" if res else "no controller summary"
+        rt = f"; RT settings: {r.rt_applied}" if r.rt_applied else ""
+        lines.append(f"{r.label}: {ran}, wall {r.wall_s:.1f} s; {end}{rt}")
+    return "\n".join(lines)
+
+
+def _pct(v: float | None) -> float | None:
+    return None if v is None else 100.0 * v
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seconds", type=float, default=60.0, help="seconds per run (default 60)")
+    p.add_argument("--robot", default="mistral", help="robot preset (default mistral)")
+    p.add_argument(
+        "--controllers",
+        nargs="+",
+        default=["afbsmc", "ffmrac"],
+        help="controllers to compare (default afbsmc ffmrac)",
+    )
+    p.add_argument(
+        "--rt",
+        choices=("both", "on", "off"),
+        default="both",
+        help="rt_settings runs (default both)",
+    )
+    p.add_argument("--record", action="store_true", help="record telemetry too (more load)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field")
+    p.add_argument("--out", default="runs", help="directory for the bench folder")
+
+
+def cmd_rt(args: argparse.Namespace) -> int:
+    try:
+        over: dict[str, Any] = {
+            "robot": args.robot,
+            "duration": args.seconds,
+            "mode": "realtime",
+            "record": bool(args.record),
+        }
+        over.update(_parse_sets(args.set or []))
+        base = hcfg.load(None, over)
+    except hcfg.ConfigError as exc:
+        print(f"hil bench rt: {exc}", file=sys.stderr)
+        return 2
+    rts = {"both": (False, True), "on": (True,), "off": (False,)}[args.rt]
+    out_dir = Path(args.out) / f"bench-rt-{uuid.uuid4().hex[:8]}"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    runs = []
+    for ctl in args.controllers:
+        for rt in rts:  # one at a time: parallel runs would measure each other
+            print(
+                f"running {ctl} rt={'on' if rt else 'off'} ({args.seconds:g} s) ...",
+                file=sys.stderr,
+            )
+            runs.append(run_one(base, ctl, rt, out_dir))
+    print(f"bench rt: {base.robot}, {base.rate_hz:.0f} Hz realtime, {args.seconds:g} s per run")
+    print(format_table(runs))
+    path = out_dir / "bench_rt.json"
+    path.write_text(json.dumps([r.summary() for r in runs], indent=1))
+    print(f"figures: {path}")
+    return 0
+
+
+def register(subparsers: Any) -> None:
+    """``hil bench rt``."""
+    p = subparsers.add_parser("bench", help="benchmarks (rt: the real-time loop)")
+    actions = p.add_subparsers(dest="bench_action", metavar="BENCH")
+    rp = actions.add_parser(
+        "rt",
+        help="realtime runs of the hexapod, timing statistics side by side",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_arguments(rp)
+    rp.set_defaults(func=cmd_rt)
+    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])

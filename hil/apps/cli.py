@@ -1,0 +1,63 @@
+"""The ``hil`` command: one entry point, one subcommand per job.
+
+Each feature module exposes ``register(subparsers)`` that adds its subcommand and sets
+``func`` on the parser defaults; ``func(args) -> int`` is the process exit status.
+Feature modules are imported lazily by name so that ``hil --help`` stays fast and a
+broken optional feature cannot take the others down.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Sequence
+
+# module path of each feature that registers a subcommand, in --help order
+FEATURES: tuple[str, ...] = (
+    "hil.apps.run",
+    "hil.apps.study",
+    "hil.apps.telemetry_cli",
+    "hil.apps.faults_cli",
+    "hil.apps.lpe_cli",
+    "hil.apps.bench_rt",
+    "hil.apps.busload_cli",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="hil",
+        description=(
+            "Hardware-in-the-loop servo emulator for parallel kinematic machines: "
+            "emulated CiA 402 CST drives and a CANopen master controller in separate "
+            "processes, meeting only on the CAN wire."
+        ),
+    )
+    parser.add_argument(
+        "-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)"
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in FEATURES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = logging.WARNING - 10 * min(args.verbose + 1, 2)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args))
+    except KeyboardInterrupt:
+        print("hil: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,218 @@
+"""``hil lpe``: the long-period-equivalent study of the 2-DOF machine tool over the wire.
+
+Runs, per trajectory, the full-size machine (the ground truth), the direct scaled model and
+the LPE experiments as two-process ``hil run``s recorded to MCAP, in parallel workers;
+then, from the recordings alone, predicts the full-size tracking error by the LPE
+(docs/design.md §7), prints the deviation of the predicted peak and RMS errors from the reference
+per axis and trajectory with cond(A_λ), and writes the plots (reference and predicted
+joint error per axis; platform error through forward kinematics) as PNG.
+``--mismatch`` adds the direct scaled model at the scaled controller's fastest period
+(0.5 ms) and the largest closed-loop root moduli: the direct prediction fails there; and
+the scaled lifting axis with the direct gains at 447, 800 and 900 µs, either side of the
+period where its largest root leaves the unit circle (829.4 µs): at 900 µs it diverges
+until the following-error supervisor stops it.
+
+Measured here (default: both trajectories, 1 period, ``--mismatch``, 14 runs, 2 workers,
+about 4 min on a loaded 2-core VM): LPE peak deviation 0.003 / 0.080 % (trajectory 1) and
+0.084 / 0.161 % (trajectory 2), RMS deviation 1.1 to 1.3 %, cond(A_λ) 189.0; the direct
+run at 0.5 ms deviates 1.5 to 1.8 % at the peaks and 3.8 to 4.0 % RMS. In process the
+same LPE gives 0.3 % RMS; the wire's extra RMS deviation is the torque resolution of the
+CST command (0x6071 in per mille of the rated torque): the in-process loop with that
+rounding and the encoder's 2^20 counts/rev gives 1.2 / 1.6 % RMS on trajectory 2
+(0.3 period), the encoder rounding alone 0.39 / 0.36 %.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hil.apps import lpe_study as ls
+
+logger = logging.getLogger(__name__)
+
+
+def _fmt(v: np.ndarray | None, digits: int = 3) -> str:
+    return "—" if v is None else " / ".join(f"{x:.{digits}f}" for x in np.atleast_1d(v))
+
+
+def report(results: dict[int, ls.WireTrajectory], mismatch: bool) -> str:
+    """The table of the study (per trajectory: LPE, direct runs; axis 1 / axis 2)."""
+    lines = [
+        f"λ_l = {ls.LAM_L}, λ_Kt = {ls.LAM_KT}, direct λ_t = {math.sqrt(ls.LAM_L):.4f}; "
+        "deviations from the full-size reference, axis 1 / axis 2 (%)",
+        f"{'trajectory':>10} {'method':>22} {'peak dev %':>17} {'RMS dev %':>17} {'cond(A)':>8}",
+    ]
+    for k, r in results.items():
+        lp = r.lpe
+        lam = ", ".join(f"{m * math.sqrt(ls.LAM_L):g}" for m in lp.mismatch)
+        lines.append(
+            f"{k:>10} {'LPE λ_t ' + lam:>22} {_fmt(lp.peak_deviation):>17} "
+            f"{_fmt(lp.rms_deviation):>17} {lp.cond:>8.1f}"
+        )
+        for role, name in (("direct", "direct, 447 µs"), ("mismatch", "direct, 500 µs")):
+            if role in r.direct:
+                d = r.direct[role]
+                lines.append(
+                    f"{k:>10} {name:>22} {_fmt(d.peak_deviation):>17} "
+                    f"{_fmt(d.rms_deviation):>17} {'':>8}"
+                )
+        assert lp.reference is not None
+        peak = np.max(np.abs(lp.reference), axis=0) * 1e6
+        lines.append(f"{'':>10} {'full-size peak |e| µm':>22} {_fmt(peak, 2):>17}")
+    if mismatch:
+        lines += root_lines()
+    return "\n".join(lines)
+
+
+def root_lines() -> list[str]:
+    """Largest closed-loop root moduli of the linearised axes (docs/design.md §7 discrete roots)."""
+    from hil.core.similitude import (
+        cascade_root_modulus,
+        critical_period,
+        lifting_linear_axis,
+        machine_tool_linear_axis,
+    )
+
+    d = ls.derive_scaled(ls.PRESET, ls.LAM_L, ls.LAM_KT)
+    full_ax = machine_tool_linear_axis(ls.PRESET["machine_tool"])
+    ax = machine_tool_linear_axis(d.machine_tool)
+    lift = lifting_linear_axis(d.lifting_axis)
+    out = [
+        "largest closed-loop root modulus (machine-tool axis at home, linearised):",
+        f"  full size, 1 ms: {cascade_root_modulus(full_ax, ls.full_gains(), ls.T_FULL):.5f}",
+        f"  scaled direct gains, 447 µs: {cascade_root_modulus(ax, d.gains, 447e-6):.5f}; "
+        f"500 µs (mismatch {ls.T_MIN / d.period:.3f}): "
+        f"{cascade_root_modulus(ax, d.gains, ls.T_MIN):.5f}",
+    ]
+    for name, a in (("machine-tool axis", ax), ("lifting axis", lift)):
+        tc = critical_period(a, d.gains)
+        out.append(
+            f"  scaled {name}: root leaves the unit circle at T = {tc * 1e6:.1f} µs "
+            f"(mismatch {tc / d.period:.3f})"
+        )
+    return out
+
+
+def plot(results: dict[int, ls.WireTrajectory], out: Path) -> list[Path]:
+    """One PNG per trajectory: joint errors per axis and the platform error (µm)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    params = ls.PRESET["machine_tool"]
+    files = []
+    for k, r in results.items():
+        lp = r.lpe
+        assert lp.reference is not None
+        fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+        for j in range(2):
+            ax = axes[j]
+            ax.plot(lp.grid, lp.reference[:, j] * 1e6, "k-", lw=1.2, label="reference (full size)")
+            ax.plot(lp.grid, lp.prediction[:, j] * 1e6, "r--", lw=1.0, label="LPE prediction")
+            if "mismatch" in r.direct:
+                ax.plot(
+                    lp.grid,
+                    r.direct["mismatch"].prediction[:, j] * 1e6,
+                    "b:",
+                    lw=0.8,
+                    label="direct at 0.5 ms",
+                )
+            ax.set_ylabel(f"e axis {j + 1} [µm]")
+            ax.grid(True, alpha=0.3)
+        axes[0].legend(loc="upper right", fontsize=8)
+        ref_p = ls.platform_error(params, r.full_q_d, lp.reference) * 1e6
+        pred_p = ls.platform_error(params, r.full_q_d, lp.prediction) * 1e6
+        for j, lab in enumerate(("horizontal", "vertical")):
+            ax = axes[2 + j]
+            ax.plot(lp.grid, ref_p[:, j], "k-", lw=1.2, label="reference")
+            ax.plot(lp.grid, pred_p[:, j], "r--", lw=1.0, label="LPE")
+            ax.set_ylabel(f"platform {lab} [µm]")
+            ax.grid(True, alpha=0.3)
+        axes[-1].set_xlabel("normalised time t / trajectory period")
+        fig.suptitle(
+            f"Trajectory {k}: LPE over the wire, peak deviation "
+            f"{_fmt(lp.peak_deviation, 2)} %, cond(A) {lp.cond:.1f}"
+        )
+        fig.tight_layout()
+        path = out / f"lpe_trajectory{k}.png"
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        files.append(path)
+    return files
+
+
+def cmd_lpe(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    trajectories = (1, 2) if args.trajectory == "both" else (int(args.trajectory),)
+    lam_set = tuple(float(v) for v in args.lambda_t.split(",")) if args.lambda_t else ls.LPE_SET
+    if args.periods <= 0:
+        print(f"hil lpe: --periods {args.periods}: expected > 0", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    specs = ls.plan_runs(trajectories, lam_set, mismatch=args.mismatch)
+    if not getattr(args, "verbose", 0):
+        # one bus line per run would tear the progress bar apart
+        logging.getLogger("hil.core.bus").setLevel(logging.WARNING)
+    t0 = time.monotonic()
+    with tqdm(total=len(specs), desc="hil lpe runs", unit="run") as bar:
+        try:
+            dirs = ls.run_all(
+                specs, args.periods, out, args.workers, progress=lambda s: bar.update(1)
+            )
+        except (RuntimeError, ValueError) as exc:
+            print(f"hil lpe: {exc}", file=sys.stderr)
+            return 1
+    wall_runs = time.monotonic() - t0
+    results = ls.wire_study(specs, dirs, source="mcap")
+    print(report(results, args.mismatch))
+    if args.mismatch:
+        print(
+            "scaled lifting axis, direct gains, over the wire (docs/design.md §2.2 mismatch plant):"
+        )
+        for o in ls.lift_outcomes(specs, dirs):
+            end = f"fault-stop: {o.trip}" if o.trip else "ran to the end"
+            print(
+                f"  T = {o.period * 1e6:.0f} µs: largest root {o.root_modulus:.4f}, "
+                f"peak |e| {o.peak_error * 1e6:.2f} µm over {o.cycles} cycles; {end}"
+            )
+    files = plot(results, out)
+    print(
+        f"{len(specs)} runs ({args.periods:g} trajectory periods each) in {wall_runs:.1f} s "
+        f"with {args.workers} workers; total {time.monotonic() - t0:.1f} s; "
+        f"recordings under {out}; plots: {', '.join(str(f) for f in files)}"
+    )
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser(
+        "lpe",
+        help="long-period-equivalent study of the 2-DOF machine tool over the wire",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--trajectory", choices=("1", "2", "both"), default="both")
+    p.add_argument(
+        "--periods",
+        type=float,
+        default=1.0,
+        help="trajectory periods per run (default 1: every key point once)",
+    )
+    p.add_argument(
+        "--lambda-t",
+        help="comma-separated LPE time ratios (default the published 0.531,0.632,0.751,0.894)",
+    )
+    p.add_argument("--mismatch", action="store_true", help="add the direct run at 0.5 ms")
+    p.add_argument("--workers", type=int, default=2, help="parallel runs (default 2)")
+    p.add_argument("--out", default="runs/lpe", help="folder of the run folders and plots")
+    p.set_defaults(func=cmd_lpe)

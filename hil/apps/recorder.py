@@ -1,0 +1,557 @@
+"""The recorder process: Zenoh telemetry of one run into MCAP files.
+
+``python -m hil.apps.recorder --run-id ID --out DIR`` subscribes to ``hil/<ID>/**`` and
+writes ``DIR/<ID>.mcap`` (zstd chunks, protobuf schemas with their
+FileDescriptorSet so Foxglove decodes them). Each ``Batch`` received is un-batched into
+one MCAP message per sample on channel ``/<topic>``, with log and publish time = the
+sample's cycle time (ns) and MCAP sequence = its sequence number (mod 2³²).
+
+Bookkeeping: per (topic, publisher) the recorder follows the sequence numbers and counts
+received samples, holes (``gaps``) and the samples missing in them (``dropped``); a
+``/recorder/stats`` channel gets these figures at 1 Hz, with log time = the newest
+sample time seen so that it shares the data's time base.
+
+Orchestration (line protocol on stdout): ``recorder ready <key>`` once subscribed
+(``--ready-file`` is also created), ``recorder flushed <n>`` each time the samples
+received so far are on disk in complete chunks, ``recorder eos <publisher>`` when a
+publisher's end-of-stream arrives, ``recorder report <json>`` at the end. The
+end-of-stream record says how many samples each topic published, so the report gives
+the exact loss per topic (``lost = published - received``; ``lost_at_source`` is the
+part the publisher's own sink dropped). With ``--expect-publishers N`` the recorder
+finishes by itself after N end-of-stream records and an empty queue.
+
+Stopping: SIGINT/SIGTERM finish cleanly (queue drained, summary written). On SIGKILL
+the file has no summary; every chunk completed before the kill is intact, and the
+recorder completes a chunk at least every ``--flush-interval`` seconds (1 s) and every
+``--chunk-size`` bytes, so the loss is bounded by the samples received since the last
+``recorder flushed`` line plus those still queued; ``hil recover`` rewrites such a file
+into a valid one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import platform
+import queue
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, BinaryIO
+
+from mcap.writer import CompressionType, Writer
+
+from hil.core.telemetry.lines import LineReader
+from hil.core.telemetry.zenoh_config import DEFAULT_ENDPOINT, EOS_PREFIX, ZenohOptions
+from protocols.telemetry.schemas import (
+    FILE_DESCRIPTOR_SET,
+    POOL,
+    Batch,
+    EndOfStream,
+    RecorderStats,
+    TopicStats,
+    full_name,
+)
+
+log = logging.getLogger(__name__)
+
+STATS_TOPIC = "/recorder/stats"
+U32 = 0xFFFFFFFF
+
+
+@dataclass
+class StreamStats:
+    """Sequence bookkeeping of one (topic, publisher) stream."""
+
+    topic: str
+    publisher: str
+    received: int = 0
+    gaps: int = 0
+    dropped: int = 0
+    late: int = 0
+    next_seq: int = 0
+    published: int | None = None  # from the end-of-stream record
+    dropped_at_source: int = 0
+
+    def account(self, seq: int) -> None:
+        self.received += 1
+        if seq == self.next_seq:
+            self.next_seq = seq + 1
+        elif seq > self.next_seq:
+            self.gaps += 1
+            self.dropped += seq - self.next_seq
+            self.next_seq = seq + 1
+        else:
+            self.late += 1
+
+    def report(self) -> dict[str, Any]:
+        d: dict[str, Any] = {
+            "topic": self.topic,
+            "publisher": self.publisher,
+            "received": self.received,
+            "gaps": self.gaps,
+            "dropped": self.dropped,
+            "late": self.late,
+        }
+        if self.published is not None:
+            d["published"] = self.published
+            d["lost"] = self.published - self.received
+            d["lost_at_source"] = self.dropped_at_source
+        return d
+
+
+@dataclass
+class RecorderConfig:
+    """What the recorder needs; see ``python -m hil.apps.recorder --help``."""
+
+    run_id: str
+    out_dir: str
+    options: ZenohOptions = field(default_factory=lambda: ZenohOptions(listen=(DEFAULT_ENDPOINT,)))
+    metadata: dict[str, str] = field(default_factory=dict)
+    chunk_size: int = 1 << 20
+    flush_interval_s: float = 1.0
+    split_bytes: int | None = None
+    split_seconds: float | None = None
+    max_backlog: int = 100_000
+    expect_publishers: int | None = None
+    ready_file: str | None = None
+    report_file: str | None = None
+
+
+def _versions() -> dict[str, str]:
+    from importlib import metadata
+
+    out = {"python": platform.python_version()}
+    for dist in ("pkm-hil", "eclipse-zenoh", "mcap", "protobuf", "numpy"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
+
+
+class Recorder:
+    """Subscribes to one run and writes its MCAP file(s); see the module docstring."""
+
+    def __init__(self, cfg: RecorderConfig) -> None:
+        self.cfg = cfg
+        self.streams: dict[tuple[str, str], StreamStats] = {}
+        self.eos: dict[str, Any] = {}
+        self.files: list[str] = []
+        self.batches = 0
+        self.overflow = 0  # Zenoh messages refused because the queue was full
+        self.persisted = 0  # samples in chunks completed on disk
+        self._received_total = 0
+        self._queue: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+        self._stop = False
+        self._writer: Writer | None = None
+        self._file: BinaryIO | None = None
+        self._channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
+        self._file_started = 0.0
+        self._last_flush = 0.0
+        self._last_stats = 0.0
+        self._stats_seq = 0
+        self._newest_ns = 0
+        self._bytes_closed = 0
+        self._session: Any = None
+        self._sub: Any = None
+        self._prefix = f"hil/{cfg.run_id}/"
+
+    # -- Zenoh side (runs on a Zenoh thread: keep it short) -----------------------------
+    def _on_sample(self, sample: Any) -> None:
+        if self._queue.qsize() >= self.cfg.max_backlog:
+            self.overflow += 1  # the samples inside show up as sequence gaps too
+            return
+        self._queue.put((str(sample.key_expr), sample.payload.to_bytes()))
+
+    def start(self) -> None:
+        """Open the session, subscribe, open the first file, announce readiness."""
+        import zenoh
+
+        os.makedirs(self.cfg.out_dir, exist_ok=True)
+        self._open_file()
+        self._session = zenoh.open(self.cfg.options.build())
+        self._sub = self._session.declare_subscriber(self._prefix + "**", self._on_sample)
+        if self.cfg.ready_file:
+            with open(self.cfg.ready_file, "w") as f:
+                f.write(f"{os.getpid()}\n")
+        print(f"recorder ready {self._prefix}**", flush=True)
+
+    def request_stop(self, *_args: object) -> None:
+        """Signal handler: finish after draining what has arrived."""
+        self._stop = True
+
+    # -- files ------------------------------------------------------------------------
+    def _file_name(self) -> str:
+        split = self.cfg.split_bytes is not None or self.cfg.split_seconds is not None
+        name = (
+            f"{self.cfg.run_id}_{len(self.files):03d}.mcap" if split else f"{self.cfg.run_id}.mcap"
+        )
+        return os.path.join(self.cfg.out_dir, name)
+
+    def _open_file(self) -> None:
+        path = self._file_name()
+        self._file = open(path, "wb")  # noqa: SIM115 - closed in _close_file
+        self._writer = Writer(
+            self._file, chunk_size=self.cfg.chunk_size, compression=CompressionType.ZSTD
+        )
+        self._writer.start(profile="protobuf", library="pkm-hil recorder")
+        meta = {
+            "run_id": self.cfg.run_id,
+            "file_index": str(len(self.files)),
+            "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "versions": json.dumps(_versions()),
+            **self.cfg.metadata,
+        }
+        self._writer.add_metadata("run", meta)
+        self._channels = {}
+        self._schemas = {}
+        self.files.append(path)
+        self._file_started = time.monotonic()
+        self._last_flush = self._file_started
+
+    def _close_file(self, final: bool) -> None:
+        assert self._writer is not None and self._file is not None
+        if final:
+            self._writer.add_metadata("recorder_report", {"report": json.dumps(self.report())})
+        self._writer.finish()
+        self._bytes_closed += self._file.tell()
+        self._file.close()
+        self.persisted = self._received_total
+        self._writer = None
+        self._file = None
+
+    def _channel(self, topic: str, schema: str) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            assert self._writer is not None
+            sid = self._schemas.get(schema)
+            if sid is None:
+                try:
+                    POOL.FindMessageTypeByName(schema)
+                except KeyError:
+                    log.warning("schema %r of topic %r is not in this version", schema, topic)
+                sid = self._writer.register_schema(schema, "protobuf", FILE_DESCRIPTOR_SET)
+                self._schemas[schema] = sid
+            cid = self._writer.register_channel(topic, "protobuf", sid)
+            self._channels[topic] = cid
+        return cid
+
+    # -- samples ----------------------------------------------------------------------
+    def _handle(self, key: str, payload: bytes) -> None:
+        suffix = key[len(self._prefix) :]
+        if suffix.startswith(EOS_PREFIX + "/"):
+            self._on_eos(payload)
+            return
+        if suffix.startswith("_"):
+            return  # probes and other control keys
+        batch = Batch()
+        batch.ParseFromString(payload)
+        self.batches += 1
+        skey = (suffix, batch.publisher)
+        st = self.streams.get(skey)
+        if st is None:
+            st = self.streams[skey] = StreamStats(suffix, batch.publisher)
+        cid = self._channel("/" + suffix, batch.schema)
+        assert self._writer is not None
+        add = self._writer.add_message
+        account = st.account
+        newest = self._newest_ns
+        for t, s, data in zip(batch.t_ns, batch.seq, batch.samples, strict=True):
+            account(s)
+            add(cid, log_time=t, data=data, publish_time=t, sequence=s & U32)
+            if t > newest:
+                newest = t
+        self._newest_ns = newest
+        self._received_total += len(batch.samples)
+
+    def _on_eos(self, payload: bytes) -> None:
+        eos = EndOfStream()
+        eos.ParseFromString(payload)
+        for topic, n, d in zip(eos.topics, eos.published, eos.dropped_at_source, strict=True):
+            key = (topic, eos.publisher)
+            st = self.streams.get(key)
+            if st is None:
+                st = self.streams[key] = StreamStats(topic, eos.publisher)
+            st.published = n
+            st.dropped_at_source = d
+        self.eos[eos.publisher] = dict(zip(eos.topics, eos.published, strict=True))
+        print(f"recorder eos {eos.publisher}", flush=True)
+
+    def _write_stats(self) -> None:
+        assert self._writer is not None
+        topics = [
+            TopicStats(
+                topic=s.topic,
+                publisher=s.publisher,
+                received=s.received,
+                gaps=s.gaps,
+                dropped=s.dropped,
+                last_seq=max(s.next_seq - 1, 0),
+                late=s.late,
+                expected=s.published or 0,
+            )
+            for s in self.streams.values()
+        ]
+        msg = RecorderStats(
+            t_ns=self._newest_ns,
+            seq=self._stats_seq,
+            received=sum(s.received for s in self.streams.values()),
+            gaps=sum(s.gaps for s in self.streams.values()),
+            dropped=sum(s.dropped for s in self.streams.values()),
+            backlog=self._queue.qsize(),
+            batches=self.batches,
+            bytes_written=self._bytes_closed + (self._file.tell() if self._file else 0),
+            topics=topics,
+        )
+        cid = self._channel(STATS_TOPIC, full_name("RecorderStats"))
+        self._writer.add_message(
+            cid,
+            log_time=self._newest_ns,
+            data=msg.SerializeToString(),
+            publish_time=self._newest_ns,
+            sequence=self._stats_seq & U32,
+        )
+        self._stats_seq += 1
+
+    def _housekeeping(self, now: float) -> None:
+        cfg = self.cfg
+        if now - self._last_stats >= 1.0:
+            self._last_stats = now
+            self._write_stats()
+        assert self._writer is not None and self._file is not None
+        if now - self._last_flush >= cfg.flush_interval_s:
+            self._last_flush = now
+            if self._received_total != self.persisted:
+                self._writer.flush()
+                self.persisted = self._received_total
+                print(f"recorder flushed {self.persisted}", flush=True)
+        too_big = cfg.split_bytes is not None and self._file.tell() >= cfg.split_bytes
+        too_old = cfg.split_seconds is not None and now - self._file_started >= cfg.split_seconds
+        if too_big or too_old:
+            self._close_file(final=False)
+            self._open_file()
+
+    def _done(self) -> bool:
+        n = self.cfg.expect_publishers
+        return n is not None and len(self.eos) >= n and self._queue.empty()
+
+    def run(self) -> dict[str, Any]:
+        """Record until stopped (signal, or all expected end-of-stream records)."""
+        get = self._queue.get
+        handle = self._handle
+        n = 0
+        while not self._stop and not self._done():
+            try:
+                key, payload = get(timeout=0.05)
+            except queue.Empty:
+                self._housekeeping(time.monotonic())
+                continue
+            handle(key, payload)
+            n += 1
+            if n % 64 == 0:
+                self._housekeeping(time.monotonic())
+        return self.finish()
+
+    def finish(self) -> dict[str, Any]:
+        """Stop receiving, drain the queue, write the last file's summary and report."""
+        if self._sub is not None:
+            self._sub.undeclare()
+            self._sub = None
+        while True:
+            try:
+                key, payload = self._queue.get_nowait()
+            except queue.Empty:
+                break
+            self._handle(key, payload)
+        self._write_stats()
+        report = self.report()
+        self._close_file(final=True)
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+        if self.cfg.report_file:
+            with open(self.cfg.report_file, "w") as f:
+                json.dump(report, f, indent=2)
+        print("recorder report " + json.dumps(report), flush=True)
+        return report
+
+    def report(self) -> dict[str, Any]:
+        """Per-stream and total figures (see the module docstring)."""
+        streams = [s.report() for s in self.streams.values()]
+        return {
+            "run_id": self.cfg.run_id,
+            "files": self.files,
+            "received": sum(s.received for s in self.streams.values()),
+            "gaps": sum(s.gaps for s in self.streams.values()),
+            "dropped": sum(s.dropped for s in self.streams.values()),
+            "lost": sum(s.get("lost", 0) for s in streams),
+            "batches": self.batches,
+            "queue_overflow": self.overflow,
+            "publishers_finished": sorted(self.eos),
+            "streams": streams,
+        }
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The recorder's options (shared by ``python -m hil.apps.recorder`` and ``hil record``)."""
+    p.add_argument("--run-id", required=True, help="run identifier: records hil/<ID>/**")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--mode", default="peer", choices=("peer", "client", "router"))
+    p.add_argument(
+        "--listen",
+        action="append",
+        default=None,
+        help=f"Zenoh endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT})",
+    )
+    p.add_argument("--connect", action="append", default=[], help="Zenoh endpoint to connect to")
+    p.add_argument("--zenoh-config", help="a Zenoh JSON5 configuration file")
+    p.add_argument("--scenario", default="", help="scenario name (metadata)")
+    p.add_argument("--seed", default="", help="seed (metadata)")
+    p.add_argument("--config-json", help="full run configuration as a JSON file ('-' for stdin)")
+    p.add_argument("--meta", action="append", default=[], help="extra metadata KEY=VALUE")
+    p.add_argument("--chunk-size", type=int, default=1 << 20, help="MCAP chunk bytes")
+    p.add_argument(
+        "--flush-interval", type=float, default=1.0, help="seconds between chunk flushes"
+    )
+    p.add_argument("--split-mb", type=float, help="start a new file past this size")
+    p.add_argument("--split-seconds", type=float, help="start a new file after this long")
+    p.add_argument("--max-backlog", type=int, default=100_000, help="queued Zenoh messages")
+    p.add_argument(
+        "--expect-publishers", type=int, help="finish after this many end-of-stream records"
+    )
+    p.add_argument("--ready-file", help="create this file once subscribed")
+    p.add_argument("--report", help="write the final report JSON here")
+
+
+def config_from_args(args: argparse.Namespace) -> RecorderConfig:
+    """Build the configuration, validating what argparse cannot."""
+    metadata = {"scenario": args.scenario, "seed": str(args.seed)}
+    if args.config_json:
+        if args.config_json == "-":
+            text = sys.stdin.read()
+        else:
+            with open(args.config_json) as f:
+                text = f.read()
+        json.loads(text)  # fail early on a bad file, with json's message
+        metadata["config"] = text
+    for item in args.meta:
+        if "=" not in item:
+            raise SystemExit(f"--meta {item!r}: expected KEY=VALUE")
+        k, v = item.split("=", 1)
+        metadata[k] = v
+    listen = tuple(args.listen) if args.listen is not None else (DEFAULT_ENDPOINT,)
+    return RecorderConfig(
+        run_id=args.run_id,
+        out_dir=args.out,
+        options=ZenohOptions(
+            mode=args.mode,
+            listen=listen,
+            connect=tuple(args.connect),
+            config_file=args.zenoh_config,
+        ),
+        metadata=metadata,
+        chunk_size=args.chunk_size,
+        flush_interval_s=args.flush_interval,
+        split_bytes=None if args.split_mb is None else int(args.split_mb * 1e6),
+        split_seconds=args.split_seconds,
+        max_backlog=args.max_backlog,
+        expect_publishers=args.expect_publishers,
+        ready_file=args.ready_file,
+        report_file=args.report,
+    )
+
+
+def run_from_args(args: argparse.Namespace) -> int:
+    """Start, record until told to stop, report; exit status 0 on a clean finish."""
+    rec = Recorder(config_from_args(args))
+    signal.signal(signal.SIGINT, rec.request_stop)
+    signal.signal(signal.SIGTERM, rec.request_stop)
+    rec.start()
+    rec.run()
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m hil.apps.recorder", description=__doc__.split("\n")[0]
+    )
+    add_arguments(p)
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    return run_from_args(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+
+class RecorderProcess:
+    """A recorder child process and its stdout line protocol, for orchestrators and tests.
+
+    Every wait is on a line the recorder prints, with a timeout; none sleeps.
+    """
+
+    def __init__(self, run_id: str, out_dir: str, *extra: str, listen: str | None = None) -> None:
+        import subprocess
+
+        cmd = [sys.executable, "-m", "hil.apps.recorder", "--run-id", run_id, "--out", out_dir]
+        if listen is not None:
+            cmd += ["--listen", listen]
+        self.proc = subprocess.Popen(
+            [*cmd, *extra], stdout=subprocess.PIPE, stdin=subprocess.DEVNULL
+        )
+        assert self.proc.stdout is not None
+        self._reader = LineReader(self.proc.stdout.fileno())
+        self.lines: list[str] = []
+        self.report: dict[str, Any] | None = None
+
+    def wait_line(self, prefix: str, timeout_s: float = 20.0) -> str:
+        """Read lines until one starts with ``prefix``; TimeoutError if none comes in time."""
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            line = self._reader.readline(left)
+            if line is None:
+                break
+            if line == "" and self._reader.eof:
+                raise RuntimeError(
+                    f"recorder exited ({self.proc.wait()}) before printing {prefix!r}"
+                )
+            self.lines.append(line)
+            if line.startswith("recorder report "):
+                self.report = json.loads(line[len("recorder report ") :])
+            if line.startswith(prefix):
+                return line
+        raise TimeoutError(f"recorder printed no {prefix!r} line within {timeout_s} s")
+
+    def wait_ready(self, timeout_s: float = 20.0) -> None:
+        self.wait_line("recorder ready", timeout_s)
+
+    def wait_report(self, timeout_s: float = 20.0) -> dict[str, Any]:
+        """Wait for the final report (after end of stream or a stop signal) and the exit."""
+        if self.report is None:
+            self.wait_line("recorder report", timeout_s)
+        self.proc.wait(timeout_s)
+        assert self.report is not None
+        return self.report
+
+    def stop(self, timeout_s: float = 20.0) -> dict[str, Any]:
+        """SIGTERM, then the report."""
+        self.proc.send_signal(signal.SIGTERM)
+        return self.wait_report(timeout_s)
+
+    def kill(self) -> None:
+        """SIGKILL (the bounded-loss case)."""
+        self.proc.kill()
+        self.proc.wait()
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.kill()
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()

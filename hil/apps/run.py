@@ -1,0 +1,389 @@
+"""``hil run``: the drive emulator and the controller as two processes on one bus.
+
+Resolves the configuration (defaults < ``--config`` TOML < options < ``--set``),
+resolves the bus (``auto`` becomes a concrete bus both processes share), writes it to
+``runs/<run-id>/run.json``, starts ``python -m drive_emulator`` and
+``python -m controller_rt``, waits, and prints the report. A failing process makes
+``hil run`` exit non-zero with that process's message; on Ctrl-C or any failure every
+child process is terminated (then killed), so none is left behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hil.core import config as hcfg
+from hil.core.bus import BusConfigError, derive_specs, parse_bus_spec
+from hil.core.robots.presets import preset_path
+from protocols import busload
+
+EXIT_FAULT_STOP = 3
+
+
+@dataclass
+class RunOutcome:
+    status: int
+    run_dir: Path
+    config: hcfg.RunConfig
+    result: dict[str, Any] | None
+    drives: dict[str, Any] | None
+    message: str
+
+
+def _children_env() -> dict[str, str]:
+    env = dict(os.environ)
+    root = str(Path(__file__).resolve().parents[2])
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+def resolve_buses(cfg: hcfg.RunConfig) -> hcfg.RunConfig:
+    """Resolve the robot defaults, then turn ``auto`` into concrete shared bus specs
+    (a fresh multicast group per run, so concurrent runs never hear each other)."""
+    cfg = hcfg.resolve(cfg)
+    given = list(dict.fromkeys(cfg.buses))  # "auto,auto" means two buses, too
+    if len(given) == 1 and len(cfg.buses) > 1:
+        specs = derive_specs(parse_bus_spec(given[0], fd=cfg.fd, fresh=True), len(cfg.buses))
+    else:
+        specs = [parse_bus_spec(b, fd=cfg.fd, fresh=True) for b in cfg.buses]
+    return hcfg.from_mapping({"buses": [str(s) for s in specs]}, cfg)
+
+
+def check_bus_load(cfg: hcfg.RunConfig) -> list[str]:
+    """Per-bus cycle budget (docs/design.md §1.6); refuses a bus over 100 % unless allowed."""
+    lines = []
+    for b, nodes in enumerate(hcfg.split_nodes(cfg)):
+        bud = busload.budget(busload.servo_cycle_frames(len(nodes), fd=cfg.fd), cfg.period)
+        busload.check_load(bud, cfg.allow_bus_overload, label=f"bus {b} ({cfg.buses[b]})")
+        lines.append(
+            f"bus {b}: {len(nodes)} drives, {bud.total * 1e6:.1f} µs of {cfg.period * 1e6:.0f} µs "
+            f"({bud.load * 100:.0f} %)"
+        )
+    return lines
+
+
+def _stop(procs: list[subprocess.Popen[bytes]], grace: float = 3.0) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + grace
+    for p in procs:
+        try:
+            p.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def _tail(path: Path, lines: int = 5) -> str:
+    if not path.exists():
+        return ""
+    text = path.read_text(errors="replace").strip().splitlines()
+    return "\n".join(text[-lines:])
+
+
+Procs = dict[str, "subprocess.Popen[bytes]"]
+
+
+def launch(
+    cfg: hcfg.RunConfig,
+    run_dir: Path,
+    timeout: float | None = None,
+    on_started: Callable[[Procs], None] | None = None,
+    can_log: Path | None = None,
+) -> RunOutcome:
+    """Run both processes for ``cfg`` with their files in ``run_dir``.
+
+    ``on_started`` is called once both processes are started, with them by name
+    (``"drive_emulator"``, ``"controller"``): the fault campaign uses it to kill one
+    mid-run. It must not block (start a thread for anything that waits).
+    ``can_log``: write every frame on the run's buses there (.log candump, .asc Vector
+    ASCII; see :mod:`hil.core.canlog`), from listening sockets opened before the processes.
+    """
+    cfg = resolve_buses(cfg)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    recorder = None
+    if cfg.record:
+        from hil.apps.recorder import RecorderProcess
+        from hil.core.telemetry.zenoh_config import free_tcp_endpoint
+
+        endpoint = cfg.telemetry_endpoint or free_tcp_endpoint()
+        cfg = hcfg.from_mapping({"telemetry_endpoint": endpoint}, cfg)
+        (run_dir / "config.json").write_text(cfg.to_json())
+        recorder = RecorderProcess(
+            cfg.run_id,
+            str(run_dir),
+            "--expect-publishers",
+            "2",
+            "--scenario",
+            cfg.scenario,
+            "--seed",
+            str(cfg.seed),
+            "--config-json",
+            str(run_dir / "config.json"),
+            "--meta",
+            f"robot={cfg.robot}",
+            "--meta",
+            f"controller={cfg.controller}",
+            "--report",
+            str(run_dir / "recorder.json"),
+            listen=endpoint,
+        )
+        recorder.wait_ready(60.0)
+    cfg_path = run_dir / "run.json"
+    cfg_path.write_text(cfg.to_json())
+    env = _children_env()
+    py = sys.executable
+    drv_log = open(run_dir / "drive_emulator.log", "wb")  # noqa: SIM115 - closed below
+    ctl_log = open(run_dir / "controller.log", "wb")  # noqa: SIM115
+    procs: list[subprocess.Popen[bytes]] = []
+    frame_log = None
+    if can_log is not None:
+        from hil.core.canlog import FrameLog
+
+        frame_log = FrameLog([parse_bus_spec(b, fd=cfg.fd) for b in cfg.buses], can_log)
+    limit = timeout if timeout is not None else 120.0 + 20.0 * cfg.duration
+    try:
+        drv = subprocess.Popen(
+            [
+                py,
+                "-m",
+                "drive_emulator",
+                "--config",
+                str(cfg_path),
+                "--report",
+                str(run_dir / "drives.json"),
+                "--truth",
+                str(run_dir / "truth.npz"),
+            ],
+            stdout=drv_log,
+            stderr=subprocess.STDOUT,
+            env=env,
+        )
+        procs.append(drv)
+        ctl = subprocess.Popen(
+            [
+                py,
+                "-m",
+                "controller_rt",
+                "--config",
+                str(cfg_path),
+                "--result",
+                str(run_dir / "result.json"),
+                "--samples",
+                str(run_dir / "samples.npz"),
+            ],
+            stdout=ctl_log,
+            stderr=subprocess.STDOUT,
+            env=env,
+        )
+        procs.append(ctl)
+        if on_started is not None:
+            on_started({"drive_emulator": drv, "controller": ctl})
+        deadline = time.monotonic() + limit
+        drv_dead_at: float | None = None
+        while ctl.poll() is None:
+            if drv.poll() is not None and drv.returncode != 0:
+                # give the controller its reply timeout to notice and fault-stop (its
+                # summary says what it saw) before it is terminated
+                drv_dead_at = drv_dead_at or time.monotonic()
+                if time.monotonic() - drv_dead_at > cfg.reply_timeout + 5.0:
+                    break
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"run did not finish within {limit:.0f} s")
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                ctl.wait(0.2)
+        if ctl.returncode is not None:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                drv.wait(10.0)  # the drives exit once NMT has stopped them all
+    except BaseException:
+        # Ctrl-C or a failure of our own: the recorder goes with the run (SIGTERM finishes
+        # its file cleanly), so nothing is left behind
+        if recorder is not None and recorder.proc.poll() is None:
+            with contextlib.suppress(Exception):
+                _stop(procs)
+                recorder.stop(10.0)
+            recorder.close()
+        raise
+    finally:
+        _stop(procs)
+        drv_log.close()
+        ctl_log.close()
+        if frame_log is not None:
+            frame_log.close()
+    rec_report = None
+    if recorder is not None:
+        try:
+            if any(p.returncode is not None and p.returncode < 0 for p in procs):
+                # a process killed by a signal never sends its end of stream
+                raise TimeoutError("a publisher was killed")
+            rec_report = recorder.wait_report(60.0)
+        except (TimeoutError, RuntimeError, subprocess.TimeoutExpired):
+            rec_report = recorder.stop(20.0) if recorder.proc.poll() is None else None
+        finally:
+            recorder.close()
+        mcap = run_dir / f"{cfg.run_id}.mcap"
+        if mcap.exists():
+            mcap.rename(run_dir / "run.mcap")
+    result = _load(run_dir / "result.json")
+    drives = _load(run_dir / "drives.json")
+    if result is not None and rec_report is not None:
+        result["recorder"] = {k: rec_report.get(k) for k in ("received", "gaps", "dropped", "lost")}
+    if drv.returncode not in (0, None) and (
+        ctl.returncode is None or ctl.returncode == 0 or result is None
+    ):
+        msg = _tail(run_dir / "drive_emulator.log") or f"exit status {drv.returncode}"
+        return RunOutcome(1, run_dir, cfg, result, drives, f"drive_emulator failed:\n{msg}")
+    if ctl.returncode != 0:
+        msg = _tail(run_dir / "controller.log", 3) or f"exit status {ctl.returncode}"
+        return RunOutcome(int(ctl.returncode or 1), run_dir, cfg, result, drives, msg)
+    return RunOutcome(0, run_dir, cfg, result, drives, "")
+
+
+def _load(path: Path) -> dict[str, Any] | None:
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def format_report(out: RunOutcome) -> str:
+    r = out.result
+    lines = [
+        f"run {out.config.run_id}: {out.config.robot} / {out.config.controller}, "
+        f"{out.config.mode}, bus {', '.join(out.config.buses)}"
+    ]
+    if r is None:
+        return "\n".join(lines)
+    lines.append(f"{'axis':>6} {'node':>5} {'RMSE [µm]':>11} {'max |e| [µm]':>13}")
+    nodes = out.config.node_ids
+    for a, (rm, mx) in enumerate(zip(r["rmse_axis"], r["max_abs_axis"], strict=True)):
+        lines.append(f"{a:>6} {nodes[a]:>5} {rm * 1e6:>11.2f} {mx * 1e6:>13.2f}")
+    lines.append(f"RMSE_q {r['rmse_q'] * 1e6:.2f} µm, peak torque {r['peak_torque']:.3f} N·m")
+    tm = r["timing_us"]
+    lines.append(
+        f"cycles {r['cycles']} ({r['emulated_s']:.3f} s emulated), wall {r['wall_s']:.2f} s, "
+        f"real-time factor {r['realtime_factor']:.2f}; cycle p50 {tm['cycle_p50']:.0f} µs "
+        f"(bus+drives {tm['wait_p50']:.0f}, compute {tm['compute_p50']:.0f}, "
+        f"send {tm['send_p50']:.0f})"
+    )
+    if r.get("trip"):
+        lines.append(f"FAULT-STOP: {r['trip']['message']}")
+    lines.append("drives: " + ", ".join(f"node {k} {v}" for k, v in r["final_states"].items()))
+    rec = r.get("recorder")
+    if rec is not None:
+        lines.append(
+            f"recording: {out.run_dir / 'run.mcap'}: {rec['received']} samples received, "
+            f"{rec['lost']} lost, {rec['gaps']} gaps"
+        )
+    elif out.config.record:
+        lines.append("recording: no recorder report (see recorder output)")
+    lines.append(f"files: {out.run_dir}")
+    return "\n".join(lines)
+
+
+def _parse_sets(items: list[str]) -> dict[str, str]:
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise hcfg.ConfigError(
+                "--set", item, "KEY=VALUE, e.g. --set following_error_window=0.002"
+            )
+        out[key] = value
+    return out
+
+
+def config_from_args(args: argparse.Namespace) -> hcfg.RunConfig:
+    overrides: dict[str, Any] = {}
+    for name in ("robot", "controller", "scenario", "duration", "seed", "mode"):
+        v = getattr(args, name, None)
+        if v is not None:
+            overrides[name] = v
+    if args.bus:
+        overrides["buses"] = args.bus
+    if getattr(args, "allow_bus_overload", None):
+        overrides["allow_bus_overload"] = True
+    overrides.update(_parse_sets(args.set or []))
+    return hcfg.load(args.config, overrides)
+
+
+def add_run_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", help="TOML file with run configuration fields")
+    p.add_argument("--robot", help="robot preset (default demo2: two ball-screw axes)")
+    p.add_argument("--controller", help="controller name (default pd for demo2)")
+    p.add_argument("--scenario", help="scenario name")
+    p.add_argument("--duration", type=float, help="seconds of emulated time (default 5)")
+    p.add_argument("--seed", type=int, help="seed of every random plant effect (default 0)")
+    p.add_argument("--mode", choices=hcfg.MODES, help="clock mode (default lockstep)")
+    p.add_argument(
+        "--bus",
+        help="bus spec(s), comma-separated: auto (default), socketcan:vcan0, "
+        "udp_multicast[:GROUP[:PORT]], virtual, or NAME:CHANNEL of any python-can interface",
+    )
+    p.add_argument(
+        "--allow-bus-overload",
+        action="store_true",
+        default=None,
+        help="run even if a bus's computed per-cycle load exceeds 100 %%",
+    )
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config field")
+    p.add_argument("--out", default="runs", help="directory for run folders (default ./runs)")
+
+
+def _interrupt(signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def handle_signals() -> None:
+    """SIGINT and SIGTERM end an orchestrating command through KeyboardInterrupt, so its
+    cleanup stops every child process (even where SIGINT was inherited as ignored)."""
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    handle_signals()
+    try:
+        cfg = resolve_buses(config_from_args(args))
+        preset_path(cfg.robot)
+        check_bus_load(cfg)
+    except (hcfg.ConfigError, BusConfigError, ValueError) as exc:
+        print(f"hil run: {exc}", file=sys.stderr)
+        return 2
+    can_log = Path(args.can_log) if args.can_log else None
+    if can_log is not None and can_log.suffix.lower() not in (".log", ".asc"):
+        print(f"hil run: --can-log {can_log}: the suffix must be .log or .asc", file=sys.stderr)
+        return 2
+    out = launch(cfg, Path(args.out) / cfg.run_id, can_log=can_log)
+    print(format_report(out))
+    if can_log is not None:
+        print(f"frame log: {can_log}")
+    if out.status != 0:
+        print(f"hil run: failed (exit {out.status}): {out.message}", file=sys.stderr)
+    return out.status
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser(
+        "run",
+        help="run the drive emulator and the controller as two processes",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_run_options(p)
+    p.add_argument(
+        "--can-log",
+        metavar="FILE",
+        help="write every frame on the buses to FILE: .log (candump) or .asc (Vector ASCII)",
+    )
+    p.set_defaults(func=cmd_run)

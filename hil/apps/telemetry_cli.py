@@ -1,0 +1,87 @@
+"""``hil record``, ``hil analyze`` and ``hil recover``: the telemetry subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+
+def _record(args: argparse.Namespace) -> int:
+    from hil.apps.recorder import run_from_args
+
+    return run_from_args(args)
+
+
+def _analyze(args: argparse.Namespace) -> int:
+    from hil.apps.analysis.layout import write_layout
+    from hil.apps.analysis.plots import write_plots
+    from hil.apps.analysis.reader import read_recording
+    from hil.apps.analysis.report import (
+        analyze_recording,
+        format_analysis,
+        format_comparison,
+        to_json,
+    )
+
+    analyses = []
+    for path in args.files:
+        if not os.path.isfile(path):
+            print(f"hil analyze: {path}: no such file", file=sys.stderr)
+            return 2
+        rec = read_recording(path)
+        a = analyze_recording(rec, args.k_alpha)
+        analyses.append(a)
+        print(format_analysis(a))
+        if args.json:
+            print(to_json(a))
+        if not args.no_plots:
+            out = args.out or os.path.splitext(path)[0] + "_analysis"
+            if len(args.files) > 1 and args.out:
+                out = os.path.join(args.out, os.path.splitext(os.path.basename(path))[0])
+            files = write_plots(rec, out)
+            n_axes = 6
+            c = rec.messages("/controller")
+            if c and len(c[0].q):
+                n_axes = len(c[0].q)
+            nodes = sorted(int(t.split("/")[2]) for t in rec.topics if t.startswith("/drive/"))
+            files.append(
+                write_layout(os.path.join(out, "foxglove_layout.json"), n_axes, nodes or None)
+            )
+            print("  wrote " + ", ".join(files))
+    if len(analyses) == 2:
+        print(format_comparison(analyses[0], analyses[1]))
+    return 0
+
+
+def _recover(args: argparse.Namespace) -> int:
+    from hil.apps.analysis.reader import recover
+
+    r = recover(args.input, args.output)
+    state = f"stopped at: {r.truncated}" if r.truncated else "input was complete"
+    print(f"recovered {r.messages} messages on {r.channels} channels into {args.output} ({state})")
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add the telemetry subcommands to the ``hil`` command."""
+    from hil.apps.recorder import add_arguments
+
+    p = subparsers.add_parser("record", help="record a run's telemetry (Zenoh) into MCAP")
+    add_arguments(p)
+    p.set_defaults(func=_record)
+
+    p = subparsers.add_parser(
+        "analyze", help="metrics, timing statistics and plots of one recording, or compare two"
+    )
+    p.add_argument("files", nargs="+", metavar="RUN.mcap", help="one file, or two to compare")
+    p.add_argument("--out", help="directory for plots and the Foxglove layout")
+    p.add_argument("--no-plots", action="store_true", help="print the figures only")
+    p.add_argument("--json", action="store_true", help="also print the figures as JSON")
+    p.add_argument("--k-alpha", type=float, help="motor angle per joint metre for energy (rad/m)")
+    p.set_defaults(func=_analyze)
+
+    p = subparsers.add_parser("recover", help="repair an MCAP file cut short (e.g. SIGKILL)")
+    p.add_argument("input", metavar="IN.mcap")
+    p.add_argument("output", metavar="OUT.mcap")
+    p.set_defaults(func=_recover)

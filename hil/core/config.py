@@ -1,0 +1,295 @@
+"""Run configuration: one frozen dataclass, the one place where defaults live.
+
+A :class:`RunConfig` is built from defaults, an optional TOML file and command-line
+overrides, validated field by field (a bad value stops start-up naming the field, the
+value and what is allowed), and handed to the drive emulator and the controller
+processes as JSON so both run from exactly the same configuration.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+import uuid
+from dataclasses import MISSING, asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+MODES = ("lockstep", "realtime")
+
+
+class ConfigError(ValueError):
+    """A configuration value that is not allowed."""
+
+    def __init__(self, field_name: str, value: object, allowed: str) -> None:
+        self.field = field_name
+        super().__init__(
+            f"configuration field {field_name!r} = {value!r} is not allowed: {allowed}"
+        )
+
+
+@dataclass(frozen=True)
+class LoadStep:
+    """An external joint force applied to the plant from time ``t`` on (fault tests)."""
+
+    t: float
+    axis: int
+    force: float
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    robot: str = "mistral"
+    controller: str = ""  # "" = the robot's default (afbsmc for a hexapod, pd for demo axes)
+    scenario: str = ""  # "" = the robot's default (nominal for a hexapod)
+    duration: float = 3.0
+    rate_hz: float = 2000.0
+    mode: str = "lockstep"
+    seed: int = 0
+    node_ids: tuple[int, ...] = ()  # () = 1..number of motors
+    buses: tuple[str, ...] = ("auto",)
+    fd: bool = True
+    master_node: int = 127
+    following_error_window: float = 0.005  # m
+    following_error_timeout: float = 0.005  # s
+    load_step: LoadStep | None = None
+    allow_bus_overload: bool = False
+    lockstep_watchdog: float = 5.0  # s of wall time without SYNC before the drives react
+    reply_timeout: float = 3.0  # s of wall time the master waits for a cycle's TPDOs
+    heartbeat_consumer_ms: int = 1000  # master heartbeat timeout set in each drive (0x1016)
+    deadline_leaky_limit: int = 10  # misses (net of on-time cycles) before fault-stop
+    deadline_hard_periods: float = 2.0  # a command later than this many periods trips at once
+    rt_settings: bool = False  # realtime: SCHED_FIFO, CPU affinity, mlockall (fall back if refused)
+    rt_cpu: int = -1  # CPU for the controller with rt_settings (-1: the last one)
+    busy_tail_us: int = 50  # realtime: busy-wait this long before each deadline
+    stale_feedback_limit: int = 3  # realtime: cycles in a row without TPDO before no_reply
+    sync_timeout_periods: float = 1.5  # realtime: drives' SYNC timeout (docs/design.md §1.5)
+    inject_overrun: str = ""  # fault injection "CYCLE:COUNT:EXTRA_US": compute made late
+    faults: str = ""  # fault schedule: a TOML file, or "default" for the default campaign
+    fault: str = ""  # the one entry of the schedule to inject ("" = every entry)
+    record: bool = True  # telemetry over Zenoh to a recorder writing runs/<id>/run.mcap
+    telemetry_endpoint: str = ""  # the recorder's Zenoh endpoint (hil run picks one)
+    has_brake: bool = True
+    brake_delay: float = 0.0
+    run_id: str = field(default_factory=lambda: uuid.uuid4().hex[:8])
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def cycles(self) -> int:
+        return round(self.duration * self.rate_hz)
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), indent=1)
+
+    @classmethod
+    def from_json(cls, text: str) -> RunConfig:
+        return from_mapping(json.loads(text))
+
+
+_FIELDS = {f.name: f for f in fields(RunConfig)}
+
+
+def _coerce(name: str, value: Any) -> Any:
+    if name == "load_step":
+        if value is None or isinstance(value, LoadStep):
+            return value
+        if isinstance(value, str):  # "T:AXIS:FORCE"
+            parts = value.split(":")
+            if len(parts) != 3:
+                raise ConfigError(name, value, "T:AXIS:FORCE, e.g. 1.0:1:-3000")
+            value = {"t": parts[0], "axis": parts[1], "force": parts[2]}
+        try:
+            return LoadStep(float(value["t"]), int(value["axis"]), float(value["force"]))
+        except (KeyError, TypeError, ValueError):
+            raise ConfigError(name, value, "a table with t (s), axis (index), force (N)") from None
+    if name in ("node_ids", "buses"):
+        if isinstance(value, str):
+            value = [v for v in value.split(",") if v]
+        conv = int if name == "node_ids" else str
+        try:
+            return tuple(conv(v) for v in value)
+        except (TypeError, ValueError):
+            raise ConfigError(name, value, "a comma-separated list") from None
+    default = _FIELDS[name].default
+    typ = str if default is None or default is MISSING else type(default)
+    if typ is bool:
+        if isinstance(value, str):
+            if value.lower() not in ("true", "false", "1", "0", "yes", "no"):
+                raise ConfigError(name, value, "true or false")
+            return value.lower() in ("true", "1", "yes")
+        return bool(value)
+    try:
+        return typ(value)
+    except (TypeError, ValueError):
+        raise ConfigError(name, value, f"a {typ.__name__}") from None
+
+
+def validate(cfg: RunConfig) -> RunConfig:
+    """Raise :class:`ConfigError` for the first value that is not allowed."""
+    if cfg.mode not in MODES:
+        raise ConfigError("mode", cfg.mode, f"one of {', '.join(MODES)}")
+    if not 10.0 <= cfg.rate_hz <= 20000.0:
+        raise ConfigError("rate_hz", cfg.rate_hz, "10 .. 20000 Hz")
+    if abs(1e6 / cfg.rate_hz - round(1e6 / cfg.rate_hz)) > 1e-6:
+        raise ConfigError("rate_hz", cfg.rate_hz, "a rate whose period is a whole number of µs")
+    if not cfg.duration > 0:
+        raise ConfigError("duration", cfg.duration, "a positive number of seconds")
+    if any(not 1 <= n <= 126 for n in cfg.node_ids):
+        raise ConfigError("node_ids", cfg.node_ids, "one or more node ids in 1..126")
+    if len(set(cfg.node_ids)) != len(cfg.node_ids):
+        raise ConfigError("node_ids", cfg.node_ids, "distinct node ids")
+    if not 1 <= cfg.master_node <= 127 or cfg.master_node in cfg.node_ids:
+        raise ConfigError("master_node", cfg.master_node, "1..127 and not a drive's node id")
+    if not cfg.buses:
+        raise ConfigError("buses", cfg.buses, "at least one bus")
+    if cfg.node_ids and len(cfg.node_ids) % len(cfg.buses):
+        raise ConfigError(
+            "buses", cfg.buses, f"a count that divides the {len(cfg.node_ids)} drives evenly"
+        )
+    if not cfg.following_error_window > 0:
+        raise ConfigError("following_error_window", cfg.following_error_window, "> 0 m")
+    if cfg.following_error_timeout < 0:
+        raise ConfigError("following_error_timeout", cfg.following_error_timeout, ">= 0 s")
+    n = len(cfg.node_ids)
+    if cfg.load_step is not None and n and not 0 <= cfg.load_step.axis < n:
+        raise ConfigError("load_step", cfg.load_step, f"axis in 0..{len(cfg.node_ids) - 1}")
+    for name in ("lockstep_watchdog", "reply_timeout"):
+        if not getattr(cfg, name) > 0:
+            raise ConfigError(name, getattr(cfg, name), "> 0 s")
+    if not 0 <= cfg.heartbeat_consumer_ms <= 65535:
+        raise ConfigError("heartbeat_consumer_ms", cfg.heartbeat_consumer_ms, "0 (off) .. 65535 ms")
+    if cfg.deadline_leaky_limit < 0:
+        raise ConfigError("deadline_leaky_limit", cfg.deadline_leaky_limit, ">= 0")
+    if not cfg.deadline_hard_periods > 0:
+        raise ConfigError("deadline_hard_periods", cfg.deadline_hard_periods, "> 0 periods")
+    if cfg.stale_feedback_limit < 0:
+        raise ConfigError("stale_feedback_limit", cfg.stale_feedback_limit, ">= 0 cycles")
+    if not cfg.sync_timeout_periods > 1.0:
+        raise ConfigError("sync_timeout_periods", cfg.sync_timeout_periods, "> 1 period")
+    if not 0 <= cfg.busy_tail_us < 1e6 / cfg.rate_hz:
+        raise ConfigError("busy_tail_us", cfg.busy_tail_us, "0 .. one period in µs")
+    if cfg.inject_overrun:
+        overrun_spec(cfg)
+    if cfg.brake_delay < 0:
+        raise ConfigError("brake_delay", cfg.brake_delay, ">= 0 s")
+    return cfg
+
+
+def from_mapping(data: dict[str, Any], base: RunConfig | None = None) -> RunConfig:
+    """Overlay ``data`` on ``base`` (or the defaults); unknown keys are errors."""
+    values: dict[str, Any] = {}
+    for key, value in data.items():
+        name = key.replace("-", "_")
+        if name not in _FIELDS:
+            raise ConfigError(key, value, f"a known field ({', '.join(sorted(_FIELDS))})")
+        values[name] = _coerce(name, value)
+    return validate(replace(base or RunConfig(), **values))
+
+
+def load(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> RunConfig:
+    """Defaults, then the TOML file at ``path``, then ``overrides``."""
+    cfg = RunConfig()
+    if path is not None:
+        p = Path(path)
+        if not p.exists():
+            raise ConfigError("config", str(p), "an existing TOML file")
+        try:
+            cfg = from_mapping(tomllib.loads(p.read_text()), cfg)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError("config", str(p), f"valid TOML ({exc})") from None
+    return from_mapping(overrides or {}, cfg)
+
+
+def split_nodes(cfg: RunConfig) -> list[list[int]]:
+    """The node ids of each bus: the drives split evenly over the buses in order."""
+    per = len(cfg.node_ids) // len(cfg.buses)
+    return [list(cfg.node_ids[i * per : (i + 1) * per]) for i in range(len(cfg.buses))]
+
+
+def resolve(cfg: RunConfig) -> RunConfig:
+    """Fill what defaults to the robot (controller, scenario, node ids, bus count).
+
+    Idempotent. The bus count grows from one until every bus's per-cycle load
+    (docs/design.md §1.6) fits, when a single bus was given and the drives do not fit on it.
+    """
+    from hil.core.robots.presets import DEFAULTS, axis_count, preset_kind
+    from protocols import busload
+
+    try:
+        kind = preset_kind(cfg.robot)
+        n = axis_count(cfg.robot)
+    except ValueError as exc:
+        raise ConfigError("robot", cfg.robot, str(exc)) from None
+    controller, scenario = DEFAULTS[kind]
+    nodes = cfg.node_ids or tuple(range(1, n + 1))
+    if len(nodes) != n:
+        raise ConfigError(
+            "node_ids", cfg.node_ids, f"{n} node ids for the {n} motors of {cfg.robot}"
+        )
+    buses = cfg.buses
+    if len(buses) == 1 and not cfg.allow_bus_overload:
+        for count in range(1, n + 1):
+            if n % count:
+                continue
+            frames = busload.servo_cycle_frames(n // count, fd=cfg.fd)
+            if busload.budget(frames, 1.0 / cfg.rate_hz).load <= 1.0:
+                break
+        buses = buses * count
+    out = replace(
+        cfg,
+        controller=cfg.controller or controller,
+        scenario=cfg.scenario or scenario,
+        node_ids=nodes,
+        buses=buses,
+    )
+    return validate(out)
+
+
+def overrun_spec(cfg: RunConfig) -> tuple[int, int, int] | None:
+    """(first cycle, cycles, extra ns) of ``inject_overrun``, or None."""
+    if not cfg.inject_overrun:
+        return None
+    try:
+        first, count, extra_us = (float(x) for x in cfg.inject_overrun.split(":"))
+    except ValueError:
+        raise ConfigError(
+            "inject_overrun", cfg.inject_overrun, "CYCLE:COUNT:EXTRA_US, e.g. 1000:20:800"
+        ) from None
+    if first < 0 or count < 1 or extra_us <= 0:
+        raise ConfigError(
+            "inject_overrun", cfg.inject_overrun, "CYCLE >= 0, COUNT >= 1, EXTRA_US > 0"
+        )
+    return int(first), int(count), round(extra_us * 1e3)
+
+
+def fault_schedule(cfg: RunConfig):  # type: ignore[no-untyped-def]
+    """The fault schedule of the run (None without one), reduced to ``cfg.fault``."""
+    if not cfg.faults:
+        return None
+    from hil.core.faults.schedule import FaultScheduleError, default_campaign_path, load_schedule
+
+    path = default_campaign_path() if cfg.faults == "default" else Path(cfg.faults)
+    try:
+        schedule = load_schedule(path)
+        return schedule.single(cfg.fault) if cfg.fault else schedule
+    except FaultScheduleError as exc:
+        raise ConfigError("faults", cfg.faults, str(exc)) from None
+    except OSError as exc:
+        raise ConfigError("faults", cfg.faults, f"a readable schedule file ({exc})") from None
+
+
+def load_run_file(path: str | Path) -> RunConfig:
+    """The resolved configuration a process is started with: the JSON ``hil run`` writes,
+    or a TOML file of fields."""
+    p = Path(path)
+    if p.suffix == ".json":
+        try:
+            cfg = RunConfig.from_json(p.read_text())
+        except OSError as exc:
+            raise ConfigError("config", str(p), f"a readable file ({exc})") from None
+    else:
+        cfg = load(p)
+    return resolve(cfg)

@@ -1,0 +1,123 @@
+"""The telemetry forwarder process: shared-memory ring in, Zenoh batches out.
+
+Started by :class:`hil.core.telemetry.zenoh_sink.ZenohSink` (offload mode) as
+``python -m hil.core.telemetry.forwarder``, so that neither Zenoh's threads nor the batching
+and the puts run in the real-time loop's process. It polls the ring every
+``--poll`` seconds (1 ms by default: at 2 kHz two cycles' worth), runs at a lower
+priority (nice +5) than the loop, and exits when the sink closes the ring or the parent
+process disappears. Stdout is a line protocol to the parent: ``ready`` once the Zenoh
+session is open, ``matched`` once a recorder subscribes to the run, ``done <json>`` at
+the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import os
+import sys
+import time
+from collections.abc import Sequence
+
+from hil.core.telemetry.publisher import BatchPublisher
+from hil.core.telemetry.ring import FRAME, TOPIC_CLOSE, TOPIC_REGISTER, ShmRing
+from hil.core.telemetry.zenoh_config import ZenohOptions
+
+log = logging.getLogger(__name__)
+
+
+def _say(line: str) -> None:
+    sys.stdout.write(line + "\n")
+    sys.stdout.flush()
+
+
+def forward(ring: ShmRing, pub: BatchPublisher, poll_s: float, parent: int) -> dict[str, object]:
+    """Run until the close frame (or the parent's death); returns the final figures."""
+    topics: dict[int, tuple[str, str]] = {}
+    counts: dict[str, object] = {}
+    told_matched = False
+    pending = b""
+    closed = False
+    while True:
+        data = ring.read()
+        if data:
+            buf = pending + data if pending else data
+            off = 0
+            end = len(buf)
+            hsize = FRAME.size
+            while off + hsize <= end:
+                n, tid, t_ns, seq = FRAME.unpack_from(buf, off)
+                if off + hsize + n > end:
+                    break
+                payload = buf[off + hsize : off + hsize + n]
+                off += hsize + n
+                if tid == TOPIC_REGISTER:
+                    sid, topic, schema = payload.decode().split("\n")
+                    topics[int(sid)] = (topic, schema)
+                elif tid == TOPIC_CLOSE:
+                    counts = json.loads(payload)
+                    closed = True
+                else:
+                    topic, schema = topics[tid]
+                    pub.add(topic, schema, t_ns, seq, payload)
+            pending = buf[off:]
+        now = time.monotonic_ns()
+        pub.flush_aged(now)
+        if not told_matched and pub.matched():
+            _say("matched")
+            told_matched = True
+        if closed:
+            pub.end_of_stream(counts.get("published", {}), counts.get("dropped", {}))  # type: ignore[arg-type]
+            return {"batches": pub.batches_sent, **counts}
+        if not data:
+            if os.getppid() != parent:
+                log.error("parent process %d is gone; flushing and exiting", parent)
+                pub.flush()
+                return {"batches": pub.batches_sent, "orphaned": True}
+            time.sleep(poll_s)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m hil.core.telemetry.forwarder")
+    p.add_argument("--ring", required=True)
+    p.add_argument("--run-id", required=True)
+    p.add_argument("--publisher", required=True)
+    p.add_argument("--zenoh", required=True, help="ZenohOptions as JSON")
+    p.add_argument("--batch-size", type=int, default=10)
+    p.add_argument("--max-delay", type=float, default=0.05)
+    p.add_argument("--congestion", default="drop")
+    p.add_argument("--poll", type=float, default=0.001)
+    p.add_argument("--parent", type=int, default=os.getppid())
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    with contextlib.suppress(OSError):  # lower priority is a wish, not a requirement
+        os.nice(5)
+    import zenoh
+
+    ring = ShmRing(args.ring)
+    # Both ends have it mapped now: remove the name so that no crash can leak the file.
+    ring.unlink()
+    session = zenoh.open(ZenohOptions.from_json(args.zenoh).build())
+    pub = BatchPublisher(
+        session,
+        args.run_id,
+        args.publisher,
+        batch_size=args.batch_size,
+        max_delay_ns=int(args.max_delay * 1e9),
+        congestion=args.congestion,
+    )
+    _say("ready")
+    try:
+        result = forward(ring, pub, args.poll, args.parent)
+    finally:
+        pub.undeclare()
+        session.close()
+        ring.close()
+    _say("done " + json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
