@@ -21,6 +21,7 @@ from controller_rt.deadline import DeadlineMonitor
 from controller_rt.master import Master, MasterError
 from controller_rt.rt import AbsoluteClock
 from controller_rt.supervisor import Supervisor, Trip
+from hil.core.reports import TripKind
 from hil.core.telemetry.loop_publish import ControllerTelemetry
 from protocols import canopen as co
 from protocols.cia402 import (
@@ -272,7 +273,7 @@ class LockstepLoop:
                         trip = Trip(
                             k,
                             k * self.period,
-                            "no_reply",
+                            TripKind.NO_REPLY,
                             None,
                             nodes[0] if nodes else None,
                             m.reply_timeout,
@@ -294,7 +295,7 @@ class LockstepLoop:
                             trip = Trip(
                                 k,
                                 k * self.period,
-                                "no_reply",
+                                TripKind.NO_REPLY,
                                 None,
                                 nodes[0] if nodes else None,
                                 float(stale_run),
@@ -371,7 +372,7 @@ class LockstepLoop:
                     )
             if policy.trip is not None:
                 msg = f"deadline policy: {policy.trip}"
-                trip = Trip(k, k * self.period, "deadline", None, None, 0.0, 0.0, msg)
+                trip = Trip(k, k * self.period, TripKind.DEADLINE, None, None, 0.0, 0.0, msg)
                 break
             k += 1
             if pace is not None:

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hil.core.reports import TripKind
 from protocols.cia402 import State
 
 
@@ -16,7 +17,7 @@ class Trip:
 
     cycle: int
     t: float
-    kind: str  # following_error | non_finite | drive_fault | no_reply
+    kind: TripKind
     axis: int | None
     node: int | None
     value: float
@@ -64,7 +65,7 @@ class Supervisor:
             return Trip(
                 cycle,
                 t,
-                "non_finite",
+                TripKind.NON_FINITE,
                 a,
                 self.nodes[a],
                 float(torque[a]),
@@ -76,7 +77,7 @@ class Supervisor:
                 return Trip(
                     cycle,
                     t,
-                    "drive_fault",
+                    TripKind.DRIVE_FAULT,
                     a,
                     self.nodes[a],
                     0.0,
@@ -92,7 +93,7 @@ class Supervisor:
                 return Trip(
                     cycle,
                     t,
-                    "torque_saturation",
+                    TripKind.TORQUE_SATURATION,
                     a,
                     self.nodes[a],
                     float(torque[a]),
@@ -109,7 +110,7 @@ class Supervisor:
             return Trip(
                 cycle,
                 t,
-                "following_error",
+                TripKind.FOLLOWING_ERROR,
                 a,
                 self.nodes[a],
                 float(e[a]),
