@@ -163,8 +163,7 @@ def test_pairing_and_singular_geometries(name):
     m = HexapodModel(p)
     home = m.home_pose()
     # The preset pairing is the nearest-joint one: each A_i's closest platform joint at
-    # home is B_i. (docs/design.md §2.1 says the nearest pairing is singular; it is not: it is the
-    # well-conditioned preset pairing. Reported to the lead.)
+    # home is B_i, and it is well conditioned (docs/design.md §2.1).
     Bh = m.B + home[:3]
     dist = np.linalg.norm(m.A[:, None, :] - Bh[None, :, :], axis=2)
     assert list(dist.argmin(axis=1)) == list(range(6))

@@ -5,7 +5,7 @@ Two paths, chosen with ``offload``:
 - ``offload=True`` (default, for the servo loop): ``publish`` stamps and serializes the
   sample and copies one frame into a shared-memory ring (:mod:`hil.core.telemetry.ring`);
   a forwarder process (:mod:`hil.core.telemetry.forwarder`) batches and puts. The loop's
-  process runs no Zenoh and no second thread (MACHINE-NOTES: a second busy Python
+  process runs no Zenoh and no second thread (docs/design.md §5: a second busy Python
   thread makes every cycle overrun). Measured with tools/bench_telemetry.py (2 kHz
   paced loop, 9 topics per cycle, 20 000 cycles, on a 2-core VM at load average ~10
   from other jobs): ``publish`` median 3.5 µs, p99 20.8 µs, p99.9 101 µs per call.
