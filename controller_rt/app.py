@@ -58,7 +58,8 @@ def _single_axes(cfg: RunConfig) -> ControlSetup:
 def _hexapod(cfg: RunConfig) -> ControlSetup:
     from controller_rt.controllers.registry import controller_names, make_controller
     from controller_rt.trajectories.reference import build_reference
-    from hil.core.robots.hexapod import HexapodModel, load_hexapod_preset
+    from hil.core.robots.hexapod.dynamics import HexapodModel
+    from hil.core.robots.hexapod.params import load_hexapod_preset
     from hil.core.scenarios import resolve_scenario
 
     params = load_hexapod_preset(cfg.robot)

@@ -21,7 +21,7 @@ from drive_emulator.plants.registry import make_plant
 from hil.core import config as hcfg
 from hil.core.bus import BusConfigError, make_bus, parse_bus_spec
 from hil.core.faults.bus import injection_log, wrap_buses
-from hil.core.robots.hexapod import Body
+from hil.core.robots.hexapod.params import Body
 from hil.core.robots.presets import preset_kind
 from hil.core.scenarios import resolve_scenario, to_body
 from hil.core.telemetry.loop_publish import DriveTelemetry, make_sink

@@ -5,8 +5,8 @@ What lives here:
 - :func:`lyapunov_p`: P of P D + Dᵀ P + Q = 0 for the MRAC reference error model.
 - :func:`project_frobenius`: the convex projection operator on vec(K) (FF-MRAC).
 - :class:`SigmaFilter`: the exactly discretised first-order filter of AFbSMC.
-- :class:`NominalModel`: the adapter from ``hil.core.robots.hexapod.HexapodModel`` to what a
-  controller needs (joint-space M, C q̇, G, the nominal friction, the feedforward table
+- :class:`NominalModel`: the adapter from ``hil.core.robots.hexapod.dynamics.HexapodModel``
+  to what a controller needs (joint-space M, C q̇, G, the nominal friction, the feedforward table
   and the warm-started forward kinematics). The controllers only ever see the nominal
   model without payloads: payloads are the unknown disturbance of the experiments.
 - :class:`ReferenceController`: the prepare/reset bookkeeping common to all laws.
@@ -246,7 +246,7 @@ def batch_joint_dynamics(
 class NominalModel:
     """The controller-side view of the nominal hexapod model (no payloads).
 
-    Wraps ``hil.core.robots.hexapod.HexapodModel``: joint-space dynamics at a pose and
+    Wraps ``hil.core.robots.hexapod.dynamics.HexapodModel``: joint-space dynamics at a pose and
     twist, the nominal friction with its sign() replaced by tanh(q̇/φ_f), the pose and
     twist from a joint sample (warm-started FK), and the feedforward of a reference.
 

@@ -35,7 +35,7 @@ def build_reference(
 
     Args:
         path: a :class:`CartesianPath` or a path name (``hexapod_paths.PATHS``).
-        model: ``hil.core.robots.hexapod.HexapodModel`` (only kinematics are used).
+        model: ``hil.core.robots.hexapod.dynamics.HexapodModel`` (only kinematics are used).
         period: servo period T (s), e.g. 0.0005 at 2 kHz.
         duration: sample only the first ``duration`` s (tests, demos); default the
             whole path. The path itself is not compressed: a shortened reference is the

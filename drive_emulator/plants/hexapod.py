@@ -61,12 +61,9 @@ import numpy as np
 from scipy.linalg import lapack
 
 from drive_emulator.plants.base import JointSample, Plant, PlantTruth
-from hil.core.robots.hexapod import (
-    Body,
-    HexapodModel,
-    HexapodParams,
-    TruePlantDefaults,
-    composite_body,
+from hil.core.robots.hexapod.dynamics import HexapodModel
+from hil.core.robots.hexapod.params import Body, HexapodParams, TruePlantDefaults, composite_body
+from hil.core.robots.hexapod.spatial import (
     euler_from_rotation,
     rigid_body_bias,
     rigid_body_inertia,

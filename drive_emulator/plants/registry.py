@@ -17,7 +17,7 @@ def _single_axes(name: str) -> Plant:
 
 def _hexapod(name: str) -> Plant:
     from drive_emulator.plants.hexapod import HexapodPlant
-    from hil.core.robots.hexapod import load_hexapod_preset
+    from hil.core.robots.hexapod.params import load_hexapod_preset
 
     return HexapodPlant(load_hexapod_preset(name))
 

@@ -27,7 +27,9 @@ from tqdm import tqdm
 from hil.apps.run import launch
 from hil.core import config as hcfg
 from hil.core.metrics import improvement, rmse_joint, rmse_rotation, rmse_translation
-from hil.core.robots.hexapod import HexapodModel, SingularPoseError, load_hexapod_preset
+from hil.core.robots.hexapod.dynamics import HexapodModel
+from hil.core.robots.hexapod.kinematics import SingularPoseError
+from hil.core.robots.hexapod.params import load_hexapod_preset
 from hil.core.scenarios import resolve_scenario, scenario_names
 
 PUBLISHED = {  # controllers of each robot's published table, proposed first

@@ -34,7 +34,9 @@ from drive_emulator.plants.base import Plant
 from drive_emulator.plants.hexapod import HexapodPlant
 from hil.apps.inprocess import ClosedLoopLog, run_closed_loop
 from hil.core.metrics import rmse_joint, rmse_rotation, rmse_translation
-from hil.core.robots.hexapod import HexapodModel, SingularPoseError, load_hexapod_preset
+from hil.core.robots.hexapod.dynamics import HexapodModel
+from hil.core.robots.hexapod.kinematics import SingularPoseError
+from hil.core.robots.hexapod.params import load_hexapod_preset
 from hil.core.scenarios import Scenario, load_scenario, scenario_names, to_body
 
 log = logging.getLogger(__name__)

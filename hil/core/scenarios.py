@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from hil.core.robots.hexapod import Body
+from hil.core.robots.hexapod.params import Body
 from hil.presets import PRESET_DIR
 
 log = logging.getLogger(__name__)

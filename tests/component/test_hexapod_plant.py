@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from drive_emulator.plants.hexapod import HexapodPlant, effects_off
-from hil.core.robots.hexapod import Body, HexapodModel, load_hexapod_preset
+from hil.core.robots.hexapod.dynamics import HexapodModel
+from hil.core.robots.hexapod.params import Body, load_hexapod_preset
 
 T = 0.5e-3  # 2 kHz servo period
 NAMES = ("mistral", "foehn")

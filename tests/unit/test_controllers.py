@@ -19,7 +19,8 @@ from controller_rt.controllers.registry import (
     make_controller,
 )
 from controller_rt.trajectories.reference import build_reference
-from hil.core.robots.hexapod import Body, HexapodModel, load_hexapod_preset
+from hil.core.robots.hexapod.dynamics import HexapodModel
+from hil.core.robots.hexapod.params import Body, load_hexapod_preset
 
 T = 0.0005
 

@@ -8,13 +8,10 @@ import itertools
 import numpy as np
 import pytest
 
-from hil.core.robots.hexapod import (
-    Body,
-    HexapodModel,
-    SingularPoseError,
-    load_hexapod_preset,
-    rotation,
-)
+from hil.core.robots.hexapod.dynamics import HexapodModel
+from hil.core.robots.hexapod.kinematics import SingularPoseError
+from hil.core.robots.hexapod.params import Body, load_hexapod_preset
+from hil.core.robots.hexapod.spatial import rotation
 
 NAMES = ("mistral", "foehn")
 # A payload with a centre-of-mass offset and a full inertia tensor.

@@ -8,14 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.core.robots.hexapod import (
-    PRESET_DIR,
-    Body,
-    PresetError,
-    composite_body,
-    load_hexapod_preset,
-)
+from hil.core.robots.hexapod.params import Body, PresetError, composite_body, load_hexapod_preset
 from hil.core.robots.presets import preset_kind
+from hil.presets import PRESET_DIR
 
 
 @pytest.mark.parametrize(

@@ -121,7 +121,8 @@ def test_unknown_path_lists_known_ones() -> None:
 
 def test_reference_builder_matches_the_model_per_sample() -> None:
     from controller_rt.trajectories.reference import build_reference
-    from hil.core.robots.hexapod import HexapodModel, load_hexapod_preset
+    from hil.core.robots.hexapod.dynamics import HexapodModel
+    from hil.core.robots.hexapod.params import load_hexapod_preset
 
     model = HexapodModel(load_hexapod_preset("foehn"))
     T = 0.0005

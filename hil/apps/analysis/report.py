@@ -115,7 +115,9 @@ def _fk_from_joints(rec: Recording, q: np.ndarray, x_d: np.ndarray) -> np.ndarra
     run, as on the hardware) when the recording's robot is a hexapod; else empty."""
     robot = rec.config().get("robot")
     try:
-        from hil.core.robots.hexapod import HexapodModel, SingularPoseError, load_hexapod_preset
+        from hil.core.robots.hexapod.dynamics import HexapodModel
+        from hil.core.robots.hexapod.kinematics import SingularPoseError
+        from hil.core.robots.hexapod.params import load_hexapod_preset
         from hil.core.robots.presets import preset_kind
 
         if not robot or preset_kind(robot) != "hexapod":

@@ -67,7 +67,7 @@ def k_alpha_of(name: str | Path) -> list[float] | None:
 
         return [a.k_alpha for a in load_single_axes(name).axes]
     if kind == "hexapod":
-        from hil.core.robots.hexapod import load_hexapod_preset
+        from hil.core.robots.hexapod.params import load_hexapod_preset
 
         return [load_hexapod_preset(name).k_alpha] * 6
     if kind in ("machine_tool", "lifting_axis"):

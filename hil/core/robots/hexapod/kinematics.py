@@ -1,0 +1,314 @@
+"""Hexapod kinematics: IK, the Jacobian, J̇ẋ, FK with its singularity guard
+(docs/design.md §2.1), and the per-leg kinematics written once for both the nominal
+model and the true plant (``drive_emulator.plants.hexapod``).
+
+Conventions: pose ``X = [x, y, z, φ, θ, ψ]`` with ``R = Rz(ψ)·Ry(θ)·Rx(φ)``; twist
+``ẋ = [v; ω]`` in the base frame; joint coordinates are leg lengths (m), ``q̇ = J·ẋ`` with
+row i of J equal to ``[S_iᵀ, ((R·B_i) × S_i)ᵀ]``. The joints lie in z = 0 of their frames.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.linalg import lapack
+
+from hil.core.robots.hexapod.params import HexapodParams
+from hil.core.robots.hexapod.spatial import cross_rows, rotation
+
+logger = logging.getLogger(__name__)
+
+# Direct LAPACK calls: np.linalg's per-call overhead is several µs at 6x6 (MACHINE-NOTES).
+_dgetrf = lapack.dgetrf
+_dgetrs = lapack.dgetrs
+_dgecon = lapack.dgecon
+
+
+class SingularPoseError(RuntimeError):
+    """The Jacobian is (near) singular at the pose, or forward kinematics diverged."""
+
+
+class HexapodKinematics:
+    """Kinematics of one hexapod geometry (no masses).
+
+    Args:
+        params: the preset (see :func:`hil.core.robots.hexapod.params.load_hexapod_preset`).
+        platform_joint_order: leg i joins A_i to platform joint ``order[i]`` of the
+            preset ring (default identity); for studying other leg pairings.
+
+    All methods are pure (no state changes) and allocate only their small results.
+    """
+
+    def __init__(
+        self, params: HexapodParams, platform_joint_order: Sequence[int] | None = None
+    ) -> None:
+        self.params = params
+        self.A = params.base_joints
+        self.B = params.platform_joints
+        if platform_joint_order is not None:
+            order = list(platform_joint_order)
+            if sorted(order) != list(range(6)):
+                raise ValueError(f"platform_joint_order={order}: must be a permutation of 0..5")
+            self.B = self.B[order]
+        self._A_l = self.A.tolist()
+        self._B_l = self.B.tolist()
+        self.cond_limit = params.cond_limit
+
+    # -- kinematics ----------------------------------------------------------------------
+    def home_pose(self) -> np.ndarray:
+        """[0, 0, h, 0, 0, 0]."""
+        return np.array([0.0, 0.0, self.params.home_height, 0.0, 0.0, 0.0])
+
+    def _legs(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(R, b = R·B_i (6,3), S (6,3), q (6,))."""
+        R = rotation(X[3], X[4], X[5])
+        b = self.B @ R.T
+        L = b + (X[:3] - self.A)
+        q = np.sqrt((L * L).sum(axis=1))
+        return R, b, L / q[:, None], q
+
+    def _kin(
+        self, X: np.ndarray, twist: np.ndarray | None, Rm: np.ndarray | None = None
+    ) -> tuple[list[float], list[list[float]], list[float]]:
+        """(q, J rows, J̇ẋ) in plain floats, one pass over the legs.
+
+        Numpy call overhead dominates at this size, so the per-leg arithmetic is scalar.
+        ``twist=None`` skips J̇ẋ (returned empty).
+        """
+        R = (rotation(X[3], X[4], X[5]) if Rm is None else Rm).tolist()
+        (r00, r01, _), (r10, r11, _), (r20, r21, _) = R
+        px, py, pz = float(X[0]), float(X[1]), float(X[2])
+        if twist is not None:
+            vx, vy, vz, wx, wy, wz = (float(v) for v in twist)
+        qs: list[float] = []
+        rows: list[list[float]] = []
+        jds: list[float] = []
+        for (ax, ay, _), (bx0, by0, _) in zip(self._A_l, self._B_l, strict=True):
+            # joints lie in z = 0 of their frames (B_z = A_z = 0)
+            bx = r00 * bx0 + r01 * by0
+            by = r10 * bx0 + r11 * by0
+            bz = r20 * bx0 + r21 * by0
+            lx, ly, lz = px + bx - ax, py + by - ay, pz + bz
+            q = math.sqrt(lx * lx + ly * ly + lz * lz)
+            iq = 1.0 / q
+            sx, sy, sz = lx * iq, ly * iq, lz * iq
+            qs.append(q)
+            rows.append([sx, sy, sz, by * sz - bz * sy, bz * sx - bx * sz, bx * sy - by * sx])
+            if twist is not None:
+                wbx, wby, wbz = wy * bz - wz * by, wz * bx - wx * bz, wx * by - wy * bx
+                ux, uy, uz = vx + wbx, vy + wby, vz + wbz
+                qd = sx * ux + sy * uy + sz * uz
+                jds.append(
+                    (ux * ux + uy * uy + uz * uz - qd * qd) * iq
+                    + sx * (wy * wbz - wz * wby)
+                    + sy * (wz * wbx - wx * wbz)
+                    + sz * (wx * wby - wy * wbx)
+                )
+        return qs, rows, jds
+
+    def ik(self, X: np.ndarray) -> np.ndarray:
+        """Leg lengths q_i = ‖P + R·B_i − A_i‖ (m), (6,)."""
+        R = rotation(X[3], X[4], X[5])
+        L = self.B @ R.T + (X[:3] - self.A)
+        return np.sqrt((L * L).sum(axis=1))
+
+    def leg_vectors(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(S (6,3) unit leg vectors from A_i to B_i, q (6,))."""
+        _, _, S, q = self._legs(X)
+        return S, q
+
+    def jacobian(self, X: np.ndarray) -> np.ndarray:
+        """J (6,6) with q̇ = J·[v; ω]; row i = [S_iᵀ, ((R B_i) × S_i)ᵀ]."""
+        return np.array(self._kin(X, None)[1])
+
+    def _jacobian_parts(
+        self, X: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(R, b, S, q, J) at pose X."""
+        R, b, S, q = self._legs(X)
+        J = np.empty((6, 6))
+        J[:, :3] = S
+        J[:, 3:] = cross_rows(b, S)
+        return R, b, S, q, J
+
+    def twist_from_joint_rates(self, X: np.ndarray, qdot: np.ndarray) -> np.ndarray:
+        """ẋ = J⁻¹ q̇ at pose X (e.g. after :meth:`fk` of a measured sample)."""
+        lu, piv, info = _dgetrf(np.array(self._kin(X, None)[1]))
+        if info != 0:
+            raise SingularPoseError(f"twist_from_joint_rates: J is singular at pose {X}")
+        return _dgetrs(lu, piv, np.asarray(qdot, dtype=float))[0]
+
+    def jacobian_dot(self, X: np.ndarray, twist: np.ndarray) -> np.ndarray:
+        """J̇ (6,6) along the twist: row i = [Ṡ_iᵀ, ((ω×b_i)×S_i + b_i×Ṡ_i)ᵀ]."""
+        _, b, S, q, J = self._jacobian_parts(X)
+        w = twist[3:]
+        qd = J @ twist
+        wb = cross_rows(np.broadcast_to(w, b.shape), b)  # ω × b_i
+        u = twist[:3] + wb  # velocity of platform joint i
+        Sd = (u - qd[:, None] * S) / q[:, None]
+        Jd = np.empty((6, 6))
+        Jd[:, :3] = Sd
+        Jd[:, 3:] = cross_rows(wb, S) + cross_rows(b, Sd)
+        return Jd
+
+    def jdot_xdot(self, X: np.ndarray, twist: np.ndarray) -> np.ndarray:
+        """J̇·ẋ (6,) without forming J̇: (‖u_i‖² − q̇_i²)/q_i + S_i·(ω×(ω×b_i))."""
+        _, b, S, q, J = self._jacobian_parts(X)
+        return self._jdot_xdot(b, S, q, J, twist)
+
+    @staticmethod
+    def _jdot_xdot(
+        b: np.ndarray, S: np.ndarray, q: np.ndarray, J: np.ndarray, twist: np.ndarray
+    ) -> np.ndarray:
+        w = twist[3:]
+        wb = cross_rows(np.broadcast_to(w, b.shape), b)
+        u = twist[:3] + wb
+        qd = J @ twist
+        wwb = cross_rows(np.broadcast_to(w, b.shape), wb)
+        return ((u * u).sum(axis=1) - qd * qd) / q + (S * wwb).sum(axis=1)
+
+    @staticmethod
+    def euler_rate_matrix(X: np.ndarray) -> np.ndarray:
+        """E(η) (3,3) with ω = E·[φ̇, θ̇, ψ̇] for R = Rz(ψ)Ry(θ)Rx(φ)."""
+        ct, st = math.cos(X[4]), math.sin(X[4])
+        cp, sp = math.cos(X[5]), math.sin(X[5])
+        return np.array(((cp * ct, -sp, 0.0), (sp * ct, cp, 0.0), (-st, 0.0, 1.0)))
+
+    @staticmethod
+    def euler_rate_matrix_dot(X: np.ndarray, eta_dot: np.ndarray) -> np.ndarray:
+        """Ė (3,3): time derivative of E(η) along η̇."""
+        ct, st = math.cos(X[4]), math.sin(X[4])
+        cp, sp = math.cos(X[5]), math.sin(X[5])
+        td, pd = eta_dot[1], eta_dot[2]
+        return np.array(
+            (
+                (-sp * pd * ct - cp * st * td, -cp * pd, 0.0),
+                (cp * pd * ct - sp * st * td, -sp * pd, 0.0),
+                (-ct * td, 0.0, 0.0),
+            )
+        )
+
+    def pose_rates_to_twist(self, X: np.ndarray, Xdot: np.ndarray) -> np.ndarray:
+        """[Ṗ; E(η) η̇]."""
+        out = np.empty(6)
+        out[:3] = Xdot[:3]
+        out[3:] = self.euler_rate_matrix(X) @ Xdot[3:]
+        return out
+
+    def pose_acc_to_twist_dot(
+        self, X: np.ndarray, Xdot: np.ndarray, Xddot: np.ndarray
+    ) -> np.ndarray:
+        """[P̈; E η̈ + Ė η̇]."""
+        out = np.empty(6)
+        out[:3] = Xddot[:3]
+        out[3:] = (
+            self.euler_rate_matrix(X) @ Xddot[3:]
+            + self.euler_rate_matrix_dot(X, Xdot[3:]) @ Xdot[3:]
+        )
+        return out
+
+    def fk_series(self, q: np.ndarray, X0: np.ndarray) -> np.ndarray:
+        """Forward kinematics of a joint series (N, 6), each sample warm-started from the
+        previous pose as on the hardware; ``X0`` seeds the first (e.g. the desired pose)."""
+        out = np.empty((q.shape[0], 6))
+        X = np.asarray(X0, dtype=float).copy()
+        for k in range(q.shape[0]):
+            X = self.fk(q[k], X)
+            out[k] = X
+        return out
+
+    def fk(
+        self,
+        q: np.ndarray,
+        X0: np.ndarray,
+        iterations: int = 12,
+        tol: float = 1e-11,
+    ) -> np.ndarray:
+        """Forward kinematics by Newton–Raphson on q(X) − q, warm-started from ``X0``.
+
+        Each iteration solves (J·blkdiag(I, E)) ΔX = q − q(X), reusing the first
+        iterate's LU factorisation while the residual falls by more than 1000× per step
+        (simplified Newton) and refactoring otherwise. Stops when max|q(X) − q| < ``tol``
+        (m); from the previous servo sample that takes 2 iterations.
+
+        Raises:
+            SingularPoseError: cond(J) exceeds ``params.cond_limit`` at an iterate, or
+                no convergence within ``iterations``.
+        """
+        X = np.array(X0, dtype=float)
+        qm = [float(v) for v in q]
+        err = prev_err = math.inf
+        lu = piv = None
+        for it in range(iterations + 1):
+            if lu is None:
+                qx, rows, _ = self._kin(X, None)
+            else:
+                qx = self._ik_list(X)
+            r = [a - b for a, b in zip(qm, qx, strict=True)]
+            err = max(abs(v) for v in r)
+            if err < tol:
+                return X
+            if it == iterations:
+                break
+            if lu is not None and err > 1e-3 * prev_err:
+                # far from the solution (cold start): refresh the Jacobian, full Newton
+                qx, rows, _ = self._kin(X, None)
+                lu = None
+            if lu is None:
+                lu, piv = self._fk_factor(X, rows)
+            prev_err = err
+            # Simplified Newton: the first iterate's factorisation is reused; from a warm
+            # start the steps are so small that convergence stays practically quadratic.
+            dx, _ = _dgetrs(lu, piv, np.array(r))
+            X += dx
+        raise SingularPoseError(
+            f"fk: no convergence in {iterations} iterations (residual {err:.3g} m > "
+            f"tol {tol:g} m) from X0 = {np.array2string(np.asarray(X0), precision=5)}"
+        )
+
+    def _fk_factor(self, X: np.ndarray, rows: list[list[float]]) -> tuple[np.ndarray, np.ndarray]:
+        """LU of ∂q/∂X = J·blkdiag(I, E(η)), with the singularity guard."""
+        E = self.euler_rate_matrix(X).tolist()
+        jx = [
+            [
+                *row[:3],
+                row[3] * E[0][0] + row[4] * E[1][0] + row[5] * E[2][0],
+                row[3] * E[0][1] + row[4] * E[1][1] + row[5] * E[2][1],
+                row[5] + row[3] * E[0][2] + row[4] * E[1][2],
+            ]
+            for row in rows
+        ]
+        lu, piv, info = _dgetrf(np.array(jx))
+        anorm = max(sum(abs(row[j]) for row in jx) for j in range(6))
+        rcond = _dgecon(lu, anorm, norm="1")[0] if info == 0 else 0.0
+        # The guard uses LAPACK's 1-norm estimate of cond(J·blkdiag(I, E)): an SVD would
+        # cost more than the whole Newton step; at the workspace's small angles E ≈ I and
+        # cond₁ is within a factor 6 of the 2-norm cond(J).
+        if rcond * self.cond_limit < 1.0:
+            c = math.inf if rcond == 0.0 else 1.0 / rcond
+            raise SingularPoseError(
+                f"fk: cond(J) ≈ {c:.3g} exceeds the limit {self.cond_limit:g} "
+                f"at pose {np.array2string(X, precision=5)}"
+            )
+        return lu, piv
+
+    def _ik_list(self, X: np.ndarray) -> list[float]:
+        """Leg lengths as plain floats (the FK residual)."""
+        R = rotation(X[3], X[4], X[5]).tolist()
+        (r00, r01, _), (r10, r11, _), (r20, r21, _) = R
+        px, py, pz = float(X[0]), float(X[1]), float(X[2])
+        out = []
+        for (ax, ay, _), (bx0, by0, _) in zip(self._A_l, self._B_l, strict=True):
+            lx = px + r00 * bx0 + r01 * by0 - ax
+            ly = py + r10 * bx0 + r11 * by0 - ay
+            lz = pz + r20 * bx0 + r21 * by0
+            out.append(math.sqrt(lx * lx + ly * ly + lz * lz))
+        return out
+
+    def condition_number(self, X: np.ndarray) -> float:
+        """cond(J(X)) (2-norm)."""
+        s = np.linalg.svd(self.jacobian(X), compute_uv=False)
+        return float(s[0] / s[-1]) if s[-1] > 0 else math.inf
