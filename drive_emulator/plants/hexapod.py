@@ -62,6 +62,7 @@ from scipy.linalg import lapack
 
 from drive_emulator.plants.base import JointSample, Plant, PlantTruth
 from hil.core.robots.hexapod.dynamics import HexapodModel
+from hil.core.robots.hexapod.kinematics import leg_rates, leg_state
 from hil.core.robots.hexapod.params import Body, HexapodParams, TruePlantDefaults, composite_body
 from hil.core.robots.hexapod.spatial import (
     euler_from_rotation,
@@ -246,27 +247,11 @@ class HexapodPlant(Plant):
         qds: list[float] = []
         jds: list[float] = []
         for (ax, ay, _), (bx0, by0, _) in zip(self._A, self._B, strict=True):
-            # Joints lie in z = 0 of their frames, so B_z = A_z = 0.
-            bx = r00 * bx0 + r01 * by0
-            by = r10 * bx0 + r11 * by0
-            bz = r20 * bx0 + r21 * by0
-            lx = px + bx - ax
-            ly = py + by - ay
-            lz = pz + bz
-            q = math.sqrt(lx * lx + ly * ly + lz * lz)
-            iq = 1.0 / q
-            sx, sy, sz = lx * iq, ly * iq, lz * iq
-            # u = v + ω × b: velocity of the platform joint
-            wbx = wy * bz - wz * by
-            wby = wz * bx - wx * bz
-            wbz = wx * by - wy * bx
-            ux, uy, uz = vx + wbx, vy + wby, vz + wbz
-            qd = sx * ux + sy * uy + sz * uz
-            # J̇ẋ = (‖u‖² − q̇²)/q + S·(ω × (ω × b))
-            jd = (ux * ux + uy * uy + uz * uz - qd * qd) * iq + (
-                sx * (wy * wbz - wz * wby) + sy * (wz * wbx - wx * wbz) + sz * (wx * wby - wy * wbx)
+            bx, by, bz, _, _, _, q, iq, sx, sy, sz, cx, cy, cz = leg_state(
+                r00, r01, r10, r11, r20, r21, px, py, pz, ax, ay, bx0, by0
             )
-            rows.append([sx, sy, sz, by * sz - bz * sy, bz * sx - bx * sz, bx * sy - by * sx])
+            qd, jd = leg_rates(bx, by, bz, iq, sx, sy, sz, vx, vy, vz, wx, wy, wz)
+            rows.append([sx, sy, sz, cx, cy, cz])
             qs.append(q)
             qds.append(qd)
             jds.append(jd)
@@ -280,11 +265,10 @@ class HexapodPlant(Plant):
         qs: list[float] = []
         qds: list[float] = []
         for (ax, ay, _), (bx0, by0, _) in zip(self._A, self._B, strict=True):
-            bx = r00 * bx0 + r01 * by0
-            by = r10 * bx0 + r11 * by0
-            bz = r20 * bx0 + r21 * by0
-            lx, ly, lz = px + bx - ax, py + by - ay, pz + bz
-            q = math.sqrt(lx * lx + ly * ly + lz * lz)
+            bx, by, bz, lx, ly, lz, q, *_ = leg_state(
+                r00, r01, r10, r11, r20, r21, px, py, pz, ax, ay, bx0, by0
+            )
+            # q̇ = l·u / q: leg_rates' S·u rounded otherwise; the encoder keeps its bits
             qs.append(q)
             qds.append(
                 (
@@ -376,23 +360,10 @@ class HexapodPlant(Plant):
                     qs_k[i] = q
                     jd = jds_k[i]
                 else:
-                    # leg kinematics (joints in z = 0 of their frames), as in _legs()
-                    bx = r00 * bx0 + r01 * by0
-                    by = r10 * bx0 + r11 * by0
-                    bz = r20 * bx0 + r21 * by0
-                    lx, ly, lz = px + bx - ax, py + by - ay, pz + bz
-                    q = math.sqrt(lx * lx + ly * ly + lz * lz)
-                    iq = 1.0 / q
-                    sx, sy, sz = lx * iq, ly * iq, lz * iq
-                    wbx, wby, wbz = wy * bz - wz * by, wz * bx - wx * bz, wx * by - wy * bx
-                    ux, uy, uz = vx + wbx, vy + wby, vz + wbz
-                    qd = sx * ux + sy * uy + sz * uz
-                    jd = (ux * ux + uy * uy + uz * uz - qd * qd) * iq + (
-                        sx * (wy * wbz - wz * wby)
-                        + sy * (wz * wbx - wx * wbz)
-                        + sz * (wx * wby - wy * wbx)
+                    bx, by, bz, _, _, _, q, iq, sx, sy, sz, cx, cy, cz = leg_state(
+                        r00, r01, r10, r11, r20, r21, px, py, pz, ax, ay, bx0, by0
                     )
-                    cx, cy, cz = by * sz - bz * sy, bz * sx - bx * sz, bx * sy - by * sx
+                    qd, jd = leg_rates(bx, by, bz, iq, sx, sy, sz, vx, vy, vz, wx, wy, wz)
                     row = (sx, sy, sz, cx, cy, cz)
                     flat += row
                     if freeze:

@@ -31,6 +31,83 @@ class SingularPoseError(RuntimeError):
     """The Jacobian is (near) singular at the pose, or forward kinematics diverged."""
 
 
+LegState = tuple[
+    float, float, float, float, float, float, float, float, float, float, float, float, float, float
+]
+
+
+def leg_state(
+    r00: float,
+    r01: float,
+    r10: float,
+    r11: float,
+    r20: float,
+    r21: float,
+    px: float,
+    py: float,
+    pz: float,
+    ax: float,
+    ay: float,
+    bx0: float,
+    by0: float,
+) -> LegState:
+    """One leg's geometry at pose (P, R): the per-leg kinematics of model and true plant.
+
+    Args:
+        r00 … r21: the first two columns of R (row-major r_ij); the joints lie in z = 0 of
+            their frames (B_z = A_z = 0), so the third column never enters.
+        px, py, pz: P, the platform origin in the base frame (m).
+        ax, ay: base joint A_i; bx0, by0: platform joint B_i in platform axes (m).
+
+    Returns:
+        (b_x, b_y, b_z, l_x, l_y, l_z, q, 1/q, S_x, S_y, S_z, c_x, c_y, c_z) in plain
+        floats: b = R·B_i, the leg vector l = P + b − A_i, its length q = ‖l‖, the unit
+        leg vector S = l/q and c = b × S, so that the Jacobian row is [S, c]
+        (docs/design.md §2.1).
+
+    A plain function of floats (no numpy, no objects): numpy call overhead would dominate
+    at this size, and a compiled substep loop can inline it.
+    """
+    bx = r00 * bx0 + r01 * by0
+    by = r10 * bx0 + r11 * by0
+    bz = r20 * bx0 + r21 * by0
+    lx, ly, lz = px + bx - ax, py + by - ay, pz + bz
+    q = math.sqrt(lx * lx + ly * ly + lz * lz)
+    iq = 1.0 / q
+    sx, sy, sz = lx * iq, ly * iq, lz * iq
+    cx, cy, cz = by * sz - bz * sy, bz * sx - bx * sz, bx * sy - by * sx
+    return bx, by, bz, lx, ly, lz, q, iq, sx, sy, sz, cx, cy, cz
+
+
+def leg_rates(
+    bx: float,
+    by: float,
+    bz: float,
+    iq: float,
+    sx: float,
+    sy: float,
+    sz: float,
+    vx: float,
+    vy: float,
+    vz: float,
+    wx: float,
+    wy: float,
+    wz: float,
+) -> tuple[float, float]:
+    """(q̇, J̇ẋ) of one leg from its :func:`leg_state` and the base-frame twist [v; ω].
+
+    q̇ = S·u with u = v + ω × b the velocity of the platform joint, and
+    J̇ẋ = (‖u‖² − q̇²)/q + S·(ω × (ω × b)) (docs/design.md §2.1); plain floats.
+    """
+    wbx, wby, wbz = wy * bz - wz * by, wz * bx - wx * bz, wx * by - wy * bx
+    ux, uy, uz = vx + wbx, vy + wby, vz + wbz
+    qd = sx * ux + sy * uy + sz * uz
+    jd = (ux * ux + uy * uy + uz * uz - qd * qd) * iq + (
+        sx * (wy * wbz - wz * wby) + sy * (wz * wbx - wx * wbz) + sz * (wx * wby - wy * wbx)
+    )
+    return qd, jd
+
+
 class HexapodKinematics:
     """Kinematics of one hexapod geometry (no masses).
 
@@ -87,17 +164,15 @@ class HexapodKinematics:
         rows: list[list[float]] = []
         jds: list[float] = []
         for (ax, ay, _), (bx0, by0, _) in zip(self._A_l, self._B_l, strict=True):
-            # joints lie in z = 0 of their frames (B_z = A_z = 0)
-            bx = r00 * bx0 + r01 * by0
-            by = r10 * bx0 + r11 * by0
-            bz = r20 * bx0 + r21 * by0
-            lx, ly, lz = px + bx - ax, py + by - ay, pz + bz
-            q = math.sqrt(lx * lx + ly * ly + lz * lz)
-            iq = 1.0 / q
-            sx, sy, sz = lx * iq, ly * iq, lz * iq
+            bx, by, bz, _, _, _, q, iq, sx, sy, sz, cx, cy, cz = leg_state(
+                r00, r01, r10, r11, r20, r21, px, py, pz, ax, ay, bx0, by0
+            )
             qs.append(q)
-            rows.append([sx, sy, sz, by * sz - bz * sy, bz * sx - bx * sz, bx * sy - by * sx])
+            rows.append([sx, sy, sz, cx, cy, cz])
             if twist is not None:
+                # The sum is grouped left to right here, unlike leg_rates' J̇ẋ: the two
+                # differ in the last bit, and the nominal model's results are kept as
+                # they were (see leg_rates for the true plant's form).
                 wbx, wby, wbz = wy * bz - wz * by, wz * bx - wx * bz, wx * by - wy * bx
                 ux, uy, uz = vx + wbx, vy + wby, vz + wbz
                 qd = sx * ux + sy * uy + sz * uz
