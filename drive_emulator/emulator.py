@@ -6,10 +6,15 @@ plant at t_k and answers its TPDO; when every bus has seen SYNC_k the plant evol
 over [t_k, t_k + T] under the applied torques (zero-order hold).
 :class:`EmulatorLoop` is the I/O edge: it receives from the buses, runs the wall-clock
 supervision (SYNC watchdog, heartbeat production and consumption) and sends.
+
+Each received frame is routed once: :class:`DriveGroup` builds at start-up a table keyed by
+(bus, COB-ID) (docs/design.md §1.2) that names what the frame is and which drive consumes
+it, so that neither the loop nor the drives look at a frame that is not theirs.
 """
 
 from __future__ import annotations
 
+import enum
 import logging
 import select
 import signal
@@ -42,6 +47,17 @@ class SensorFault:
     axis: int
     magnitude: float
     t: float
+
+
+class Route(enum.Enum):
+    """What a received frame is to the drive group (one entry of the dispatch table)."""
+
+    SYNC = "sync"  # the cycle: docs/design.md §1.4
+    NMT = "nmt"  # module control, to the targeted drives of the bus
+    ECHO = "echo"  # a frame this process sent, heard back on multicast
+    RPDO = "rpdo"  # RPDO1 of one drive: latched until the next SYNC
+    SDO = "sdo"  # SDO request to one drive
+    MASTER_HEARTBEAT = "master_heartbeat"  # consumed by the loop's supervision
 
 
 @dataclass
@@ -115,11 +131,41 @@ class DriveGroup:
         self.truth_t: list[float] = []
         self.truth_q: list[np.ndarray] = []
         self.truth_pose: list[np.ndarray] = []
-        # COB-IDs this process produces itself: heard back on multicast, never "unknown"
-        self._own = set()
+        self._routes = self._dispatch_table(nodes)
+        # NMT target (0 = all) -> the drives of each bus it addresses, in bus order
+        self._nmt_targets: list[dict[int, list[EmulatedDrive]]] = [
+            {0: [self.drives[n] for n in g], **{n: [self.drives[n]] for n in g}}
+            for g in self.bus_nodes
+        ]
+
+    def _dispatch_table(
+        self, nodes: Sequence[int]
+    ) -> dict[tuple[int, int], tuple[Route, EmulatedDrive | None]]:
+        """(bus, COB-ID) -> (what the frame is, the drive that consumes it), built once.
+
+        SYNC and NMT come first, then the COB-IDs this process produces itself (heard back
+        on multicast: echoes, never "unknown"), then each drive's RPDO1 and SDO request
+        on its own bus, then the master's heartbeat. Anything else is unknown.
+        """
+        if self.master_node in nodes:
+            raise ValueError(
+                f"master node id {self.master_node} is also a drive node id {list(nodes)}"
+            )
+        own = set()
         for n in nodes:
-            self._own |= {co.emcy_id(n), co.sdo_tx_id(n), co.heartbeat_id(n)}
-            self._own |= {co.tpdo_id(i, n) for i in (1, 2, 3, 4)}
+            own |= {co.emcy_id(n), co.sdo_tx_id(n), co.heartbeat_id(n)}
+            own |= {co.tpdo_id(i, n) for i in (1, 2, 3, 4)}
+        table: dict[tuple[int, int], tuple[Route, EmulatedDrive | None]] = {}
+        for b, bus_nodes in enumerate(self.bus_nodes):
+            table[(b, co.SYNC_ID)] = (Route.SYNC, None)
+            table[(b, co.NMT_ID)] = (Route.NMT, None)
+            for cob in own:
+                table.setdefault((b, cob), (Route.ECHO, None))
+            for n in bus_nodes:
+                table.setdefault((b, co.rpdo_id(1, n)), (Route.RPDO, self.drives[n]))
+                table.setdefault((b, co.sdo_rx_id(n)), (Route.SDO, self.drives[n]))
+            table.setdefault((b, co.heartbeat_id(self.master_node)), (Route.MASTER_HEARTBEAT, None))
+        return table
 
     @property
     def t(self) -> float:
@@ -134,49 +180,74 @@ class DriveGroup:
 
     def handle(self, bus_index: int, can_id: int, data: bytes) -> list[Frame]:
         """Frames to send on ``bus_index`` in answer to one received frame."""
-        fn, node = co.split_cob_id(can_id)
-        if fn is co.Function.SYNC:
-            return self._on_sync(bus_index)
-        if fn is co.Function.NMT:
-            try:
-                command, target = co.decode_nmt(data)
-            except ValueError:
-                self.counters.malformed_frames += 1
-                return []
-            out: list[Frame] = []
-            for n in self.bus_nodes[bus_index]:
-                if target in (0, n):
-                    out += self.drives[n].on_nmt(command)
-            if command is co.NmtCommand.START:
-                self.ever_operational = True
-            return out
-        if can_id in self._own:
+        return self.dispatch(bus_index, can_id, data)[1]
+
+    def dispatch(
+        self, bus_index: int, can_id: int, data: bytes
+    ) -> tuple[Route | None, list[Frame]]:
+        """Route one received frame with one lookup: (what it was, None if unknown; the
+        frames to send on ``bus_index`` in answer)."""
+        route, drive = self._routes.get((bus_index, can_id), (None, None))
+        if route is Route.SYNC:
+            return route, self._on_sync(bus_index)
+        if route is Route.RPDO:
+            assert drive is not None
+            if can_id == drive.rpdo_cob:  # 0x1400:1 may have moved it
+                return route, drive.on_rpdo(data)
+        elif route is Route.SDO:
+            assert drive is not None
+            return route, drive.on_sdo(data)
+        elif route is Route.NMT:
+            return route, self._on_nmt(bus_index, data)
+        elif route is Route.ECHO:
             self.counters.echo_frames += 1
-            return []
-        drive = self.drives.get(node) if node in self.bus_nodes[bus_index] else None
-        if drive is not None and fn is co.Function.RPDO1 and can_id == drive.rpdo_cob:
-            return drive.on_rpdo(data)
-        if drive is not None and fn is co.Function.SDO_RX:
-            return drive.on_sdo(data)
-        if fn is co.Function.HEARTBEAT and node == self.master_node:
-            return []
+            return route, []
+        elif route is Route.MASTER_HEARTBEAT:
+            return route, []
         self.counters.unknown_frames += 1
         self.counters.unknown_ids[can_id] = self.counters.unknown_ids.get(can_id, 0) + 1
-        return []
+        return None, []
+
+    def _on_nmt(self, bus_index: int, data: bytes) -> list[Frame]:
+        try:
+            command, target = co.decode_nmt(data)
+        except ValueError:
+            self.counters.malformed_frames += 1
+            return []
+        out: list[Frame] = []
+        for d in self._nmt_targets[bus_index].get(target, ()):
+            out += d.on_nmt(command)
+        if command is co.NmtCommand.START:
+            self.ever_operational = True
+        return out
 
     def _on_sync(self, bus_index: int) -> list[Frame]:
-        if self._synced[bus_index]:
-            # a second SYNC on this bus before the others: this cycle is over for it
-            self._advance()
+        """SYNC_k on one bus: the synchronous cycle, top to bottom (docs/design.md §1.4).
+
+        RPDOs received since SYNC_{k−1} are latched in each drive (:meth:`dispatch`);
+        on SYNC_k:
+
+        0. a second SYNC on this bus before the other buses saw theirs: cycle k−1 is
+           over for it, the plant steps (4.) first;
+        1. the plant events due at t_k fire;
+        2. the first SYNC_k on any bus samples the plant at t_k, once for all buses
+           (encoder with the injected sensor faults, and the ground truth);
+        3. each drive of this bus applies its latched RPDO, samples its axis and
+           answers its TPDO(s);
+        4. once every bus has seen SYNC_k: publish the cycle, then the plant evolves
+           over [t_k, t_k + T] under the applied torques (zero-order hold).
+        """
+        if self._synced[bus_index]:  # 0.
+            self._step_plant()
         t = self.t
-        while self._events and self._events[0][0] <= t + 1e-12:
+        while self._events and self._events[0][0] <= t + 1e-12:  # 1.
             _, action, what = self._events.pop(0)
             action(self.plant)
             self.events_fired.append((t, what))
             if self.telemetry is not None:
                 self.telemetry.event(self.cycle * self._period_ns, "EVENT_OTHER", what)
             log.info("plant event at t=%.4f s: %s", t, what)
-        if self._sample is None:
+        if self._sample is None:  # 2.
             s = self.plant.measure()
             self._sample = (self._faulty(t, s.q), s.qdot)
             truth = self._truth = self.plant.truth()
@@ -186,13 +257,30 @@ class DriveGroup:
                 self.truth_pose.append(truth.pose)
         q, qdot = self._sample
         out: list[Frame] = []
-        for n in self.bus_nodes[bus_index]:
+        for n in self.bus_nodes[bus_index]:  # 3.
             a = self.axis_of[n]
             out += self.drives[n].on_sync(t, float(q[a]), float(qdot[a]))
         self._synced[bus_index] = True
-        if all(self._synced):
-            self._advance()
+        if all(self._synced):  # 4.
+            self._step_plant()
         return out
+
+    def _step_plant(self) -> None:
+        """Step 4 of :meth:`_on_sync`: publish cycle k, step the plant to t_{k+1}."""
+        if self.telemetry is not None:
+            self._publish()
+        torques = np.zeros(self.plant.n_axes)
+        brake = np.zeros(self.plant.n_axes, dtype=bool)
+        for n, d in self.drives.items():
+            a = self.axis_of[n]
+            torques[a] = d.torque
+            brake[a] = d.brake_engaged
+        self.plant.step(torques, self.period, brake)
+        self.cycle += 1
+        self.counters.cycles += 1
+        self._synced = [False] * len(self._synced)
+        self._sample = None
+        self._truth = None
 
     def _faulty(self, t: float, q: np.ndarray) -> np.ndarray:
         """The encoder reading with the injected sensor faults (none: ``q`` itself)."""
@@ -254,22 +342,6 @@ class DriveGroup:
         # the truth sampled at this cycle's first SYNC: the plant has not moved since
         truth = self._truth if self._truth is not None else self.plant.truth()
         tel.truth(t_ns, truth.q, truth.qdot, truth.pose, truth.twist)
-
-    def _advance(self) -> None:
-        if self.telemetry is not None:
-            self._publish()
-        torques = np.zeros(self.plant.n_axes)
-        brake = np.zeros(self.plant.n_axes, dtype=bool)
-        for n, d in self.drives.items():
-            a = self.axis_of[n]
-            torques[a] = d.torque
-            brake[a] = d.brake_engaged
-        self.plant.step(torques, self.period, brake)
-        self.cycle += 1
-        self.counters.cycles += 1
-        self._synced = [False] * len(self._synced)
-        self._sample = None
-        self._truth = None
 
     def comm_loss(self, code: int, bus_index: int | None = None) -> list[tuple[int, Frame]]:
         """Apply a communication-loss reaction to every drive (of one bus)."""
@@ -409,13 +481,14 @@ class EmulatorLoop:
                 while msg is not None:
                     last_frame = time.monotonic()
                     heard = True
-                    if msg.arbitration_id == co.SYNC_ID:
+                    route, frames = g.dispatch(b, msg.arbitration_id, bytes(msg.data))
+                    if route is Route.SYNC:
                         last_sync[b] = last_frame
                         sync_lost[b] = False
-                    elif msg.arbitration_id == co.heartbeat_id(g.master_node):
+                    elif route is Route.MASTER_HEARTBEAT:
                         last_master_hb[b] = last_frame
                         hb_lost[b] = False
-                    self._send(b, g.handle(b, msg.arbitration_id, bytes(msg.data)))
+                    self._send(b, frames)
                     msg = self.buses[b].recv(0.0)
             now = time.monotonic()
             if now >= next_hb:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drive_emulator.emulator import DriveGroup
+from drive_emulator.emulator import DriveGroup, Route
 from drive_emulator.plants.single_axis import SingleAxesPlant
 from hil.core.robots.single_axis import load_single_axes
 from protocols import canopen as co
@@ -114,6 +114,36 @@ def test_unknown_cob_ids_and_foreign_nodes_are_ignored_and_counted() -> None:
     # frames this process produces itself (multicast echoes) are not "unknown"
     g.handle(0, co.tpdo_id(1, 1), bytes(12))
     assert g.counters.unknown_frames == 3 and g.counters.echo_frames == 1
+
+
+def test_each_frame_is_routed_to_the_drive_of_its_own_bus_only() -> None:
+    plant = SingleAxesPlant(load_single_axes("demo2"))
+    plant.reset(0)
+    g = DriveGroup(plant, [[1], [2]], PERIOD)
+    # NMT to node 2 on bus 0 (where node 2 is not) starts nobody; on bus 1 it starts node 2
+    assert g.dispatch(0, co.NMT_ID, co.encode_nmt(co.NmtCommand.START, 2)) == (Route.NMT, [])
+    assert [d.nmt for d in g.drives.values()] == [co.NmtState.BOOTUP] * 2
+    g.handle(1, co.NMT_ID, co.encode_nmt(co.NmtCommand.START, 2))
+    assert g.drives[1].nmt is co.NmtState.BOOTUP and g.drives[2].nmt is co.NmtState.OPERATIONAL
+    # node 2's RPDO heard on bus 0 is unknown there; on bus 1 it is latched
+    assert g.dispatch(0, co.rpdo_id(1, 2), RPDO.encode(0x06, 0)) == (None, [])
+    assert g.counters.unknown_ids == {co.rpdo_id(1, 2): 1} and g.drives[2].counters.rpdos == 0
+    assert g.dispatch(1, co.rpdo_id(1, 2), RPDO.encode(0x06, 0)) == (Route.RPDO, [])
+    assert g.drives[2].counters.rpdos == 1
+    # the master's heartbeat is for the loop's supervision, an own TPDO is an echo
+    assert g.dispatch(0, co.heartbeat_id(127), bytes([5])) == (Route.MASTER_HEARTBEAT, [])
+    assert g.dispatch(1, co.tpdo_id(1, 1), bytes(12))[0] is Route.ECHO
+    assert g.counters.unknown_frames == 1 and g.counters.echo_frames == 1
+    # one SYNC per bus closes the cycle: the plant steps once
+    assert g.dispatch(0, co.SYNC_ID, b"")[0] is Route.SYNC and g.cycle == 0
+    g.handle(1, co.SYNC_ID, b"")
+    assert g.cycle == 1
+
+
+def test_a_master_node_id_shared_with_a_drive_is_refused() -> None:
+    plant = SingleAxesPlant(load_single_axes("demo2"))
+    with pytest.raises(ValueError, match="master node id 2 is also a drive node id"):
+        DriveGroup(plant, [[1, 2]], PERIOD, master_node=2)
 
 
 def test_illegal_controlword_leaves_the_state_unchanged() -> None:
