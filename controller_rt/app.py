@@ -1,17 +1,25 @@
 """What the controller process runs for a configuration: its controller, reference and
-model constants, chosen by the robot preset's kind."""
+model constants, chosen by the robot preset's kind (the kinds and their preset loaders are
+the registry ``hil.core.robots.kinds``; this module maps each to the controller's setup)."""
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from controller_rt.controllers.base import Controller, ReferenceTable
 from hil.core.config import RunConfig
+from hil.core.robots.kinds import RobotKind, check_covers, kind_record
 from hil.core.robots.presets import preset_kind
-from hil.core.robots.single_axis import load_single_axes
+
+if TYPE_CHECKING:
+    from hil.core.robots.hexapod.params import HexapodParams
+    from hil.core.robots.machine_tool_preset import MachineToolRun
+    from hil.core.robots.single_axis import SingleAxesParams
 
 log = logging.getLogger(__name__)
 
@@ -26,18 +34,14 @@ class ControlSetup:
 
 def build_setup(cfg: RunConfig) -> ControlSetup:
     """The controller, reference and constants for ``cfg.robot``."""
-    kind = preset_kind(cfg.robot)
-    builder = BUILDERS.get(kind)
-    if builder is None:
-        raise ValueError(f"robot {cfg.robot!r}: kind {kind!r} has no controller setup")
-    return builder(cfg)
+    record = kind_record(preset_kind(cfg.robot), cfg.robot)
+    return BUILDERS[record.kind](cfg, record.load(cfg.robot))
 
 
-def _single_axes(cfg: RunConfig) -> ControlSetup:
+def _single_axes(cfg: RunConfig, params: SingleAxesParams) -> ControlSetup:
     from controller_rt.controllers.pd import PdGravityController
     from controller_rt.trajectories.demo import demo_reference
 
-    params = load_single_axes(cfg.robot)
     if cfg.controller != "pd":
         raise ValueError(
             f"configuration field 'controller' = {cfg.controller!r} is not allowed for the "
@@ -55,14 +59,12 @@ def _single_axes(cfg: RunConfig) -> ControlSetup:
     )
 
 
-def _hexapod(cfg: RunConfig) -> ControlSetup:
+def _hexapod(cfg: RunConfig, params: HexapodParams) -> ControlSetup:
     from controller_rt.controllers.registry import controller_names, make_controller
     from controller_rt.trajectories.reference import build_reference
     from hil.core.robots.hexapod.dynamics import HexapodModel
-    from hil.core.robots.hexapod.params import load_hexapod_preset
     from hil.core.scenarios import resolve_scenario
 
-    params = load_hexapod_preset(cfg.robot)
     if cfg.controller not in controller_names():
         raise ValueError(
             f"configuration field 'controller' = {cfg.controller!r} is not allowed for the "
@@ -77,18 +79,16 @@ def _hexapod(cfg: RunConfig) -> ControlSetup:
     return ControlSetup(ctl, ref, np.full(6, params.k_alpha), g)
 
 
-def _machine_tool(cfg: RunConfig) -> ControlSetup:
+def _machine_tool(cfg: RunConfig, run: MachineToolRun) -> ControlSetup:
     from controller_rt.controllers.cascade import CascadeGains, CascadePPI
     from controller_rt.trajectories.machine_tool import path_from_preset, reference_table
     from hil.core.robots.machine_tool import gravity_torque
-    from hil.core.robots.machine_tool_preset import load_machine_tool_run
 
     if cfg.controller != "cascade":
         raise ValueError(
             f"configuration field 'controller' = {cfg.controller!r} is not allowed for the "
             f"{cfg.robot} robot: allowed: cascade"
         )
-    run = load_machine_tool_run(cfg.robot)
     if cfg.scenario != f"trajectory{run.trajectory}":
         # the drive emulator starts the plant on the preset's trajectory; another one
         # would start with a step of the reference
@@ -126,19 +126,17 @@ def _machine_tool(cfg: RunConfig) -> ControlSetup:
 LIFT_HEIGHT = 0.2
 
 
-def _lifting_axis(cfg: RunConfig) -> ControlSetup:
+def _lifting_axis(cfg: RunConfig, run: MachineToolRun) -> ControlSetup:
     """Scenario ``lift``: rest, then a jerk-limited rise of LIFT_HEIGHT (full size, scaled by
     λ_l in length and λ_t in time), then hold."""
     from controller_rt.controllers.cascade import CascadeGains, CascadePPI
     from controller_rt.trajectories.machine_tool import DoubleS
-    from hil.core.robots.machine_tool_preset import load_machine_tool_run
 
     if cfg.controller != "cascade" or cfg.scenario != "lift":
         raise ValueError(
             f"configuration fields controller = {cfg.controller!r}, scenario = "
             f"{cfg.scenario!r} are not allowed for the {cfg.robot} robot: allowed: cascade, lift"
         )
-    run = load_machine_tool_run(cfg.robot)
     p = run.lifting_axis
     tr = run.preset["trajectory"]
     prof = DoubleS(LIFT_HEIGHT, float(tr["v_max"]), float(tr["a_max"]), float(tr["j_max"]))
@@ -157,9 +155,11 @@ def _lifting_axis(cfg: RunConfig) -> ControlSetup:
     return ControlSetup(ctl, ref, np.array([p.n]), hold)
 
 
-BUILDERS = {
-    "single_axes": _single_axes,
-    "hexapod": _hexapod,
-    "machine_tool": _machine_tool,
-    "lifting_axis": _lifting_axis,
+#: kind (the registry hil.core.robots.kinds) -> setup from the kind's loaded preset
+BUILDERS: dict[RobotKind, Callable[[RunConfig, Any], ControlSetup]] = {
+    RobotKind.SINGLE_AXES: _single_axes,
+    RobotKind.HEXAPOD: _hexapod,
+    RobotKind.MACHINE_TOOL: _machine_tool,
+    RobotKind.LIFTING_AXIS: _lifting_axis,
 }
+check_covers(BUILDERS, "controller_rt.app.BUILDERS")

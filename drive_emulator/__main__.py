@@ -22,6 +22,7 @@ from hil.core import config as hcfg
 from hil.core.bus import BusConfigError, make_bus, parse_bus_spec
 from hil.core.faults.bus import injection_log, wrap_buses
 from hil.core.robots.hexapod.params import Body
+from hil.core.robots.kinds import RobotKind
 from hil.core.robots.presets import preset_kind
 from hil.core.scenarios import resolve_scenario, to_body
 from hil.core.telemetry.loop_publish import DriveTelemetry, make_sink
@@ -42,7 +43,7 @@ def plant_events(cfg: hcfg.RunConfig) -> list[PlantEvent]:
             ext[step.axis] = step.force
 
         events.append((step.t, apply, f"load step {step.force:+.0f} N on axis {step.axis}"))
-    if preset_kind(cfg.robot) == "hexapod":
+    if preset_kind(cfg.robot) == RobotKind.HEXAPOD:
         sc = resolve_scenario(cfg.robot, cfg.scenario)
         if cfg.duration < sc.duration:
             sc = sc.shortened(cfg.duration)

@@ -1,54 +1,51 @@
-"""Robot preset name -> plant. The preset file's ``kind`` picks the plant class."""
+"""Robot preset name -> plant. The preset file's ``kind`` picks the plant class; the
+kinds and their preset loaders are the registry ``hil.core.robots.kinds``, this module
+maps each kind to the drive side's plant class."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 from drive_emulator.plants.base import Plant
+from hil.core.robots.kinds import RobotKind, check_covers, kind_record
 from hil.core.robots.presets import preset_kind
 
 
-def _single_axes(name: str) -> Plant:
+def _single_axes(params: Any) -> Plant:
     from drive_emulator.plants.single_axis import SingleAxesPlant
-    from hil.core.robots.single_axis import load_single_axes
 
-    return SingleAxesPlant(load_single_axes(name))
+    return SingleAxesPlant(params)
 
 
-def _hexapod(name: str) -> Plant:
+def _hexapod(params: Any) -> Plant:
     from drive_emulator.plants.hexapod import HexapodPlant
-    from hil.core.robots.hexapod.params import load_hexapod_preset
 
-    return HexapodPlant(load_hexapod_preset(name))
+    return HexapodPlant(params)
 
 
-def _machine_tool(name: str) -> Plant:
+def _machine_tool(run: Any) -> Plant:
     from drive_emulator.plants.machine_tool import MachineToolPlant
-    from hil.core.robots.machine_tool_preset import load_machine_tool_run
 
-    run = load_machine_tool_run(name)
     return MachineToolPlant(run.machine_tool, q0=run.q0)
 
 
-def _lifting_axis(name: str) -> Plant:
+def _lifting_axis(run: Any) -> Plant:
     from drive_emulator.plants.machine_tool import LiftingAxisPlant
-    from hil.core.robots.machine_tool_preset import load_machine_tool_run
 
-    return LiftingAxisPlant(load_machine_tool_run(name).lifting_axis)
+    return LiftingAxisPlant(run.lifting_axis)
 
 
-BUILDERS: dict[str, Callable[[str], Plant]] = {
-    "single_axes": _single_axes,
-    "hexapod": _hexapod,
-    "machine_tool": _machine_tool,
-    "lifting_axis": _lifting_axis,
+#: kind -> plant from the kind's loaded preset (``KindRecord.load``)
+BUILDERS: dict[RobotKind, Callable[[Any], Plant]] = {
+    RobotKind.SINGLE_AXES: _single_axes,
+    RobotKind.HEXAPOD: _hexapod,
+    RobotKind.MACHINE_TOOL: _machine_tool,
+    RobotKind.LIFTING_AXIS: _lifting_axis,
 }
+check_covers(BUILDERS, "drive_emulator.plants.registry.BUILDERS")
 
 
 def make_plant(name: str) -> Plant:
-    kind = preset_kind(name)
-    if kind not in BUILDERS:
-        raise ValueError(
-            f"robot {name!r}: preset kind {kind!r} has no plant; have {sorted(BUILDERS)}"
-        )
-    return BUILDERS[kind](name)
+    record = kind_record(preset_kind(name), name)
+    return BUILDERS[record.kind](record.load(name))

@@ -118,9 +118,10 @@ def _fk_from_joints(rec: Recording, q: np.ndarray, x_d: np.ndarray) -> np.ndarra
         from hil.core.robots.hexapod.dynamics import HexapodModel
         from hil.core.robots.hexapod.kinematics import SingularPoseError
         from hil.core.robots.hexapod.params import load_hexapod_preset
+        from hil.core.robots.kinds import RobotKind
         from hil.core.robots.presets import preset_kind
 
-        if not robot or preset_kind(robot) != "hexapod":
+        if not robot or preset_kind(robot) != RobotKind.HEXAPOD:
             return np.zeros((0, 6))
         return HexapodModel(load_hexapod_preset(robot)).fk_series(q, x_d[0])
     except (ValueError, SingularPoseError):

@@ -1,14 +1,16 @@
-"""Locating robot presets (TOML files under ``hil/presets``) and reading their kind."""
+"""Locating robot presets (TOML files under ``hil/presets``) and reading their kind; what
+each kind means is in the registry ``hil.core.robots.kinds``."""
 
 from __future__ import annotations
 
 import tomllib
 from pathlib import Path
 
+from hil.core.robots.kinds import KINDS, kind_record
 from hil.presets import PRESET_DIR
 
 PRESETS = PRESET_DIR
-ROBOT_KINDS = ("single_axes", "hexapod", "machine_tool", "lifting_axis")
+ROBOT_KINDS = tuple(k.value for k in KINDS)  # the registry: hil.core.robots.kinds
 
 
 def preset_path(name: str | Path) -> Path:
@@ -39,42 +41,21 @@ def known_robots() -> list[str]:
 
 
 DEFAULTS: dict[str, tuple[str, str]] = {  # kind -> (default controller, default scenario)
-    "single_axes": ("pd", "demo"),
-    "hexapod": ("afbsmc", "nominal"),
-    "machine_tool": ("cascade", "trajectory1"),
-    "lifting_axis": ("cascade", "lift"),
+    str(k): (r.default_controller, r.default_scenario) for k, r in KINDS.items()
 }
 
 
 def axis_count(name: str | Path) -> int:
     """Number of motors (drives) of robot ``name``."""
     data = tomllib.loads(preset_path(name).read_text())
-    kind = data.get("kind")
-    if kind == "single_axes":
-        return len(data.get("axis", []))
-    counts = {"hexapod": 6, "machine_tool": 2, "lifting_axis": 1}
-    if kind not in counts:
-        raise ValueError(f"robot {str(name)!r}: kind {kind!r} is not one of {ROBOT_KINDS}")
-    return counts[str(kind)]
+    return kind_record(data.get("kind"), name).axes(data)
 
 
 def k_alpha_of(name: str | Path) -> list[float] | None:
     """Motor angle per joint metre (rad/m) of each motor of robot ``name``; None if the
     preset kind does not define it here."""
     kind = preset_kind(name)
-    if kind == "single_axes":
-        from hil.core.robots.single_axis import load_single_axes
-
-        return [a.k_alpha for a in load_single_axes(name).axes]
-    if kind == "hexapod":
-        from hil.core.robots.hexapod.params import load_hexapod_preset
-
-        return [load_hexapod_preset(name).k_alpha] * 6
-    if kind in ("machine_tool", "lifting_axis"):
-        from hil.core.robots.machine_tool_preset import load_machine_tool_run
-
-        run = load_machine_tool_run(name)
-        if kind == "lifting_axis":
-            return [run.lifting_axis.n]
-        return [run.machine_tool.n] * 2
-    return None
+    if kind not in ROBOT_KINDS:
+        return None
+    record = kind_record(kind, name)
+    return record.k_alpha(record.load(name))
