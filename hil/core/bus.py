@@ -17,6 +17,7 @@ from __future__ import annotations
 import logging
 import os
 import random
+import select
 import socket
 import struct
 import time
@@ -25,15 +26,14 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import can
-from can.interfaces.udp_multicast import UdpMulticastBus
-from can.interfaces.udp_multicast.bus import GeneralPurposeUdpMulticastBus
-from can.interfaces.udp_multicast.utils import is_msgpack_installed, pack_message, unpack_message
+import msgpack
 
 log = logging.getLogger(__name__)
 
 KNOWN_INTERFACES = ("auto", "socketcan", "udp_multicast", "virtual")
 DEFAULT_UDP_PORT = 43113
 LOOPBACK = "127.0.0.1"
+DEFAULT_GROUP_IPV4 = "239.74.163.2"  # python-can udp_multicast's default group
 
 
 class BusConfigError(ValueError):
@@ -128,7 +128,7 @@ def default_bus_spec(fd: bool = True, channel: str = "vcan0", fresh: bool = Fals
     if ok:
         log.info("bus: socketcan on %s (%s)", channel, why)
         return BusSpec("socketcan", channel, fd=fd)
-    group = fresh_multicast_group() if fresh else UdpMulticastBus.DEFAULT_GROUP_IPv4
+    group = fresh_multicast_group() if fresh else DEFAULT_GROUP_IPV4
     log.info("bus: udp_multicast on %s, loopback only (%s)", group, why)
     return BusSpec("udp_multicast", group, fd=fd, port=DEFAULT_UDP_PORT)
 
@@ -149,68 +149,71 @@ def derive_specs(first: BusSpec, count: int) -> list[BusSpec]:
     return specs
 
 
-class _LoopbackGroup(GeneralPurposeUdpMulticastBus):
-    """python-can's multicast socket, joined and sent on the loopback interface only."""
+class LoopbackUdpMulticastBus(can.BusABC):
+    """The ``hil_udp`` python-can interface: CAN (FD) frames as UDP datagrams on an IPv4
+    multicast group kept on the loopback interface (joined and sent on 127.0.0.1, TTL 0).
 
-    def _create_socket(self, address_family: socket.AddressFamily) -> socket.socket:
-        if address_family != socket.AF_INET:
-            raise OSError("loopback multicast is IPv4 only here")
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, struct.pack("@I", 0))
-            sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(LOOPBACK))
-            sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            if hasattr(socket, "SO_REUSEPORT"):
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
-            try:
-                sock.setsockopt(socket.SOL_SOCKET, 35, 1)  # SO_TIMESTAMPNS
-                self.timestamp_nanosecond = True
-            except OSError:
-                self.timestamp_nanosecond = False
-            sock.bind((self.group, self.port))
-            mreq = socket.inet_aton(self.group) + socket.inet_aton(LOOPBACK)
-            sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, mreq)
-            return sock
-        except OSError as error:
-            sock.close()
-            raise can.CanInitializationError(
-                f"could not open loopback multicast {self.group}:{self.port}: {error}"
-            ) from error
+    Wire-compatible with python-can's stock ``udp_multicast`` interface (one msgpack map
+    per frame, same keys), so a stock peer on the same group and port hears this bus and
+    is heard by it. Unlike the stock bus it does not echo: multicast loopback delivers a
+    socket's own datagrams back to it (in order), so each sent datagram is remembered
+    until its copy arrives and that copy is dropped before it is unpacked; a node receives
+    only what others sent, as ``receive_own_messages=False`` means on CAN.
 
+    Built by ``can.Bus(interface="hil_udp", channel="GROUP[:PORT]", fd=True)`` through
+    the ``can.interface`` entry point, so stock tools join a run's bus:
+    ``python -m can.logger -i hil_udp -c 239.255.1.2:43113``.
+    """
 
-class LoopbackUdpMulticastBus(UdpMulticastBus):
-    """python-can's ``udp_multicast`` bus kept on loopback, wire-compatible with the
-    stock interface (same msgpack datagrams), without its echo: the stock bus delivers
-    every frame a process sends back to that process. Here each sent datagram is
-    remembered until its loopback copy arrives and that copy is dropped before it is
-    unpacked (multicast loopback delivers a socket's own datagrams in order), so a node
-    receives only what others sent, as ``receive_own_messages=False`` means on CAN."""
-
-    def __init__(self, channel: str, port: int = DEFAULT_UDP_PORT, fd: bool = True, **kw: Any):
-        is_msgpack_installed()
-        can.BusABC.__init__(self, channel, **kw)
-        self._multicast = _LoopbackGroup(channel, port, 0)
-        self._can_protocol = can.CanProtocol.CAN_FD if fd else can.CanProtocol.CAN_20
+    def __init__(
+        self,
+        channel: str = DEFAULT_GROUP_IPV4,
+        port: int | None = None,
+        fd: bool = True,
+        receive_own_messages: bool = False,
+        **kwargs: Any,
+    ) -> None:
+        group, _, port_text = str(channel).partition(":")
+        if port is None:
+            port = int(port_text) if port_text else DEFAULT_UDP_PORT
+        self.group, self.port = group, int(port)
+        self._own = receive_own_messages
         self._echoes: dict[bytes, int] = {}
         self.echoes_dropped = 0
+        self._sock = _loopback_socket(self.group, self.port)
+        self._can_protocol = can.CanProtocol.CAN_FD if fd else can.CanProtocol.CAN_20
+        self.channel_info = f"hil_udp {self.group}:{self.port} (loopback)"
+        super().__init__(channel=channel, **kwargs)
+
+    def fileno(self) -> int:
+        return self._sock.fileno()
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if self._can_protocol is not can.CanProtocol.CAN_FD and msg.is_fd:
             raise can.CanOperationError("cannot send FD message over bus with CAN FD disabled")
-        data = pack_message(msg)
-        self._echoes[data] = self._echoes.get(data, 0) + 1
-        self._multicast.send(data, timeout)
+        data = pack_frame(msg)
+        if not self._own:
+            self._echoes[data] = self._echoes.get(data, 0) + 1
+        if timeout is not None:
+            _, ready, _ = select.select([], [self._sock], [], timeout)
+            if not ready:
+                raise can.CanOperationError(f"send timed out after {timeout} s")
+        try:
+            self._sock.sendto(data, (self.group, self.port))
+        except OSError as exc:
+            raise can.CanOperationError(f"could not send to {self.group}:{self.port}") from exc
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         end = None if timeout is None else time.monotonic() + timeout
         while True:
             left = None if end is None else max(0.0, end - time.monotonic())
-            result = self._multicast.recv(left)
-            if not result:
+            ready, _, _ = select.select([self._sock], [], [], left)
+            if not ready:
                 return None, False
-            data, _, timestamp = result
+            try:
+                data, ancillary, _, _ = self._sock.recvmsg(1 << 16, _CMSG_SPACE)
+            except OSError as exc:
+                raise can.CanOperationError("could not receive a datagram") from exc
             pending = self._echoes.get(data)
             if pending:
                 if pending == 1:
@@ -220,48 +223,131 @@ class LoopbackUdpMulticastBus(UdpMulticastBus):
                 self.echoes_dropped += 1
                 continue
             try:
-                msg = unpack_message(data, replace={"timestamp": timestamp}, check=True)
+                msg = unpack_frame(data, _timestamp(ancillary))
             except Exception as exc:
                 raise can.CanOperationError("could not unpack received message") from exc
             if self._can_protocol is not can.CanProtocol.CAN_FD and msg.is_fd:
                 continue
             return msg, False
 
+    def shutdown(self) -> None:
+        if self._is_shutdown:
+            return
+        super().shutdown()
+        self._sock.close()
+
+    @staticmethod
+    def _detect_available_configs() -> list[can.typechecking.AutoDetectedConfig]:
+        return [{"interface": "hil_udp", "channel": f"{DEFAULT_GROUP_IPV4}:{DEFAULT_UDP_PORT}"}]
+
+
+# The stock udp_multicast datagram: one msgpack map per frame with these keys.
+_WIRE_KEYS = (
+    "timestamp",
+    "arbitration_id",
+    "is_extended_id",
+    "is_remote_frame",
+    "is_error_frame",
+    "channel",
+    "dlc",
+    "data",
+    "is_fd",
+    "bitrate_switch",
+    "error_state_indicator",
+)
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+_TIMESPEC = struct.Struct("@ll")
+_CMSG_SPACE = socket.CMSG_SPACE(_TIMESPEC.size)
+
+
+def pack_frame(msg: can.Message) -> bytes:
+    """``msg`` as a python-can ``udp_multicast`` datagram."""
+    packed = msgpack.packb({k: getattr(msg, k) for k in _WIRE_KEYS}, use_bin_type=True)
+    return bytes(packed)
+
+
+def unpack_frame(data: bytes, timestamp: float) -> can.Message:
+    """The frame of a python-can ``udp_multicast`` datagram, stamped ``timestamp``."""
+    fields_ = msgpack.unpackb(data, raw=False)
+    fields_["timestamp"] = timestamp
+    return can.Message(check=True, **fields_)
+
+
+def _timestamp(ancillary: list[tuple[int, int, bytes]]) -> float:
+    for level, kind, payload in ancillary:
+        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
+            sec, nsec = _TIMESPEC.unpack(payload[: _TIMESPEC.size])
+            return sec + nsec * 1e-9
+    return time.time()
+
+
+def _loopback_socket(group: str, port: int) -> socket.socket:
+    """A UDP socket joined to ``group`` on loopback, sending there with TTL 0."""
+    try:
+        if socket.inet_aton(group)[0] & 0xF0 != 0xE0:
+            raise OSError("not in 224.0.0.0/4")
+    except OSError as exc:
+        raise can.CanInitializationError(
+            f"hil_udp: channel = {group!r}: expected an IPv4 multicast group (224.0.0.0/4)"
+        ) from exc
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, struct.pack("@I", 0))
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(LOOPBACK))
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        if hasattr(socket, "SO_REUSEPORT"):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+        except OSError as exc:  # then frames are stamped on reception by time.time()
+            log.debug("hil_udp: no SO_TIMESTAMPNS (%s)", exc)
+        sock.bind((group, port))
+        mreq = socket.inet_aton(group) + socket.inet_aton(LOOPBACK)
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, mreq)
+        return sock
+    except OSError as error:
+        sock.close()
+        raise can.CanInitializationError(
+            f"could not open loopback multicast {group}:{port}: {error}"
+        ) from error
+
+
+# The python-can interface each spec interface is opened with: the project's own
+# loopback multicast bus (registered as ``hil_udp`` through the ``can.interface`` entry
+# point in pyproject.toml) for udp_multicast specs, the interface of that name otherwise.
+_INTERFACE = {"udp_multicast": "hil_udp"}
+
+
+def _bus_kwargs(spec: BusSpec) -> dict[str, Any]:
+    if spec.interface == "udp_multicast":
+        return {"port": spec.port or DEFAULT_UDP_PORT, "fd": spec.fd}
+    if spec.interface == "socketcan":
+        return {"fd": spec.fd, "receive_own_messages": False}
+    if spec.interface == "virtual":
+        protocol = can.CanProtocol.CAN_FD if spec.fd else can.CanProtocol.CAN_20
+        return {"receive_own_messages": False, "protocol": protocol}
+    return {"fd": spec.fd, "bitrate": spec.bitrate, "data_bitrate": spec.data_bitrate}
+
 
 def make_bus(spec: BusSpec, can_filters: Sequence[dict[str, int]] | None = None) -> can.BusABC:
-    """Open the bus ``spec`` names. Kernel filters are used where the interface has them."""
+    """Open the bus ``spec`` names with ``can.Bus``. Kernel filters are used where the
+    interface has them. python-can's configuration files are ignored: the spec is all."""
+    interface = _INTERFACE.get(spec.interface, spec.interface)
+    kwargs = {**_bus_kwargs(spec), **spec.options}
     filters = list(can_filters) if can_filters is not None else None
     try:
-        if spec.interface == "udp_multicast":
-            return LoopbackUdpMulticastBus(
-                spec.channel, port=spec.port or DEFAULT_UDP_PORT, fd=spec.fd, can_filters=filters
-            )
-        if spec.interface == "socketcan":
-            return can.Bus(
-                interface="socketcan",
-                channel=spec.channel,
-                fd=spec.fd,
-                can_filters=filters,
-                receive_own_messages=False,
-                **spec.options,
-            )
-        if spec.interface == "virtual":
-            return can.Bus(
-                interface="virtual",
-                channel=spec.channel,
-                can_filters=filters,
-                receive_own_messages=False,
-                protocol=can.CanProtocol.CAN_FD if spec.fd else can.CanProtocol.CAN_20,
-                **spec.options,
-            )
+        if interface == "hil_udp" and interface not in can.VALID_INTERFACES:
+            # metadata of an install older than the entry point (pip install -e . renews it)
+            log.debug("bus: hil_udp is not a registered python-can interface; built directly")
+            return LoopbackUdpMulticastBus(spec.channel, can_filters=filters, **kwargs)
         return can.Bus(
-            interface=spec.interface,
+            interface=interface,
             channel=spec.channel,
-            fd=spec.fd,
-            bitrate=spec.bitrate,
-            data_bitrate=spec.data_bitrate,
             can_filters=filters,
-            **spec.options,
+            ignore_config=True,
+            **kwargs,
         )
     except (can.CanError, OSError, ValueError) as exc:
         raise BusConfigError(f"cannot open bus {spec}: {exc}") from exc

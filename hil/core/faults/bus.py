@@ -1,7 +1,12 @@
 """The I/O edge of wire fault injection: :class:`FaultyBus`, a ``can.BusABC`` around a real
 bus that runs every frame it sends or receives through a
 :class:`hil.core.faults.injector.FaultInjector` (see that module for the semantics:
-holding, release, determinism, cycle counting). See docs/design.md §5."""
+holding, release, determinism, cycle counting). See docs/design.md §5.
+
+It is also the ``hil_faulty`` python-can interface (``can.interface`` entry point): the
+channel names the real bus as a bus spec and ``faults`` the rules in the compact
+``--fault`` form, ``;``-separated, e.g. ``can.Bus(interface="hil_faulty",
+channel="udp_multicast:239.255.1.2:43113", faults="drop:cob_ids=0x181,p=0.5", seed=3)``."""
 
 from __future__ import annotations
 
@@ -12,12 +17,14 @@ from collections.abc import Iterable, Sequence
 
 import can
 
+from hil.core.bus import make_bus, parse_bus_spec
 from hil.core.faults.injector import RX, TX, Clock, FaultInjector, Injection, Release
 from hil.core.faults.schedule import (
     PROCESSES,
     FaultSchedule,
     FaultScheduleError,
     WireFault,
+    parse_fault_spec,
 )
 from hil.core.faults.timer import Waker
 
@@ -28,8 +35,11 @@ class FaultyBus(can.BusABC):
     """A bus that injects wire faults on the frames it sends and receives.
 
     Args:
-        inner: the real bus (owned: shut down with this one).
-        faults: the wire fault rules for this bus (e.g. ``schedule.wire_for(at, i)``).
+        inner: the real bus (owned: shut down with this one), or a bus spec string
+            (:func:`hil.core.bus.parse_bus_spec`) of the bus to open, as ``can.Bus``
+            passes its channel.
+        faults: the wire fault rules for this bus (e.g. ``schedule.wire_for(at, i)``), or
+            compact ``--fault`` specs separated by ``;``.
         seed: the run's seed.
         clock: integer-nanosecond monotonic clock for the fault decisions and due times
             (tests pass a controlled one; a lockstep run may pass emulated time).
@@ -47,13 +57,19 @@ class FaultyBus(can.BusABC):
 
     def __init__(
         self,
-        inner: can.BusABC,
-        faults: Sequence[WireFault],
-        seed: int,
+        inner: can.BusABC | str,
+        faults: Sequence[WireFault] | str = (),
+        seed: int = 0,
         clock: Clock | None = None,
         label: str | None = None,
         can_filters: can.typechecking.CanFilters | None = None,
+        fd: bool = True,
+        **kwargs: object,
     ) -> None:
+        if isinstance(faults, str):
+            faults = _wire_faults(faults)
+        if isinstance(inner, str):
+            inner = make_bus(parse_bus_spec(inner, fd=fd))
         self.inner = inner
         self.injector = FaultInjector(faults, seed, clock, label or str(inner.channel_info))
         self._custom_clock = clock is not None
@@ -63,7 +79,7 @@ class FaultyBus(can.BusABC):
         self.discarded = 0
         self.channel_info = f"faulty({inner.channel_info})"
         self._can_protocol = inner.protocol
-        super().__init__(channel=self.channel_info, can_filters=can_filters)
+        super().__init__(channel=self.channel_info, can_filters=can_filters, **kwargs)
 
     @property
     def injections(self) -> list[Injection]:
@@ -189,6 +205,17 @@ class FaultyBus(can.BusABC):
             self._waker.close()
             self._waker = None
         self.inner.shutdown()
+
+
+def _wire_faults(text: str) -> list[WireFault]:
+    """The wire faults of ``;``-separated compact specs (the ``hil_faulty`` faults)."""
+    out: list[WireFault] = []
+    for i, spec in enumerate(filter(None, (t.strip() for t in text.split(";")))):
+        f = parse_fault_spec(spec, i)
+        if not isinstance(f, WireFault):
+            raise FaultScheduleError(f"hil_faulty fault[{i}]", "kind", spec, "a wire fault")
+        out.append(f)
+    return out
 
 
 def wrap_buses(
