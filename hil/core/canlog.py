@@ -12,6 +12,10 @@ Each frame is tagged with its bus: the SocketCAN interface name (``vcan0``), or
 ``can<i>`` for the i-th bus of another interface (a multicast group is not a name
 candump or an ASC channel number can carry). In ``.asc`` the channel is the bus index
 + 1 (ASC numbers channels from 1; python-can's reader gives the index back).
+
+Without ``hil run``, python-can's own tools join a run's loopback multicast bus through
+the ``hil_udp`` interface: ``python -m can.logger -i hil_udp -c GROUP:PORT --fd``
+(or ``python -m can.viewer`` with the same arguments).
 """
 
 from __future__ import annotations
