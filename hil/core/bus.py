@@ -28,6 +28,8 @@ from typing import Any
 import can
 import msgpack
 
+from hil.core.validate import ValidationError, int_in
+
 log = logging.getLogger(__name__)
 
 KNOWN_INTERFACES = ("auto", "socketcan", "udp_multicast", "virtual")
@@ -36,8 +38,9 @@ LOOPBACK = "127.0.0.1"
 DEFAULT_GROUP_IPV4 = "239.74.163.2"  # python-can udp_multicast's default group
 
 
-class BusConfigError(ValueError):
-    """A bus specification that cannot be used, with what is allowed."""
+class BusConfigError(ValidationError):
+    """A bus specification that cannot be used: the spec, the field, the value and what
+    is allowed (:class:`hil.core.validate.ValidationError`)."""
 
 
 @dataclass(frozen=True)
@@ -59,13 +62,18 @@ class BusSpec:
 
 def parse_bus_spec(text: str, fd: bool = True, fresh: bool = False) -> BusSpec:
     """Parse ``INTERFACE[:CHANNEL[:PORT]]``; ``auto`` resolves to the machine's default."""
+    where = f"bus {text!r}"
     parts = text.strip().split(":")
     iface = parts[0]
     if not iface:
-        raise BusConfigError(f"bus {text!r}: empty interface name; allowed: {KNOWN_INTERFACES}")
+        raise BusConfigError(
+            where, "interface", iface, f"one of {', '.join(KNOWN_INTERFACES)} (not empty)"
+        )
     if iface == "auto":
         if len(parts) > 1:
-            raise BusConfigError(f"bus {text!r}: 'auto' takes no channel")
+            raise BusConfigError(
+                where, "channel", ":".join(parts[1:]), "none ('auto' takes no channel)"
+            )
         return default_bus_spec(fd=fd, fresh=fresh)
     if iface == "udp_multicast":
         channel = parts[1] if len(parts) > 1 and parts[1] else fresh_multicast_group()
@@ -74,15 +82,14 @@ def parse_bus_spec(text: str, fd: bool = True, fresh: bool = False) -> BusSpec:
             try:
                 port = int(parts[2])
             except ValueError:
-                raise BusConfigError(f"bus {text!r}: port {parts[2]!r} is not an integer") from None
-            if not 1024 <= port <= 65535:
-                raise BusConfigError(f"bus {text!r}: port {port} outside 1024..65535")
+                raise BusConfigError(where, "port", parts[2], "an integer in 1024..65535") from None
+            int_in(where, "port", port, 1024, 65535, BusConfigError)
         try:
             if not socket.inet_aton(channel)[0] & 0xF0 == 0xE0:
                 raise OSError
         except OSError:
             raise BusConfigError(
-                f"bus {text!r}: channel {channel!r} is not an IPv4 multicast group (224.0.0.0/4)"
+                where, "channel", channel, "an IPv4 multicast group (224.0.0.0/4)"
             ) from None
         return BusSpec("udp_multicast", channel, fd=fd, port=port)
     if iface == "socketcan":
@@ -91,9 +98,11 @@ def parse_bus_spec(text: str, fd: bool = True, fresh: bool = False) -> BusSpec:
         return BusSpec("virtual", parts[1] if len(parts) > 1 else "hil", fd=fd)
     if iface not in can.VALID_INTERFACES:
         raise BusConfigError(
-            f"bus {text!r}: unknown interface {iface!r}; allowed: auto, socketcan, "
-            "udp_multicast, virtual or a python-can interface "
-            f"({', '.join(sorted(can.VALID_INTERFACES))})"
+            where,
+            "interface",
+            iface,
+            f"one of {', '.join(KNOWN_INTERFACES)} or a python-can interface "
+            f"({', '.join(sorted(can.VALID_INTERFACES))})",
         )
     return BusSpec(iface, ":".join(parts[1:]), fd=fd)
 
@@ -350,7 +359,9 @@ def make_bus(spec: BusSpec, can_filters: Sequence[dict[str, int]] | None = None)
             **kwargs,
         )
     except (can.CanError, OSError, ValueError) as exc:
-        raise BusConfigError(f"cannot open bus {spec}: {exc}") from exc
+        raise BusConfigError(
+            f"bus {str(spec)!r}", "channel", spec.channel, f"a bus that opens (it said: {exc})"
+        ) from exc
 
 
 _FD_FUNCTIONS = (0x180, 0x200, 0x280, 0x300, 0x380, 0x400, 0x480, 0x500)

@@ -15,17 +15,22 @@ from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from hil.core.validate import ValidationError, boolean
+
 MODES = ("lockstep", "realtime")
 
 
-class ConfigError(ValueError):
-    """A configuration value that is not allowed."""
+class ConfigError(ValidationError):
+    """A configuration value that is not allowed (:class:`hil.core.validate.ValidationError`,
+    ``where`` is "configuration" unless the value came from elsewhere)."""
 
-    def __init__(self, field_name: str, value: object, allowed: str) -> None:
-        self.field = field_name
-        super().__init__(
-            f"configuration field {field_name!r} = {value!r} is not allowed: {allowed}"
-        )
+    def __init__(
+        self, field_name: str, value: object, allowed: str, where: str = "configuration"
+    ) -> None:
+        super().__init__(where, field_name, value, allowed)
+
+    def __reduce__(self) -> tuple[type, tuple[object, ...]]:
+        return type(self), (self.field, self.value, self.allowed, self.where)
 
 
 @dataclass(frozen=True)
@@ -117,9 +122,7 @@ def _coerce(name: str, value: Any) -> Any:
     typ = str if default is None or default is MISSING else type(default)
     if typ is bool:
         if isinstance(value, str):
-            if value.lower() not in ("true", "false", "1", "0", "yes", "no"):
-                raise ConfigError(name, value, "true or false")
-            return value.lower() in ("true", "1", "yes")
+            return boolean("configuration", name, value, ConfigError)
         return bool(value)
     try:
         return typ(value)
@@ -222,7 +225,7 @@ def resolve(cfg: RunConfig) -> RunConfig:
         kind = preset_kind(cfg.robot)
         n = axis_count(cfg.robot)
     except ValueError as exc:
-        raise ConfigError("robot", cfg.robot, str(exc)) from None
+        raise ConfigError("robot", cfg.robot, f"a known robot ({exc})") from None
     controller, scenario = DEFAULTS[kind]
     nodes = cfg.node_ids or tuple(range(1, n + 1))
     if len(nodes) != n:
@@ -276,7 +279,7 @@ def fault_schedule(cfg: RunConfig):  # type: ignore[no-untyped-def]
         schedule = load_schedule(path)
         return schedule.single(cfg.fault) if cfg.fault else schedule
     except FaultScheduleError as exc:
-        raise ConfigError("faults", cfg.faults, str(exc)) from None
+        raise ConfigError("faults", cfg.faults, f"a valid fault schedule ({exc})") from None
     except OSError as exc:
         raise ConfigError("faults", cfg.faults, f"a readable schedule file ({exc})") from None
 

@@ -70,6 +70,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from hil.core.validate import ValidationError, choice, int_in, int_list, number
 from hil.presets import PRESET_DIR
 from protocols.canopen import SYNC_ID
 from protocols.units import FD_LENGTHS
@@ -137,16 +138,9 @@ _KIND_FIELDS: dict[str, tuple[str, ...]] = {
 }
 
 
-class FaultScheduleError(ValueError):
+class FaultScheduleError(ValidationError):
     """A schedule entry that cannot be used: names the entry, the field, the value and
-    what is allowed."""
-
-    def __init__(self, where: str, field_name: str, value: object, allowed: str) -> None:
-        self.where = where
-        self.field = field_name
-        self.value = value
-        self.allowed = allowed
-        super().__init__(f"{where}: {field_name} = {value!r}: {allowed}")
+    what is allowed (:class:`hil.core.validate.ValidationError`)."""
 
 
 @dataclass(frozen=True)
@@ -263,25 +257,13 @@ class FaultSchedule:
 
 # -- validation helpers --------------------------------------------------------------
 def _int(where: str, key: str, v: object, lo: int | None = None, hi: int | None = None) -> int:
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise FaultScheduleError(where, key, v, "an integer")
-    if (lo is not None and v < lo) or (hi is not None and v > hi):
-        lo_s = "-inf" if lo is None else str(lo)
-        hi_s = "inf" if hi is None else str(hi)
-        raise FaultScheduleError(where, key, v, f"an integer in {lo_s}..{hi_s}")
-    return v
+    return int_in(where, key, v, lo, hi, FaultScheduleError)
 
 
 def _float(
     where: str, key: str, v: object, lo: float = 0.0, hi: float | None = None, open_lo: bool = False
 ) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float):
-        raise FaultScheduleError(where, key, v, "a number")
-    x = float(v)
-    if x != x or (x <= lo if open_lo else x < lo) or (hi is not None and x > hi):
-        bound = f"{'>' if open_lo else '>='} {lo}" + (f" and <= {hi}" if hi is not None else "")
-        raise FaultScheduleError(where, key, v, f"a number {bound}")
-    return x
+    return number(where, key, v, lo, hi, open_lo, FaultScheduleError)
 
 
 def _cob(where: str, key: str, v: object) -> int:
@@ -291,15 +273,11 @@ def _cob(where: str, key: str, v: object) -> int:
 
 
 def _int_list(where: str, key: str, v: object, lo: int, hi: int | None = None) -> tuple[int, ...]:
-    if not isinstance(v, list | tuple) or not v:
-        raise FaultScheduleError(where, key, v, "a non-empty list of integers")
-    return tuple(_int(where, key, x, lo, hi) for x in v)
+    return int_list(where, key, v, lo, hi, FaultScheduleError)
 
 
 def _choice(where: str, key: str, v: object, allowed: tuple[str, ...]) -> str:
-    if v not in allowed:
-        raise FaultScheduleError(where, key, v, f"one of {', '.join(allowed)}")
-    return str(v)
+    return choice(where, key, v, allowed, FaultScheduleError)
 
 
 def _window(where: str, lo_key: str, hi_key: str, lo: object, hi: object) -> tuple[Any, Any]:
@@ -331,7 +309,9 @@ def parse_fault(d: Mapping[str, Any], index: int = 0, source: str = "<schedule>"
         raise FaultScheduleError(where, "fault", d, "a table")
     kind = d.get("kind")
     if kind is None:
-        raise FaultScheduleError(where, "kind", None, "required")
+        raise FaultScheduleError(
+            where, "kind", None, f"one of {', '.join(WIRE_KINDS + OTHER_KINDS)} (required)"
+        )
     _choice(where, "kind", kind, WIRE_KINDS + OTHER_KINDS)
     name = d.get("name", f"{kind}#{index}")
     if not isinstance(name, str) or not name:
@@ -348,7 +328,10 @@ def parse_fault(d: Mapping[str, Any], index: int = 0, source: str = "<schedule>"
     for key in d:
         if key not in allowed:
             raise FaultScheduleError(
-                where, key, d[key], f"not a field of kind {kind!r}; allowed: {', '.join(allowed)}"
+                where,
+                key,
+                d[key],
+                f"no {key} (not a field of kind {kind!r}; allowed: {', '.join(allowed)})",
             )
     kw: dict[str, Any] = {"name": name, "kind": kind, "expect": expect}
     if "at" in d:
@@ -358,7 +341,9 @@ def parse_fault(d: Mapping[str, Any], index: int = 0, source: str = "<schedule>"
     if "direction" in d:
         kw["direction"] = _choice(where, "direction", d["direction"], DIRECTIONS)
     if "cob_ids" in d and "cob_range" in d:
-        raise FaultScheduleError(where, "cob_range", d["cob_range"], "not with cob_ids (one)")
+        raise FaultScheduleError(
+            where, "cob_range", d["cob_range"], "no cob_range (not with cob_ids: give one)"
+        )
     if "cob_ids" in d:
         v = d["cob_ids"]
         if not isinstance(v, list | tuple) or not v:
@@ -398,7 +383,9 @@ def parse_fault(d: Mapping[str, Any], index: int = 0, source: str = "<schedule>"
 
     if kind == "burst_loss":
         if "burst" not in d:
-            raise FaultScheduleError(where, "burst", None, "required: frames per burst (>= 1)")
+            raise FaultScheduleError(
+                where, "burst", None, "frames per burst, an integer >= 1 (required)"
+            )
         kw["burst"] = _int(where, "burst", d["burst"], 1)
     if kind in ("delay", "jitter", "reorder") and "max_hold_s" in d:
         kw["max_hold_s"] = _float(where, "max_hold_s", d["max_hold_s"], 0.0, open_lo=True)
@@ -414,7 +401,7 @@ def parse_fault(d: Mapping[str, Any], index: int = 0, source: str = "<schedule>"
             kw["delay_frames"] = _int(where, "delay_frames", d["delay_frames"], 1)
         for key in ("max_hold_s", "after_cob_id"):
             if has_s and key in d:
-                raise FaultScheduleError(where, key, d[key], "only with delay_frames")
+                raise FaultScheduleError(where, key, d[key], f"no {key} (only with delay_frames)")
         if "after_cob_id" in d:
             kw["after_cob_id"] = _cob(where, "after_cob_id", d["after_cob_id"])
     if kind == "jitter":
@@ -430,14 +417,18 @@ def parse_fault(d: Mapping[str, Any], index: int = 0, source: str = "<schedule>"
         else:
             kw["jitter_frames"] = _int(where, "jitter_frames", d["jitter_frames"], 1)
             if "delay_s" in d:
-                raise FaultScheduleError(where, "delay_s", d["delay_s"], "only with jitter_s")
+                raise FaultScheduleError(
+                    where, "delay_s", d["delay_s"], "no delay_s (only with jitter_s)"
+                )
     if kind == "corrupt":
         if not any(k in d for k in ("flip_bits", "bits", "length")):
             raise FaultScheduleError(
                 where, "flip_bits", None, "at least one of flip_bits, bits, length"
             )
         if "flip_bits" in d and "bits" in d:
-            raise FaultScheduleError(where, "bits", d["bits"], "not with flip_bits (one)")
+            raise FaultScheduleError(
+                where, "bits", d["bits"], "no bits (not with flip_bits: give one)"
+            )
         if "flip_bits" in d:
             kw["flip_bits"] = _int(where, "flip_bits", d["flip_bits"], 1, 512)
         if "bits" in d:
@@ -480,7 +471,7 @@ def parse_schedule(data: Mapping[str, Any], source: str = "<schedule>") -> Fault
     for key in data:
         if key not in ("seed", "campaign", "fault"):
             raise FaultScheduleError(
-                source, key, data[key], "top-level keys: seed, campaign, fault"
+                source, key, data[key], "a top-level key: seed, campaign, fault"
             )
     seed = data.get("seed")
     if seed is not None:
