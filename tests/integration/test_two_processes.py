@@ -87,7 +87,7 @@ def test_bad_configuration_stops_start_up_naming_the_field(tmp_path: Path) -> No
         timeout=60,
     )
     assert r.returncode == 2
-    assert "'rate_hz' = 3.0" in r.stderr and "10 .. 20000 Hz" in r.stderr
+    assert "configuration: rate_hz = 3.0: expected 10 .. 20000 Hz" in r.stderr
     r = subprocess.run(
         [sys.executable, "-m", "hil.apps.cli", "run", "--robot", "nosuch", "--out", str(tmp_path)],
         capture_output=True,
