@@ -21,7 +21,7 @@ from hil.core.robots.hexapod.spatial import cross_rows, rotation
 
 logger = logging.getLogger(__name__)
 
-# Direct LAPACK calls: np.linalg's per-call overhead is several µs at 6x6 (measured here; docs/design.md §2.1).
+# Direct LAPACK calls: np.linalg's per-call overhead is several µs at 6x6 (measured here).
 _dgetrf = lapack.dgetrf
 _dgetrs = lapack.dgetrs
 _dgecon = lapack.dgecon
