@@ -20,8 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from controller_rt.app import build_setup
-from controller_rt.deadline import DeadlineMonitor
-from controller_rt.loop import LockstepLoop, LoopResult
+from controller_rt.loop import CyclicLoop, LoopResult
 from controller_rt.master import Master, MasterError
 from controller_rt.rt import RtSettings, apply_rt_settings, revert_rt_settings
 from controller_rt.supervisor import Supervisor
@@ -82,7 +81,7 @@ def summarize(
     }
 
 
-def res_end_ns(loop: LockstepLoop, cfg: hcfg.RunConfig) -> int:
+def res_end_ns(loop: CyclicLoop, cfg: hcfg.RunConfig) -> int:
     """Cycle time (ns) of the last cycle the loop ran."""
     return round(loop.m.cycle * cfg.period * 1e9)
 
@@ -141,19 +140,11 @@ def main(argv: list[str] | None = None) -> int:
         sup = Supervisor(nodes, cfg.following_error_window, cfg.following_error_timeout, cfg.period)
         setup.controller.prepare(setup.reference, cfg.period)
         realtime = cfg.mode == "realtime"
-        monitor = DeadlineMonitor(
-            round(cfg.period * 1e9),
-            len(setup.reference),
-            cfg.deadline_leaky_limit,
-            cfg.deadline_hard_periods,
-            lockstep=not realtime,
-            lockstep_figure="compute",
-        )
         sink = make_sink(cfg.run_id, cfg.telemetry_endpoint, "controller")
         if cfg.telemetry_endpoint and not sink.wait_matched(30.0):  # type: ignore[attr-defined]
             log.warning("no recorder matched %s within 30 s", cfg.telemetry_endpoint)
         tel = ControllerTelemetry(sink)
-        loop = LockstepLoop(
+        loop = CyclicLoop(
             master,
             setup.controller,
             setup.reference,
@@ -161,7 +152,8 @@ def main(argv: list[str] | None = None) -> int:
             sup,
             setup.hold_torque,
             realtime=realtime,
-            monitor=monitor,
+            leaky_limit=cfg.deadline_leaky_limit,
+            hard_limit_periods=cfg.deadline_hard_periods,
             busy_tail_ns=cfg.busy_tail_us * 1000,
             overrun=overrun,
             telemetry=tel,
@@ -189,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
             master.shutdown()
         return EXIT_PROTOCOL
     master.shutdown()
-    dstats = monitor.stats()
+    dstats = loop.monitor.stats()
     dstats.pop("histograms", None)
     summary = summarize(cfg, res, setup.k_alpha, dstats)
     summary["injections"] = [i.as_dict() for i in injection_log(buses)]

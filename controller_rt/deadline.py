@@ -25,6 +25,14 @@ Definitions (all integer ns; "deadline" is the time SYNC_k was due):
   slack ≤ 0, lateness = −slack.
 - hard limit: a cycle with lateness > ``hard_limit_periods`` × period trips at once.
 
+What the trips judge is the monitor's :class:`Judge` policy, chosen once per run:
+
+- ``Judge.MEASURED`` (realtime): the recorded figures above.
+- ``Judge.MODELLED_COMPUTE`` (lockstep): a lockstep run must not depend on the machine's
+  load, so the trips judge the *modelled* compute time handed to :meth:`DeadlineMonitor.record`
+  (0 unless a controller overrun is injected) against the period, by the same leaky and
+  hard-limit rules; the measured figures are still recorded and reported, but never trip.
+
 The statistics use the definitions of the telemetry side's pure timing function
 (``hil.core.timing``): percentiles by ``numpy.percentile`` with its default linear
 interpolation at 50 / 99 / 99.9, the arithmetic mean, the longest run of consecutive
@@ -36,6 +44,7 @@ on the same arrays when both are importable.
 from __future__ import annotations
 
 import logging
+from enum import Enum
 from typing import Any, Literal
 
 import numpy as np
@@ -131,6 +140,13 @@ def timing_stats(
     }
 
 
+class Judge(Enum):
+    """What the trips of a :class:`DeadlineMonitor` judge (see the module docstring)."""
+
+    MEASURED = "measured"  # the recorded, measured figures (realtime)
+    MODELLED_COMPUTE = "modelled compute"  # the modelled compute time only (lockstep)
+
+
 class DeadlineMonitor:
     """Per-cycle deadline record and fault-stop trip (see the module docstring).
 
@@ -144,7 +160,9 @@ class DeadlineMonitor:
         hard_limit_periods: a cycle later than this many periods trips at once.
         lockstep: judge cycles against the budget instead of the wall deadline.
         lockstep_figure: in lockstep, ``"end_to_end"`` (default) or ``"compute"``: the
-            measured time judged against the period.
+            measured time recorded (slack, miss) against the period.
+        judge: what the trips judge: the measured figures (default) or, in lockstep
+            runs, the modelled compute time passed to :meth:`record`.
 
     :meth:`record` is real-time safe: it writes into the preallocated arrays and does
     integer arithmetic; it formats a string only on the cycle that trips (and logs once
@@ -159,6 +177,7 @@ class DeadlineMonitor:
         hard_limit_periods: float = 2,
         lockstep: bool = False,
         lockstep_figure: Literal["end_to_end", "compute"] = "end_to_end",
+        judge: Judge = Judge.MEASURED,
     ) -> None:
         if period_ns <= 0:
             raise ValueError(f"period_ns = {period_ns}; expected a positive number of ns")
@@ -177,10 +196,20 @@ class DeadlineMonitor:
             raise ValueError(
                 f"lockstep_figure = {lockstep_figure!r}; expected 'end_to_end' or 'compute'"
             )
+        if judge is Judge.MODELLED_COMPUTE and not lockstep:
+            raise ValueError(
+                "judge = Judge.MODELLED_COMPUTE needs lockstep = True: a realtime run is "
+                "judged on its measured times"
+            )
         self.lockstep = lockstep
         self._judge_compute = lockstep and lockstep_figure == "compute"
         self.lockstep_figure = lockstep_figure
-        self._what = ("compute" if self._judge_compute else "end-to-end") if lockstep else "command"
+        self.judge = judge
+        self._modelled = judge is Judge.MODELLED_COMPUTE
+        if lockstep:
+            self._what = "compute" if self._judge_compute or self._modelled else "end-to-end"
+        else:
+            self._what = "command"
         c = self.capacity
         self.cycle = np.zeros(c, dtype=np.int64)
         self.deadline_ns = np.zeros(c, dtype=np.int64)
@@ -236,6 +265,7 @@ class DeadlineMonitor:
         compute_ns: int,
         e2e_ns: int,
         end_ns: int,
+        modelled_ns: int = 0,
     ) -> bool:
         """Record cycle ``k`` and update the trips.
 
@@ -246,9 +276,11 @@ class DeadlineMonitor:
             compute_ns: controller compute time.
             e2e_ns: SYNC_k sent → last RPDO_k sent.
             end_ns: when the last RPDO_k was sent (ignored in lockstep).
+            modelled_ns: the modelled compute time, which alone the trips judge under
+                ``Judge.MODELLED_COMPUTE`` (ignored otherwise).
 
         Returns:
-            True if the cycle missed.
+            True if the cycle missed (by the recorded figures).
         """
         if self.lockstep:
             wake_lat = 0
@@ -283,6 +315,15 @@ class DeadlineMonitor:
                     k,
                 )
             self.dropped += 1
+        if self._modelled:
+            slack = self.period_ns - modelled_ns
+            self._judge(k, slack <= 0, slack)
+        else:
+            self._judge(k, miss, slack)
+        return miss
+
+    def _judge(self, k: int, miss: bool, slack: int) -> None:
+        """The leaky counter and the hard limit on one cycle's judged slack."""
         if miss:
             self.misses_total += 1
             self.leaky += 1
@@ -303,7 +344,6 @@ class DeadlineMonitor:
                 )
         elif self.leaky > 0:
             self.leaky -= 1
-        return miss
 
     def note_skipped(self, k: int, skipped: int) -> None:
         """Count ``skipped`` SYNC slots the clock skipped after cycle ``k``
@@ -329,7 +369,10 @@ class DeadlineMonitor:
     def stats(self, bin_ns: int = 10_000) -> dict[str, Any]:
         """:func:`timing_stats` of the recorded cycles, plus the monitor's own counters
         (``trip``, ``trip_cycle``, ``skipped``, ``dropped``, ``mode``). Wake latency is
-        left out in lockstep mode. Not real-time safe (allocates)."""
+        left out in lockstep mode. ``trip`` and ``trip_cycle`` are a trip by the recorded
+        (measured) figures: None under ``Judge.MODELLED_COMPUTE``, where measured
+        figures never trip (the run's own trip record carries a modelled-compute trip).
+        Not real-time safe (allocates)."""
         a = self.arrays()
         figures = FIGURES[1:] if self.lockstep else FIGURES
         d = a["deadline_ns"]
@@ -340,8 +383,8 @@ class DeadlineMonitor:
         s.update(
             mode=f"lockstep ({self.lockstep_figure})" if self.lockstep else "realtime",
             period_us=self.period_ns / 1e3,
-            trip=self._trip,
-            trip_cycle=self.trip_cycle,
+            trip=None if self._modelled else self._trip,
+            trip_cycle=None if self._modelled else self.trip_cycle,
             skipped=self.skipped_total,
             dropped=self.dropped,
         )

@@ -1,25 +1,31 @@
 """The cyclic loop: enable the drives, track the reference, stop (orderly or fault-stop).
 
-Lockstep (docs/design.md §1.4): SYNC_{k+1} goes out as soon as RPDO_k is sent, so emulated time
-advances by exactly T per cycle and a run is bit-for-bit reproducible for a seed; its
-deadline monitor judges the controller's compute time against the period. Realtime:
-SYNC on absolute CLOCK_MONOTONIC deadlines, judged on when the last RPDO went out.
-Each cycle records where its wall time went: waiting for the TPDOs (bus and drive
-side), computing, sending.
+This module owns the controller's cycle and its three phases, read top to bottom in
+:meth:`CyclicLoop.run`: :meth:`CyclicLoop.enable` (402 state machine up to Operation
+Enabled), :meth:`CyclicLoop.track` (one :class:`CycleStep` per cycle, paced by the run's
+:class:`~controller_rt.pacer.Pacer`) and :meth:`CyclicLoop.stop`.
+
+The mode is the pacer, chosen once at construction (docs/design.md §1.4, §5): lockstep
+(SYNC_{k+1} as soon as RPDO_k is sent, so emulated time advances by exactly T per cycle
+and a run is bit-for-bit reproducible for a seed; its deadline monitor judges the modelled
+compute time) or realtime (SYNC on absolute CLOCK_MONOTONIC deadlines, judged on when the
+last RPDO went out). Each cycle records where its wall time went: waiting for the TPDOs
+(bus and drive side), computing, sending.
 """
 
 from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from controller_rt.controllers.base import Controller, ReferenceTable
 from controller_rt.deadline import DeadlineMonitor
-from controller_rt.master import Master, MasterError
-from controller_rt.rt import AbsoluteClock
+from controller_rt.master import Master, MasterCore, MasterError, OutFrame
+from controller_rt.pacer import CycleTimes, LockstepPacer, Pacer, RealtimePacer
 from controller_rt.supervisor import Supervisor, Trip
 from hil.core.reports import TripKind
 from hil.core.telemetry.loop_publish import ControllerTelemetry
@@ -61,6 +67,21 @@ class RunLog:
     send_ns: np.ndarray
     cycles: int = 0
 
+    @classmethod
+    def for_reference(cls, ref: ReferenceTable, n_axes: int) -> RunLog:
+        n = len(ref)
+        return cls(
+            t=ref.t.copy(),
+            q_d=ref.q.copy(),
+            q=np.zeros((n, n_axes)),
+            qdot=np.zeros((n, n_axes)),
+            torque=np.zeros((n, n_axes)),
+            statusword=np.zeros((n, n_axes), dtype=np.int64),
+            wait_ns=np.zeros(n, dtype=np.int64),
+            compute_ns=np.zeros(n, dtype=np.int64),
+            send_ns=np.zeros(n, dtype=np.int64),
+        )
+
 
 @dataclass
 class LoopResult:
@@ -73,7 +94,128 @@ class LoopResult:
     emcy: list[tuple[int, int, int]] = field(default_factory=list)
 
 
-class LockstepLoop:
+clock = time.monotonic_ns
+
+
+class CycleStep:
+    """One tracking cycle from TPDO_k to RPDO_k, the same in both modes.
+
+    :meth:`__call__` takes the feedback the master core decoded, the reference of cycle
+    k, runs the controller update and the supervisor check, hands the RPDO frames to
+    ``send``, records the cycle in the run log and the deadline monitor (through the
+    pacer, which knows what the mode judges) and publishes the telemetry. It touches no
+    bus: ``send`` is the I/O edge's (``Master.send_frames``), or a list's ``extend`` in
+    a test.
+    """
+
+    def __init__(
+        self,
+        core: MasterCore,
+        send: Callable[[Sequence[OutFrame]], None],
+        controller: Controller,
+        ref: ReferenceTable,
+        supervisor: Supervisor,
+        pacer: Pacer,
+        monitor: DeadlineMonitor,
+        run_log: RunLog,
+        period: float,
+        overrun: tuple[int, int, int] | None = None,
+        telemetry: ControllerTelemetry | None = None,
+    ) -> None:
+        self.core = core
+        self.send = send
+        self.controller = controller
+        self.ref = ref
+        self.supervisor = supervisor
+        self.pacer = pacer
+        self.monitor = monitor
+        self.log = run_log
+        self.period = period
+        self.period_ns = round(period * 1e9)
+        # (first cycle, cycles, extra ns): compute made late on purpose (fault injection)
+        self.overrun = overrun
+        self.telemetry = telemetry
+        self.words = [CW_ENABLE_OPERATION] * len(core.nodes)
+        self.first_sync = 0  # SYNCs before cycle 0 (the enable phase): telemetry time
+
+    def injected_ns(self, k: int) -> int:
+        """The compute overrun injected into cycle ``k`` (ns; 0 outside the fault)."""
+        o = self.overrun
+        return o[2] if o is not None and o[0] <= k < o[0] + o[1] else 0
+
+    def __call__(self, k: int, times: CycleTimes) -> Trip | None:
+        """Run cycle ``k`` whose SYNC and TPDOs ``times`` describes; a Trip ends the run."""
+        core, lg, limit = self.core, self.log, self.core.max_torque
+        c0 = clock()
+        fb = core.fb  # the feedback of TPDO_k (stale axes keep their last values)
+        lg.q[k] = fb.q
+        lg.qdot[k] = fb.qdot
+        lg.statusword[k] = fb.statusword
+        q_d = self.ref.q[k]
+        torque = self.controller.update(k, fb.q, fb.qdot)
+        trip = self.supervisor.check(k, q_d - fb.q, torque, core.states(), limit)
+        injected = self.injected_ns(k)
+        if injected:
+            self.pacer.spend(injected)
+        b = clock()
+        compute = b - c0
+        lg.compute_ns[k] = compute
+        lg.cycles = k + 1
+        if trip is not None:
+            return trip
+        np.clip(torque, -limit, limit, out=torque)
+        lg.torque[k] = torque
+        self.send(core.rpdo_frames(self.words, torque))
+        end = clock()
+        lg.send_ns[k] = end - b
+        mon = self.monitor
+        self.pacer.record(mon, k, times, compute, end, injected)
+        if self.telemetry is not None:
+            self._publish(k, times, torque, compute, end)
+        if mon.trip is not None:
+            msg = f"deadline policy: {mon.trip}"
+            return Trip(k, k * self.period, TripKind.DEADLINE, None, None, 0.0, 0.0, msg)
+        return None
+
+    def _publish(
+        self, k: int, times: CycleTimes, torque: np.ndarray, compute: int, end: int
+    ) -> None:
+        tel = self.telemetry
+        assert tel is not None
+        ref, fb = self.ref, self.core.fb
+        t_ns = (self.first_sync + k) * self.period_ns  # SYNC count time, as the drives stamp
+        diag = self.controller.diagnostics()
+        gains = np.concatenate([np.ravel(v) for v in diag.values()]) if diag else None
+        pose_d = ref.pose
+        tel.cycle(
+            k,
+            t_ns,
+            ref.q[k],
+            fb.q,
+            fb.qdot,
+            ref.qdot[k],
+            torque,
+            gains,
+            pose_d[k] if pose_d is not None else None,
+        )
+        f = self.pacer.figures(times, compute, end)
+        tel.timing(k, t_ns, f.wake_latency_ns, f.compute_ns, f.end_to_end_ns, f.slack_ns, f.missed)
+
+
+class CyclicLoop:
+    """Enable, track, stop: the controller's run over one :class:`Master`.
+
+    Args:
+        realtime: pace on absolute deadlines (:class:`~controller_rt.pacer.RealtimePacer`)
+            instead of lockstep (:class:`~controller_rt.pacer.LockstepPacer`).
+        leaky_limit, hard_limit_periods: the deadline monitor's trips
+            (:class:`~controller_rt.deadline.DeadlineMonitor`); ``self.monitor`` is the
+            run's only monitor, read for the report after :meth:`run`.
+        busy_tail_ns: realtime: busy-wait before each deadline.
+        max_stale: realtime: cycles in a row on stale feedback before the trip.
+        overrun: (first cycle, cycles, extra ns) of an injected compute overrun.
+    """
+
     def __init__(
         self,
         master: Master,
@@ -85,7 +227,8 @@ class LockstepLoop:
         max_enable_cycles: int = 200,
         max_stop_cycles: int = 400,
         realtime: bool = False,
-        monitor: DeadlineMonitor | None = None,
+        leaky_limit: int = 10,
+        hard_limit_periods: float = 2.0,
         busy_tail_ns: int = 50_000,
         max_stale: int = 3,
         overrun: tuple[int, int, int] | None = None,
@@ -101,44 +244,76 @@ class LockstepLoop:
         self.max_enable = max_enable_cycles
         self.max_stop = max_stop_cycles
         self.realtime = realtime
-        self.monitor = monitor
-        self.busy_tail_ns = busy_tail_ns
-        self.max_stale = max_stale
-        self.stale_cycles = 0
-        # (first cycle, cycles, extra ns): compute made late on purpose (fault injection)
-        self.overrun = overrun
         self.telemetry = telemetry
-
-    def _cycle(self, cw: list[int] | int, torque: np.ndarray) -> None:
-        n = len(self.m.nodes)
-        words = [cw] * n if isinstance(cw, int) else cw
-        self.m.send_rpdos(words, torque)
-
-    def _exchange(self) -> None:
-        self.m.sync()
-        if not self.m.collect():
-            raise MasterError(
-                f"cycle {self.m.cycle}: no TPDO from node(s) {self.m.missing_nodes()} within "
-                f"{self.m.reply_timeout:.1f} s"
-            )
-
-    def make_monitor(
-        self, period_ns: int, n: int, leaky_limit: int, hard_periods: float
-    ) -> DeadlineMonitor:
-        return DeadlineMonitor(
-            period_ns,
-            n,
-            leaky_limit,
-            hard_periods,
-            lockstep=not self.realtime,
-            lockstep_figure="compute",
+        period_ns = round(period * 1e9)
+        self.pacer: Pacer = (
+            RealtimePacer(period_ns, busy_tail_ns, max_stale)
+            if realtime
+            else LockstepPacer(period_ns)
         )
+        self.monitor = DeadlineMonitor(
+            period_ns,
+            len(ref),
+            leaky_limit,
+            hard_limit_periods,
+            lockstep=not realtime,
+            lockstep_figure="compute",
+            judge=self.pacer.judge,
+        )
+        self.log = RunLog.for_reference(ref, n)
+        self.step = CycleStep(
+            master.core,
+            master.send_frames,
+            controller,
+            ref,
+            supervisor,
+            self.pacer,
+            self.monitor,
+            self.log,
+            period,
+            overrun,
+            telemetry,
+        )
+
+    @property
+    def stale_cycles(self) -> int:
+        """Realtime: cycles that ran on stale feedback (0 in lockstep)."""
+        return self.pacer.stale_cycles if isinstance(self.pacer, RealtimePacer) else 0
+
+    def run(self) -> LoopResult:
+        """Enable, track the reference to its end (or a trip), stop."""
+        m = self.m
+        t0 = time.perf_counter()
+        enable_cycles = self.enable()
+        log.info("all drives operation enabled after %d cycles: cyclic loop started", enable_cycles)
+        self._start_tracking(enable_cycles)
+        k, trip = self.track()
+        if trip is not None:
+            self._report_trip(enable_cycles + k, trip)
+        stop_cycles = self.stop(quick=trip is not None)
+        wall = time.perf_counter() - t0
+        final = {n: s.name for n, s in zip(m.nodes, m.states(), strict=True)}
+        emcy = list(m.counters.emcy)
+        return LoopResult(self.log, trip, enable_cycles, stop_cycles, final, wall, emcy)
+
+    # -- enable phase ----------------------------------------------------------------
+    def _exchange(self) -> None:
+        """One unpaced cycle's SYNC and TPDOs (enable phase); no answer is an error."""
+        m = self.m
+        m.sync()
+        if not m.collect():
+            raise MasterError(
+                f"cycle {m.cycle}: no TPDO from node(s) {m.missing_nodes()} within "
+                f"{m.reply_timeout:.1f} s"
+            )
+        m.heartbeat()
 
     def enable(self) -> int:
         """Bring every drive to Operation Enabled through the 402 state machine."""
+        m = self.m
         for k in range(self.max_enable):
             self._exchange()
-            states = self.m.states()
+            states = m.states()
             if all(s is State.OPERATION_ENABLED for s in states):
                 return k
             words = []
@@ -147,249 +322,96 @@ class LockstepLoop:
                     words.append(CW_FAULT_RESET if k % 2 else CW_DISABLE_VOLTAGE)
                 else:
                     words.append(ENABLE_SEQUENCE.get(s, CW_DISABLE_VOLTAGE))
-            self._cycle(words, self.hold)
+            m.send_rpdos(words, self.hold)
         raise MasterError(
             f"drives did not reach OPERATION_ENABLED in {self.max_enable} cycles: "
-            + ", ".join(
-                f"node {n} {s.name}" for n, s in zip(self.m.nodes, self.m.states(), strict=True)
-            )
+            + ", ".join(f"node {n} {s.name}" for n, s in zip(m.nodes, m.states(), strict=True))
         )
 
+    # -- tracking phase --------------------------------------------------------------
+    def _start_tracking(self, enable_cycles: int) -> None:
+        """Warm the controller up, then give it, the supervisor and the monitor a clean
+        state; announce the run on the telemetry."""
+        m, ctl = self.m, self.controller
+        # one warm-up call (first numpy paths, caches), then a clean controller state
+        ctl.update(0, m.fb.q.copy(), m.fb.qdot.copy())
+        ctl.reset()
+        self.supervisor.reset()
+        self.monitor.reset()
+        self.step.first_sync = enable_cycles
+        tel = self.telemetry
+        if tel is not None:
+            diag = ctl.diagnostics()
+            tel.gain_names = [f"{key}{i}" for key, v in diag.items() for i in range(np.size(v))]
+            tel.event(
+                enable_cycles * self.step.period_ns,
+                "RUN_START",
+                f"cyclic loop started after {enable_cycles} enable cycles",
+            )
+
+    def track(self) -> tuple[int, Trip | None]:
+        """Cycles 0..N−1 of the reference, each opened by the pacer (SYNC_k, TPDO_k) and
+        run by the step (controller, supervisor, RPDO_k); returns the cycle the phase
+        ended at and the trip that ended it early, if any.
+
+        Cycle 0 sends no SYNC of its own: its command answers the last enable TPDO.
+        """
+        pacer, step, n = self.pacer, self.step, len(self.ref)
+        times = pacer.first_cycle()
+        k = 0
+        while k < n:
+            if k > 0:
+                opened = pacer.open_cycle(k, self.m)
+                if isinstance(opened, Trip):
+                    self.log.cycles = k  # cycle k never ran
+                    return k, opened
+                times = opened
+                self.log.wait_ns[k] = times.wait_ns
+            trip = step(k, times)
+            if trip is not None:
+                return k, trip
+            k = pacer.next_cycle(k, self.monitor)
+        return k, None
+
+    def _report_trip(self, sync_count: int, trip: Trip) -> None:
+        log.error("fault-stop: %s", trip.message)
+        tel = self.telemetry
+        if tel is not None:
+            tel.supervisor_state("TRIPPED")
+            tel.event(sync_count * self.step.period_ns, "TRIP", trip.message, trip.node or 0)
+
+    # -- stop phase ------------------------------------------------------------------
     def stop(self, quick: bool) -> int:
         """Quick stop (fault-stop) or orderly disable; both end with every drive unpowered
         or held in Quick Stop Active at standstill, then NMT stop."""
-        n = len(self.m.nodes)
-        zero = np.zeros(n)
+        m = self.m
+        zero = np.zeros(len(m.nodes))
         cycles = 0
         silent = 0
         for _ in range(self.max_stop):
             cycles += 1
             if quick:
-                self._cycle(CW_QUICK_STOP, zero)
+                m.send_rpdos([CW_QUICK_STOP] * len(m.nodes), zero)
             else:
-                states = self.m.states()
-                cw = (
-                    CW_DISABLE_VOLTAGE
-                    if all(
-                        s in (State.READY_TO_SWITCH_ON, State.SWITCH_ON_DISABLED) for s in states
-                    )
-                    else CW_SHUTDOWN
-                )
-                self._cycle(cw, self.hold)
+                off = (State.READY_TO_SWITCH_ON, State.SWITCH_ON_DISABLED)
+                cw = CW_DISABLE_VOLTAGE if all(s in off for s in m.states()) else CW_SHUTDOWN
+                m.send_rpdos([cw] * len(m.nodes), self.hold)
             # a drive that stopped answering must not stop the others from stopping
-            self.m.sync()
-            if not self.m.collect(deadline=time.monotonic() + min(0.2, self.m.reply_timeout)):
+            m.sync()
+            if not m.collect(deadline=time.monotonic() + min(0.2, m.reply_timeout)):
                 silent += 1
                 if silent >= 5:
-                    log.error("stop: no TPDO from node(s) %s; NMT stop", self.m.missing_nodes())
+                    log.error("stop: no TPDO from node(s) %s; NMT stop", m.missing_nodes())
                     break
                 continue
+            m.heartbeat()
             silent = 0
-            states = self.m.states()
             safe = all(
                 s in (State.SWITCH_ON_DISABLED, State.FAULT)
                 or (s is State.QUICK_STOP_ACTIVE and int(w) & (1 << 10))
-                for s, w in zip(states, self.m.fb.statusword, strict=True)
+                for s, w in zip(m.states(), m.fb.statusword, strict=True)
             )
             if safe:
                 break
-        self.m.nmt(co.NmtCommand.STOP)
+        m.nmt(co.NmtCommand.STOP)
         return cycles
-
-    def run(self) -> LoopResult:
-        """Enable, track the reference to its end (or a trip), stop.
-
-        Lockstep: SYNC_{k+1} right after RPDO_k. Realtime: SYNC_k at the absolute
-        deadline t0 + kT; TPDOs missing when the command must be computed leave that
-        axis's previous feedback in use (counted; ``max_stale`` cycles in a row trip);
-        late cycles are skipped, never caught up, and the reference follows the clock.
-        """
-        m, ref, ctl = self.m, self.ref, self.controller
-        n_axes = len(m.nodes)
-        N = len(ref)
-        lg = RunLog(
-            t=ref.t.copy(),
-            q_d=ref.q.copy(),
-            q=np.zeros((N, n_axes)),
-            qdot=np.zeros((N, n_axes)),
-            torque=np.zeros((N, n_axes)),
-            statusword=np.zeros((N, n_axes), dtype=np.int64),
-            wait_ns=np.zeros(N, dtype=np.int64),
-            compute_ns=np.zeros(N, dtype=np.int64),
-            send_ns=np.zeros(N, dtype=np.int64),
-        )
-        period_ns = round(self.period * 1e9)
-        if self.monitor is None:
-            self.monitor = self.make_monitor(period_ns, N, 10, 2.0)
-        mon = self.monitor
-        # Lockstep timing is measured and reported, but a trip on measured wall time would
-        # make a lockstep run depend on the machine's load; there the deadline policy
-        # judges the modelled compute time, which only an injected overrun makes late.
-        policy = (
-            mon
-            if self.realtime
-            else self.make_monitor(period_ns, N, mon.leaky_limit, mon.hard_limit_periods)
-        )
-        if not self.realtime:
-            mon.leaky_limit, mon.hard_limit_ns = 1 << 62, 1 << 62
-        t0 = time.perf_counter()
-        enable_cycles = self.enable()
-        log.info("all drives operation enabled after %d cycles: cyclic loop started", enable_cycles)
-        # one warm-up call (first numpy paths, caches), then a clean controller state
-        ctl.update(0, m.fb.q.copy(), m.fb.qdot.copy())
-        ctl.reset()
-        self.supervisor.reset()
-        mon.reset()
-        policy.reset()
-        trip: Trip | None = None
-        words = [CW_ENABLE_OPERATION] * n_axes
-        clock = time.monotonic_ns
-        limit = m.max_torque
-        pace = AbsoluteClock(period_ns, self.busy_tail_ns) if self.realtime else None
-        deadline = pace.start() if pace is not None else 0
-        reserve_ns = min(period_ns // 3, 150_000)  # left for compute and send after collect
-        stale_run = 0
-        overrun = self.overrun
-        tel = self.telemetry
-        pose_d = ref.pose
-        if tel is not None:
-            diag = ctl.diagnostics()
-            tel.gain_names = [f"{key}{i}" for key, v in diag.items() for i in range(np.size(v))]
-            tel.event(
-                enable_cycles * period_ns,
-                "RUN_START",
-                f"cyclic loop started after {enable_cycles} enable cycles",
-            )
-        k = 0
-        # the first command of the run goes out now, computed from the last enable TPDO
-        while k < N:
-            if k > 0:
-                wake = pace.wait_until(deadline) if pace is not None else 0
-                a = clock()
-                m.sync()
-                if pace is None:
-                    if not m.collect():
-                        nodes = m.missing_nodes()
-                        trip = Trip(
-                            k,
-                            k * self.period,
-                            TripKind.NO_REPLY,
-                            None,
-                            nodes[0] if nodes else None,
-                            m.reply_timeout,
-                            m.reply_timeout,
-                            f"no TPDO from node(s) {nodes} for SYNC of cycle {k} within "
-                            f"{m.reply_timeout:.1f} s at t = {k * self.period:.4f} s",
-                        )
-                        lg.cycles = k
-                        break
-                else:
-                    ok = m.collect(deadline=(deadline + period_ns - reserve_ns) / 1e9)
-                    if ok:
-                        stale_run = 0
-                    else:
-                        self.stale_cycles += 1
-                        stale_run += 1
-                        if stale_run > self.max_stale:
-                            nodes = m.missing_nodes()
-                            trip = Trip(
-                                k,
-                                k * self.period,
-                                TripKind.NO_REPLY,
-                                None,
-                                nodes[0] if nodes else None,
-                                float(stale_run),
-                                float(self.max_stale),
-                                f"no TPDO from node(s) {nodes} for {stale_run} cycles in a row "
-                                f"(limit {self.max_stale}) at t = {k * self.period:.4f} s",
-                            )
-                            lg.cycles = k
-                            break
-                lg.wait_ns[k] = clock() - a
-            else:
-                a = wake = clock()
-                if pace is not None:
-                    deadline = a
-            c0 = clock()
-            fb = m.fb
-            lg.q[k] = fb.q
-            lg.qdot[k] = fb.qdot
-            lg.statusword[k] = fb.statusword
-            torque = ctl.update(k, fb.q, fb.qdot)
-            trip = self.supervisor.check(k, ref.q[k] - fb.q, torque, m.states(), limit)
-            injected = 0
-            if overrun is not None and overrun[0] <= k < overrun[0] + overrun[1]:
-                injected = overrun[2]
-                if pace is not None:
-                    spin_until = clock() + injected
-                    while clock() < spin_until:  # injected overrun: compute really late
-                        pass
-            b = clock()
-            lg.compute_ns[k] = b - c0
-            if trip is not None:
-                lg.cycles = k + 1
-                break
-            np.clip(torque, -limit, limit, out=torque)
-            lg.torque[k] = torque
-            m.send_rpdos(words, torque)
-            end = clock()
-            lg.send_ns[k] = end - b
-            lg.cycles = k + 1
-            if pace is not None:
-                if k > 0:  # cycle 0 was not paced: its command answers the enable TPDO
-                    mon.record(k, deadline, wake, b - c0, end - a, end)
-            else:
-                mon.record(k, a, a, b - c0, end - a, end)
-                policy.record(k, a, a, injected, injected, a)
-            if tel is not None:
-                t_ns = (enable_cycles + k) * period_ns  # SYNC count time, as the drives stamp
-                diag = ctl.diagnostics()
-                gains = np.concatenate([np.ravel(v) for v in diag.values()]) if diag else None
-                tel.cycle(
-                    k,
-                    t_ns,
-                    ref.q[k],
-                    fb.q,
-                    fb.qdot,
-                    ref.qdot[k],
-                    torque,
-                    gains,
-                    pose_d[k] if pose_d is not None else None,
-                )
-                if pace is not None:
-                    tel.timing(
-                        k,
-                        t_ns,
-                        wake - deadline,
-                        b - c0,
-                        end - a,
-                        deadline + period_ns - end,
-                        end > deadline + period_ns,
-                    )
-                else:
-                    tel.timing(
-                        k, t_ns, 0, b - c0, end - a, period_ns - (b - c0), b - c0 >= period_ns
-                    )
-            if policy.trip is not None:
-                msg = f"deadline policy: {policy.trip}"
-                trip = Trip(k, k * self.period, TripKind.DEADLINE, None, None, 0.0, 0.0, msg)
-                break
-            k += 1
-            if pace is not None:
-                deadline, skipped = pace.next_deadline(clock())
-                if skipped:
-                    mon.note_skipped(k, skipped)
-                    k += skipped  # skip, never catch up: the reference follows the clock
-        if trip is not None:
-            log.error("fault-stop: %s", trip.message)
-            if tel is not None:
-                tel.supervisor_state("TRIPPED")
-                tel.event((enable_cycles + k) * period_ns, "TRIP", trip.message, trip.node or 0)
-        stop_cycles = self.stop(quick=trip is not None)
-        wall = time.perf_counter() - t0
-        final = {n: s.name for n, s in zip(m.nodes, m.states(), strict=True)}
-        return LoopResult(lg, trip, enable_cycles, stop_cycles, final, wall, list(m.counters.emcy))
-
-
-# the lockstep loop is the cyclic loop with its default pacing
-CyclicLoop = LockstepLoop

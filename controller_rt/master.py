@@ -1,9 +1,18 @@
 """The CANopen master: NMT, SDO client, SYNC production and the PDO exchange.
 
-Only this module touches the buses on the controller side. It is single-threaded:
-every wait is a receive with a deadline, never a sleep. Drive units are converted to
-SI here, with the encoder resolution (2^20 counts/rev), the mechanism's k_α and the
-rated torque read from each drive over SDO (0x6076).
+:class:`MasterCore` is the pure protocol core (like the drive side's ``DriveGroup``):
+frames in as ``(bus index, can_id, data, timestamp)``, frames out as ``(bus index,
+can_id, data)``. It decodes TPDOs into the feedback arrays (docs/design.md §1.4, §11),
+encodes SYNC, RPDOs, NMT and the master's heartbeat (§1.2, §1.5), and keeps track of
+the nodes' boot-ups, heartbeats and SDO replies; it holds no bus object and reads no
+clock. Drive units are converted to SI there, with the encoder resolution (2^20
+counts/rev), the mechanism's k_α and the rated torque read from each drive over SDO
+(0x6076).
+
+:class:`Master` is the I/O edge around it, and the only code that touches the buses on
+the controller side: send and receive on python-can buses, ``select``, timeouts, and
+the wall-clock timer of the master's heartbeat. It is single-threaded: every wait is a
+receive with a deadline, never a sleep.
 """
 
 from __future__ import annotations
@@ -14,6 +23,7 @@ import select
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from enum import Enum
 
 import can
 import numpy as np
@@ -48,7 +58,9 @@ class SdoError(MasterError):
 
 @dataclass
 class Feedback:
-    """The latest TPDO content of every axis, in SI units and raw words."""
+    """The latest TPDO content of every axis, in SI units and raw words. ``fresh[a]`` is
+    True once every TPDO of axis ``a`` answering the last SYNC has arrived; an axis that
+    is not fresh still holds the values of the last TPDOs it did send (stale)."""
 
     q: np.ndarray
     qdot: np.ndarray
@@ -70,33 +82,55 @@ class MasterCounters:
     pdo_length_errors: int = 0
 
 
-class Master:
-    """CANopen master for the drives ``bus_nodes[b]`` on ``buses[b]``."""
+OutFrame = tuple[int, int, bytes]
+"""A frame to send: (bus index, COB-ID, data)."""
+
+
+class Rx(Enum):
+    """What :meth:`MasterCore.receive` made of one frame."""
+
+    TPDO = "tpdo"  # decoded into the feedback
+    BOOTUP = "bootup"  # a node's boot-up message (heartbeat with state 0)
+    HEARTBEAT = "heartbeat"  # a node's heartbeat (state recorded)
+    SDO_REPLY = "sdo_reply"  # the answer to the pending SDO request
+    SDO_OTHER = "sdo_other"  # from the requested node, for another object: ignored
+    EMCY = "emcy"  # recorded in the counters
+    ECHO = "echo"  # a frame this master sends itself, heard back
+    BAD_LENGTH = "bad_length"  # a TPDO of the wrong length: counted, dropped
+    UNEXPECTED = "unexpected"  # counted
+
+
+class MasterCore:
+    """The master's protocol state for the drives ``bus_nodes[b]`` on bus ``b`` (pure).
+
+    Args:
+        bus_nodes: node ids per bus.
+        k_alpha: transmission ratio of each axis (m of joint per rad of motor), in the
+            order of the nodes.
+        fd: CAN FD PDO maps (one TPDO) or classic CAN (several).
+        master_node: the master's own node id (its heartbeat COB-ID).
+
+    Raises:
+        ValueError: ``k_alpha`` does not have one value per node.
+    """
 
     def __init__(
         self,
-        buses: Sequence[can.BusABC],
         bus_nodes: Sequence[Sequence[int]],
         k_alpha: Sequence[float] | np.ndarray,
         fd: bool = True,
         master_node: int = 127,
-        reply_timeout: float = 2.0,
-        heartbeat_period: float = 0.1,
     ) -> None:
-        self.buses = list(buses)
         self.bus_nodes = [list(g) for g in bus_nodes]
         self.nodes = [n for g in bus_nodes for n in g]
         if len(k_alpha) != len(self.nodes):
             raise ValueError(f"{len(k_alpha)} k_alpha values for {len(self.nodes)} drives")
         self.fd = fd
         self.master_node = master_node
-        self.reply_timeout = reply_timeout
-        self.heartbeat_period = heartbeat_period
-        self._next_hb = 0.0
         self.axis_of = {n: i for i, n in enumerate(self.nodes)}
         self.bus_of = {n: b for b, g in enumerate(self.bus_nodes) for n in g}
         self.counts_per_m = np.array([k * COUNTS_PER_REV / (2 * math.pi) for k in k_alpha])
-        self.rated_torque = np.ones(len(self.nodes))
+        self.rated_torque = np.ones(len(self.nodes))  # N·m, read from 0x6076
         self.max_torque = np.full(len(self.nodes), np.inf)  # N·m, read from 0x6072
         self.rpdo_map, self.tpdo_maps = default_maps(fd)
         self._tpdo_of: dict[int, tuple[int, int]] = {}  # cob -> (axis, tpdo index)
@@ -109,17 +143,209 @@ class Master:
         self.fb = Feedback.zeros(len(self.nodes))
         self._parts = np.zeros((len(self.nodes), len(self.tpdo_maps)), dtype=bool)
         self.counters = MasterCounters()
-        self.cycle = 0
+        self.cycle = 0  # RPDO sets sent
         self.sync_counter = 0
+        self.booted: set[int] = set()  # nodes whose boot-up was heard
+        # node -> (timestamp, NMT state) of its last heartbeat
+        self.heartbeats: dict[int, tuple[float, co.NmtState]] = {}
+        self._sdo_pending: tuple[int, int, int] | None = None  # (node, index, sub)
+        self.sdo_reply: sdo.SdoFrame | None = None
+
+    # -- frames in -----------------------------------------------------------------
+    def receive(self, bus_index: int, can_id: int, data: bytes, timestamp: float) -> Rx:
+        """Take one received frame into the protocol state; returns what it was."""
+        hit = self._tpdo_of.get(can_id)
+        if hit is not None:
+            return self._tpdo(hit[0], hit[1], data)
+        fn, node = co.split_cob_id(can_id)
+        if fn is co.Function.EMCY and node in self.axis_of:
+            e = co.decode_emcy(data)
+            self.counters.emcy.append((self.cycle, node, e.code))
+            log.warning("node %d: EMCY 0x%04X at cycle %d", node, e.code, self.cycle)
+            return Rx.EMCY
+        if can_id in self._own:
+            return Rx.ECHO
+        if fn is co.Function.HEARTBEAT:
+            if node not in self.axis_of:
+                return Rx.ECHO  # another master's or node's heartbeat: not ours to judge
+            if data[:1] == b"\x00":
+                self.booted.add(node)
+                return Rx.BOOTUP
+            try:
+                self.heartbeats[node] = (timestamp, co.decode_heartbeat(data))
+            except ValueError as exc:
+                log.debug("node %d: %s", node, exc)
+                self.counters.unexpected_frames += 1
+                return Rx.UNEXPECTED
+            return Rx.HEARTBEAT
+        pending = self._sdo_pending
+        if pending is not None and can_id == co.sdo_tx_id(pending[0]):
+            resp = sdo.decode_response(data)
+            if (resp.index, resp.subindex) != pending[1:]:
+                return Rx.SDO_OTHER
+            self.sdo_reply = resp
+            self._sdo_pending = None
+            return Rx.SDO_REPLY
+        self.counters.unexpected_frames += 1
+        return Rx.UNEXPECTED
+
+    def _tpdo(self, axis: int, part: int, data: bytes) -> Rx:
+        tpdo = self.tpdo_maps[part]
+        try:
+            values = tpdo.decode(data)
+        except PdoLengthError:
+            self.counters.pdo_length_errors += 1
+            return Rx.BAD_LENGTH
+        fb = self.fb
+        for (idx, _), v in zip(tpdo.objects, values, strict=True):
+            if idx == 0x6041:
+                fb.statusword[axis] = v
+            elif idx == 0x6064:
+                fb.q[axis] = v / self.counts_per_m[axis]
+            elif idx == 0x606C:
+                fb.qdot[axis] = v / self.counts_per_m[axis]
+            elif idx == 0x6077:
+                fb.torque[axis] = torque_from_permille(v, self.rated_torque[axis])
+        parts = self._parts[axis]
+        parts[part] = True
+        if parts.all():
+            fb.fresh[axis] = True
+        return Rx.TPDO
+
+    @property
+    def complete(self) -> bool:
+        """True once every TPDO answering the last SYNC has arrived."""
+        return bool(self._parts.all())
+
+    def missing_nodes(self) -> list[int]:
+        """Nodes with a TPDO still missing for the last SYNC."""
+        return [n for n in self.nodes if not self._parts[self.axis_of[n]].all()]
+
+    def states(self) -> list[State]:
+        """The 402 state of every axis, from its last statusword."""
+        return [state_from_statusword(int(w)) for w in self.fb.statusword]
+
+    # -- frames out ----------------------------------------------------------------
+    def sync_frames(self) -> list[OutFrame]:
+        """SYNC_k on every bus (with the 1..240 counter); the feedback turns stale until
+        the TPDOs answering it arrive."""
+        self.sync_counter = co.next_sync_counter(self.sync_counter)
+        payload = co.encode_sync(self.sync_counter)
+        self._parts[:] = False
+        self.fb.fresh[:] = False
+        return [(b, co.SYNC_ID, payload) for b in range(len(self.bus_nodes))]
+
+    def torque_permille(self, torques: np.ndarray) -> np.ndarray:
+        return np.clip(
+            np.rint(permille_from_torque(torques, self.rated_torque)), -32768, 32767
+        ).astype(int)
+
+    def rpdo_frames(self, controlwords: Sequence[int], torques: np.ndarray) -> list[OutFrame]:
+        """RPDO_k of every drive: controlword and target torque (N·m -> per mille)."""
+        pm = self.torque_permille(torques)
+        out = []
+        for n in self.nodes:
+            a = self.axis_of[n]
+            data = self.rpdo_map.encode(controlwords[a], int(pm[a]))
+            out.append((self.bus_of[n], co.rpdo_id(1, n), data))
+        self.cycle += 1
+        return out
+
+    def nmt_frames(self, command: co.NmtCommand, node: int = 0) -> list[OutFrame]:
+        """The NMT command on every bus that carries ``node`` (0: all nodes, all buses)."""
+        return [
+            (b, co.NMT_ID, co.encode_nmt(command, node))
+            for b in range(len(self.bus_nodes))
+            if node == 0 or node in self.bus_nodes[b]
+        ]
+
+    def heartbeat_frames(self) -> list[OutFrame]:
+        """The master's heartbeat (Operational) on every bus (docs/design.md §1.5)."""
+        payload = co.encode_heartbeat(co.NmtState.OPERATIONAL)
+        hb = co.heartbeat_id(self.master_node)
+        return [(b, hb, payload) for b in range(len(self.bus_nodes))]
+
+    def sdo_request(self, node: int, request: bytes, index: int, sub: int) -> OutFrame:
+        """The SDO request frame to ``node``; its reply for ``index:sub`` will be kept in
+        :attr:`sdo_reply` (cleared now)."""
+        self._sdo_pending = (node, index, sub)
+        self.sdo_reply = None
+        return (self.bus_of[node], co.sdo_rx_id(node), request)
+
+
+class Master:
+    """CANopen master for the drives ``bus_nodes[b]`` on ``buses[b]``: the I/O edge around
+    a :class:`MasterCore` (``self.core``)."""
+
+    def __init__(
+        self,
+        buses: Sequence[can.BusABC],
+        bus_nodes: Sequence[Sequence[int]],
+        k_alpha: Sequence[float] | np.ndarray,
+        fd: bool = True,
+        master_node: int = 127,
+        reply_timeout: float = 2.0,
+        heartbeat_period: float = 0.1,
+    ) -> None:
+        self.core = MasterCore(bus_nodes, k_alpha, fd, master_node)
+        self.buses = list(buses)
+        if len(self.buses) != len(self.core.bus_nodes):
+            raise ValueError(f"{len(self.buses)} buses for {len(self.core.bus_nodes)} node groups")
+        self.reply_timeout = reply_timeout
+        self.heartbeat_period = heartbeat_period
+        self._next_hb = 0.0
         self._fd_bus = [b.protocol is can.CanProtocol.CAN_FD for b in self.buses]
         try:
             self._use_select = all(b.fileno() >= 0 for b in self.buses)
         except NotImplementedError:
             self._use_select = False
 
+    # -- the core's state, for the loop and the reports ------------------------------
+    @property
+    def nodes(self) -> list[int]:
+        return self.core.nodes
+
+    @property
+    def bus_nodes(self) -> list[list[int]]:
+        return self.core.bus_nodes
+
+    @property
+    def master_node(self) -> int:
+        return self.core.master_node
+
+    @property
+    def fb(self) -> Feedback:
+        return self.core.fb
+
+    @property
+    def counters(self) -> MasterCounters:
+        return self.core.counters
+
+    @property
+    def cycle(self) -> int:
+        return self.core.cycle
+
+    @property
+    def rated_torque(self) -> np.ndarray:
+        return self.core.rated_torque
+
+    @property
+    def max_torque(self) -> np.ndarray:
+        return self.core.max_torque
+
+    def missing_nodes(self) -> list[int]:
+        return self.core.missing_nodes()
+
+    def states(self) -> list[State]:
+        return self.core.states()
+
     # -- low level -------------------------------------------------------------------
     def send(self, bus_index: int, can_id: int, data: bytes) -> None:
         self.buses[bus_index].send(to_message(can_id, data, self._fd_bus[bus_index]))
+
+    def send_frames(self, frames: Sequence[OutFrame]) -> None:
+        for b, can_id, data in frames:
+            self.buses[b].send(to_message(can_id, data, self._fd_bus[b]))
 
     def _recv_any(self, timeout: float) -> tuple[int, can.Message] | None:
         if len(self.buses) == 1:
@@ -143,72 +369,50 @@ class Master:
             if time.monotonic() >= deadline:
                 return None
 
-    def _maybe_heartbeat(self) -> None:
+    def _receive(self, timeout: float) -> Rx | None:
+        """Receive one frame (waiting up to ``timeout`` s) into the core; None if none came."""
+        got = self._recv_any(timeout)
+        if got is None:
+            return None
+        b, msg = got
+        return self.core.receive(b, msg.arbitration_id, bytes(msg.data), msg.timestamp)
+
+    def heartbeat(self) -> None:
+        """Send the master's heartbeat if its period (wall clock) is due; the loop calls
+        this once per cycle."""
         now = time.monotonic()
         if self.heartbeat_period > 0 and now >= self._next_hb:
             self._next_hb = now + self.heartbeat_period
-            for b in range(len(self.buses)):
-                self.send(
-                    b,
-                    co.heartbeat_id(self.master_node),
-                    co.encode_heartbeat(co.NmtState.OPERATIONAL),
-                )
-
-    def _note_other(self, b: int, msg: can.Message) -> None:
-        """Frames outside the cyclic exchange: EMCY is recorded, echoes ignored."""
-        fn, node = co.split_cob_id(msg.arbitration_id)
-        if fn is co.Function.EMCY and node in self.axis_of:
-            e = co.decode_emcy(bytes(msg.data))
-            self.counters.emcy.append((self.cycle, node, e.code))
-            log.warning("node %d: EMCY 0x%04X at cycle %d", node, e.code, self.cycle)
-        elif msg.arbitration_id in self._own or fn is co.Function.HEARTBEAT:
-            return
-        else:
-            self.counters.unexpected_frames += 1
+            self.send_frames(self.core.heartbeat_frames())
 
     # -- NMT and SDO -----------------------------------------------------------------
     def nmt(self, command: co.NmtCommand, node: int = 0) -> None:
-        for b in range(len(self.buses)):
-            if node == 0 or node in self.bus_nodes[b]:
-                self.send(b, co.NMT_ID, co.encode_nmt(command, node))
+        self.send_frames(self.core.nmt_frames(command, node))
 
     def wait_bootup(self, timeout: float = 30.0, retry: float = 0.25) -> None:
         """Reset communication of every node until each has answered with its boot-up."""
-        seen: set[int] = set()
+        core = self.core
+        core.booted.clear()
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             self.nmt(co.NmtCommand.RESET_COMMUNICATION)
             until = min(deadline, time.monotonic() + retry)
             while time.monotonic() < until:
-                got = self._recv_any(max(0.0, until - time.monotonic()))
-                if got is None:
-                    continue
-                fn, node = co.split_cob_id(got[1].arbitration_id)
-                if (
-                    fn is co.Function.HEARTBEAT
-                    and node in self.axis_of
-                    and got[1].data[:1] == b"\x00"
-                ):
-                    seen.add(node)
-                if seen >= set(self.nodes):
+                self._receive(max(0.0, until - time.monotonic()))
+                if core.booted >= set(core.nodes):
                     return
-        missing = sorted(set(self.nodes) - seen)
+        missing = sorted(set(core.nodes) - core.booted)
         raise MasterError(f"no boot-up from node(s) {missing} within {timeout:.1f} s")
 
     def _sdo(self, node: int, request: bytes, index: int, sub: int) -> sdo.SdoFrame:
-        b = self.bus_of[node]
-        self.send(b, co.sdo_rx_id(node), request)
+        core = self.core
+        self.send_frames([core.sdo_request(node, request, index, sub)])
         deadline = time.monotonic() + self.reply_timeout
         while (left := deadline - time.monotonic()) > 0:
-            got = self._recv_any(left)
-            if got is None:
+            if self._receive(left) is not Rx.SDO_REPLY:
                 continue
-            if got[1].arbitration_id != co.sdo_tx_id(node):
-                self._note_other(*got)
-                continue
-            resp = sdo.decode_response(bytes(got[1].data))
-            if (resp.index, resp.subindex) != (index, sub):
-                continue
+            resp = core.sdo_reply
+            assert resp is not None  # Rx.SDO_REPLY sets it
             if resp.kind is sdo.SdoKind.ABORT:
                 raise SdoError(node, index, sub, resp.abort_code)
             return resp
@@ -223,6 +427,7 @@ class Master:
 
     def configure(self, period: float, mode: int = 10, heartbeat_ms: int = 0) -> None:
         """Put every drive in ``mode`` (CST), set the cycle period, read rated torques."""
+        axis_of = self.core.axis_of
         for n in self.nodes:
             self.sdo_write(n, 0x1006, 0, DataType.UNSIGNED32, round(period * 1e6))
             self.sdo_write(n, 0x6060, 0, DataType.INTEGER8, mode)
@@ -233,78 +438,33 @@ class Master:
                 word = (self.master_node << 16) | heartbeat_ms
                 self.sdo_write(n, 0x1016, 1, DataType.UNSIGNED32, word)
             rated = self.sdo_read(n, 0x6076, 0, DataType.UNSIGNED32)
-            self.rated_torque[self.axis_of[n]] = rated * 1e-3
+            self.rated_torque[axis_of[n]] = rated * 1e-3
             permille = self.sdo_read(n, 0x6072, 0, DataType.UNSIGNED16)
-            self.max_torque[self.axis_of[n]] = permille * 1e-3 * rated * 1e-3
+            self.max_torque[axis_of[n]] = permille * 1e-3 * rated * 1e-3
 
     # -- cyclic exchange -------------------------------------------------------------
     def sync(self) -> None:
         """SYNC_k on every bus (with the 1..240 counter)."""
-        self.sync_counter = co.next_sync_counter(self.sync_counter)
-        payload = co.encode_sync(self.sync_counter)
-        self._parts[:] = False
-        self.fb.fresh[:] = False
-        for b in range(len(self.buses)):
-            self.send(b, co.SYNC_ID, payload)
+        self.send_frames(self.core.sync_frames())
 
     def collect(self, deadline: float | None = None) -> bool:
         """Receive TPDO_k of every drive; False if ``deadline`` (monotonic) passed first."""
         end = deadline if deadline is not None else time.monotonic() + self.reply_timeout
-        fb = self.fb
-        while not self._parts.all():
+        core = self.core
+        while not core.complete:
             # past the deadline, still take what is already queued: a process that was
             # descheduled for a while must not call frames that did arrive missing
             left = end - time.monotonic()
-            got = self._recv_any(max(0.0, left))
-            if got is None:
-                if left <= 0:
-                    return False
-                continue
-            b, msg = got
-            hit = self._tpdo_of.get(msg.arbitration_id)
-            if hit is None:
-                self._note_other(b, msg)
-                continue
-            axis, part = hit
-            try:
-                values = self.tpdo_maps[part].decode(bytes(msg.data))
-            except PdoLengthError:
-                self.counters.pdo_length_errors += 1
-                continue
-            for (idx, _), v in zip(self.tpdo_maps[part].objects, values, strict=True):
-                if idx == 0x6041:
-                    fb.statusword[axis] = v
-                elif idx == 0x6064:
-                    fb.q[axis] = v / self.counts_per_m[axis]
-                elif idx == 0x606C:
-                    fb.qdot[axis] = v / self.counts_per_m[axis]
-                elif idx == 0x6077:
-                    fb.torque[axis] = torque_from_permille(v, self.rated_torque[axis])
-            self._parts[axis, part] = True
-        fb.fresh[:] = True
-        self._maybe_heartbeat()
+            if self._receive(max(0.0, left)) is None and left <= 0:
+                return False
         return True
-
-    def missing_nodes(self) -> list[int]:
-        return [n for n in self.nodes if not self._parts[self.axis_of[n]].all()]
-
-    def states(self) -> list[State]:
-        return [state_from_statusword(int(w)) for w in self.fb.statusword]
-
-    def torque_permille(self, torques: np.ndarray) -> np.ndarray:
-        return np.clip(
-            np.rint(permille_from_torque(torques, self.rated_torque)), -32768, 32767
-        ).astype(int)
 
     def send_rpdos(self, controlwords: Sequence[int], torques: np.ndarray) -> None:
         """RPDO_k of every drive: controlword and target torque (N·m -> per mille)."""
-        pm = self.torque_permille(torques)
-        for n in self.nodes:
-            a = self.axis_of[n]
-            self.send(
-                self.bus_of[n], co.rpdo_id(1, n), self.rpdo_map.encode(controlwords[a], int(pm[a]))
-            )
-        self.cycle += 1
+        self.send_frames(self.core.rpdo_frames(controlwords, torques))
+
+    def torque_permille(self, torques: np.ndarray) -> np.ndarray:
+        return self.core.torque_permille(torques)
 
     def shutdown(self) -> None:
         for b in self.buses:

@@ -25,7 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from controller_rt.app import build_setup
-from controller_rt.loop import LockstepLoop
+from controller_rt.loop import CyclicLoop
 from controller_rt.master import Master
 from controller_rt.supervisor import Supervisor
 from drive_emulator.__main__ import build_group
@@ -51,7 +51,7 @@ def in_process(cfg: hcfg.RunConfig) -> dict[str, np.ndarray]:
         master.nmt(co.NmtCommand.START)
         setup.controller.prepare(setup.reference, cfg.period)
         sup = Supervisor(list(cfg.node_ids), 1.0, 1.0, cfg.period)
-        res = LockstepLoop(
+        res = CyclicLoop(
             master, setup.controller, setup.reference, cfg.period, sup, setup.hold_torque
         ).run()
     finally:

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from controller_rt.controllers.pd import PdGravityController
-from controller_rt.loop import LockstepLoop, LoopResult
+from controller_rt.loop import CyclicLoop, LoopResult
 from controller_rt.master import Master, MasterError
 from controller_rt.supervisor import Supervisor
 from controller_rt.trajectories.demo import demo_reference
@@ -91,7 +91,7 @@ def campaign_run() -> Iterator:
         ctl.prepare(ref, PERIOD)
         sup = Supervisor(NODES, 0.005, 0.005, PERIOD)
         try:
-            res = LockstepLoop(master, ctl, ref, PERIOD, sup, ctl.hold_torque()).run()
+            res = CyclicLoop(master, ctl, ref, PERIOD, sup, ctl.hold_torque()).run()
             return Outcome(res, None, bus, group, master)
         except MasterError as exc:
             return Outcome(None, exc, bus, group, master)

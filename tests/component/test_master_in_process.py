@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from controller_rt.controllers.pd import PdGravityController
-from controller_rt.loop import LockstepLoop
+from controller_rt.loop import CyclicLoop
 from controller_rt.master import Master, SdoError
 from controller_rt.supervisor import Supervisor
 from controller_rt.trajectories.demo import demo_reference
@@ -54,7 +54,7 @@ def test_in_process_run_tracks_and_shuts_down_in_order(rig: tuple) -> None:
     ref = demo_reference(PERIOD, 1.0)
     ctl.prepare(ref, PERIOD)
     sup = Supervisor([3, 4], 0.005, 0.005, PERIOD)
-    res = LockstepLoop(master, ctl, ref, PERIOD, sup, ctl.hold_torque()).run()
+    res = CyclicLoop(master, ctl, ref, PERIOD, sup, ctl.hold_torque()).run()
     assert res.trip is None
     assert res.log.cycles == 2000
     assert res.enable_cycles == 3  # shutdown, switch on, enable: one SYNC each
