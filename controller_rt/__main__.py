@@ -22,12 +22,12 @@ import numpy as np
 from controller_rt.app import build_setup
 from controller_rt.loop import CyclicLoop, LoopResult
 from controller_rt.master import Master, MasterError
-from controller_rt.rt import RtSettings, apply_rt_settings, revert_rt_settings
 from controller_rt.supervisor import Supervisor
 from hil.core import config as hcfg
 from hil.core.bus import BusConfigError, make_bus, parse_bus_spec
 from hil.core.faults.bus import injection_log, wrap_buses
 from hil.core.metrics import tracking_metrics
+from hil.core.rt import RtSettings, apply_rt_settings, revert_rt_settings
 from hil.core.telemetry.loop_publish import ControllerTelemetry, make_sink
 from protocols import canopen as co
 

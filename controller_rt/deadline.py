@@ -347,7 +347,7 @@ class DeadlineMonitor:
 
     def note_skipped(self, k: int, skipped: int) -> None:
         """Count ``skipped`` SYNC slots the clock skipped after cycle ``k``
-        (:meth:`~controller_rt.rt.AbsoluteClock.next_deadline`), for the report.
+        (:meth:`~hil.core.rt.AbsoluteClock.next_deadline`), for the report.
 
         They do not feed the leaky counter: a skip follows from a cycle that ended late,
         and that cycle is already counted once, as a miss or, if it woke late but still

@@ -9,7 +9,7 @@ built; the loop's cycle (``controller_rt.loop.CyclicLoop``) is the same for both
   ``reply_timeout`` trip; an injected controller overrun is *modelled* (handed to the
   deadline monitor, never spent), and the monitor judges that modelled compute time only.
 - :class:`RealtimePacer`: SYNC_k at the absolute ``CLOCK_MONOTONIC`` deadline t0 + kT
-  (:class:`controller_rt.rt.AbsoluteClock`); TPDOs missing when the command must be
+  (:class:`hil.core.rt.AbsoluteClock`); TPDOs missing when the command must be
   computed leave that axis's previous feedback in use (counted; more than ``max_stale``
   cycles in a row trip); late cycles are skipped, never caught up; an injected overrun is
   spent as a busy wait, and the monitor judges the measured times.
@@ -27,9 +27,9 @@ from typing import Protocol
 
 from controller_rt.deadline import DeadlineMonitor, Judge
 from controller_rt.master import Master
-from controller_rt.rt import AbsoluteClock
 from controller_rt.supervisor import Trip
 from hil.core.reports import TripKind
+from hil.core.rt import AbsoluteClock
 
 clock = time.monotonic_ns
 

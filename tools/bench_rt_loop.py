@@ -3,7 +3,7 @@
 
 A loop at ``--rate`` Hz does ``--work-us`` of synthetic work per cycle (small numpy
 operations on 6-vectors, as a controller would) paced by
-:class:`controller_rt.rt.AbsoluteClock`, judged by
+:class:`hil.core.rt.AbsoluteClock`, judged by
 :class:`controller_rt.deadline.DeadlineMonitor`, in five configurations:
 
 - ``sleep``: default scheduler, ``time.sleep`` to each deadline (the clock's fallback)
@@ -38,7 +38,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from controller_rt.deadline import DeadlineMonitor
-from controller_rt.rt import AbsoluteClock, RtSettings, apply_rt_settings, revert_rt_settings
+from hil.core.rt import AbsoluteClock, RtSettings, apply_rt_settings, revert_rt_settings
 
 CONFIGS = {  # name: (rt settings, busy tail, clock_nanosleep)
     "sleep": (False, False, False),

@@ -10,8 +10,8 @@ import time
 
 import pytest
 
-from controller_rt import rt
-from controller_rt.rt import AbsoluteClock, RtSettings, apply_rt_settings, revert_rt_settings
+from hil.core import rt
+from hil.core.rt import AbsoluteClock, RtSettings, apply_rt_settings, revert_rt_settings
 
 T = 500_000
 
@@ -135,7 +135,7 @@ def test_each_refused_setting_falls_back_with_exactly_one_warning(monkeypatch, c
     monkeypatch.setattr(os, "sched_setaffinity", refuse_affinity)
     monkeypatch.setattr(rt, "_mlockall", lambda flags: errno.ENOMEM)
     cpu = min(affinity_before)
-    with caplog.at_level(logging.INFO, logger="controller_rt.rt"):
+    with caplog.at_level(logging.INFO, logger="hil.core.rt"):
         applied = apply_rt_settings(RtSettings(True, 50, cpu, True, True))
     assert applied == ["gc frozen and disabled"]
     assert not gc.isenabled()
@@ -152,7 +152,7 @@ def test_each_refused_setting_falls_back_with_exactly_one_warning(monkeypatch, c
 
 def test_platform_without_the_call_falls_back_too(monkeypatch, caplog, reverted):
     monkeypatch.delattr(os, "sched_setscheduler")
-    with caplog.at_level(logging.WARNING, logger="controller_rt.rt"):
+    with caplog.at_level(logging.WARNING, logger="hil.core.rt"):
         applied = apply_rt_settings(RtSettings(sched_fifo=True, priority=10))
     assert applied == []
     assert len(caplog.records) == 1
@@ -174,7 +174,7 @@ def test_settings_apply_when_permitted_and_revert(caplog, reverted):
     sched_before = os.sched_getscheduler(0)
     affinity_before = os.sched_getaffinity(0)
     cpu = max(affinity_before)
-    with caplog.at_level(logging.WARNING, logger="controller_rt.rt"):
+    with caplog.at_level(logging.WARNING, logger="hil.core.rt"):
         applied = apply_rt_settings(RtSettings.full(priority=1, cpu=cpu))
     try:
         assert os.sched_getscheduler(0) == os.SCHED_FIFO

@@ -12,7 +12,7 @@ import time
 import numpy as np
 
 from controller_rt.deadline import DeadlineMonitor
-from controller_rt.rt import AbsoluteClock
+from hil.core.rt import AbsoluteClock
 
 T = 500_000
 

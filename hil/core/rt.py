@@ -1,4 +1,4 @@
-"""Real-time pacing of the controller's cyclic loop (docs/design.md §5, loop practice on Linux).
+"""Real-time pacing and process settings that both sides use (docs/design.md §5).
 
 This module owns the wall clock of the realtime mode:
 
