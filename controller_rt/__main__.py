@@ -11,10 +11,10 @@ Exit status: 0 done, 3 fault-stop, 2 bad configuration, 1 protocol failure.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
 import sys
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +28,15 @@ from hil.core import config as hcfg
 from hil.core.bus import BusConfigError, make_bus, parse_bus_spec
 from hil.core.faults.bus import injection_log, wrap_buses
 from hil.core.metrics import tracking_metrics
+from hil.core.reports import (
+    ControllerResult,
+    EmcyRecord,
+    InjectionRecord,
+    TimingSummary,
+    TripRecord,
+    write_atomic,
+    write_status,
+)
 from hil.core.telemetry.loop_publish import ControllerTelemetry, make_sink
 from protocols import canopen as co
 
@@ -41,7 +50,7 @@ def summarize(
     res: LoopResult,
     k_alpha: np.ndarray,
     deadline: dict[str, object] | None = None,
-) -> dict[str, object]:
+) -> ControllerResult:
     lg = res.log
     n = lg.cycles
     m = tracking_metrics(lg.q_d[:n], lg.q[:n], lg.torque[:n], lg.qdot[:n], k_alpha, cfg.period)
@@ -51,34 +60,46 @@ def summarize(
     def pct(a: np.ndarray, p: float) -> float:
         return float(np.percentile(a, p)) / 1e3 if a.size else 0.0
 
-    return {
-        "run_id": cfg.run_id,
-        "robot": cfg.robot,
-        "controller": cfg.controller,
-        "cycles": n,
-        "enable_cycles": res.enable_cycles,
-        "stop_cycles": res.stop_cycles,
-        "emulated_s": n * cfg.period,
-        "wall_s": res.wall_s,
-        "realtime_factor": n * cfg.period / res.wall_s if res.wall_s > 0 else 0.0,
-        "rmse_q": m.rmse_q,
-        "rmse_axis": list(m.rmse_axis),
-        "max_abs_axis": list(m.max_abs_axis),
-        "peak_torque": m.peak_torque,
-        "energy": m.energy,
-        "timing_us": {
-            "cycle_p50": pct(cyc, 50),
-            "cycle_p99": pct(cyc, 99),
-            "wait_p50": pct(lg.wait_ns[active], 50),
-            "compute_p50": pct(lg.compute_ns[active], 50),
-            "compute_p99": pct(lg.compute_ns[active], 99),
-            "send_p50": pct(lg.send_ns[active], 50),
-        },
-        "deadline": deadline,
-        "trip": None if res.trip is None else res.trip.__dict__,
-        "final_states": {str(k): v for k, v in res.final_states.items()},
-        "emcy": [{"cycle": c, "node": nd, "code": f"0x{code:04X}"} for c, nd, code in res.emcy],
-    }
+    trip = res.trip
+    return ControllerResult(
+        run_id=cfg.run_id,
+        robot=cfg.robot,
+        controller=cfg.controller,
+        cycles=n,
+        enable_cycles=res.enable_cycles,
+        stop_cycles=res.stop_cycles,
+        emulated_s=n * cfg.period,
+        wall_s=res.wall_s,
+        realtime_factor=n * cfg.period / res.wall_s if res.wall_s > 0 else 0.0,
+        rmse_q=m.rmse_q,
+        rmse_axis=list(m.rmse_axis),
+        max_abs_axis=list(m.max_abs_axis),
+        peak_torque=m.peak_torque,
+        energy=m.energy,
+        timing_us=TimingSummary(
+            cycle_p50=pct(cyc, 50),
+            cycle_p99=pct(cyc, 99),
+            wait_p50=pct(lg.wait_ns[active], 50),
+            compute_p50=pct(lg.compute_ns[active], 50),
+            compute_p99=pct(lg.compute_ns[active], 99),
+            send_p50=pct(lg.send_ns[active], 50),
+        ),
+        deadline=deadline,
+        trip=None
+        if trip is None
+        else TripRecord(
+            trip.cycle,
+            trip.t,
+            trip.kind,
+            trip.axis,
+            trip.node,
+            trip.value,
+            trip.limit,
+            trip.message,
+        ),
+        final_states={str(k): v for k, v in res.final_states.items()},
+        emcy=[EmcyRecord.of(c, nd, code) for c, nd, code in res.emcy],
+    )
 
 
 def res_end_ns(loop: CyclicLoop, cfg: hcfg.RunConfig) -> int:
@@ -96,6 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--result", help="write the run summary (JSON) here")
     ap.add_argument("--samples", help="write the per-cycle samples (.npz) here")
+    ap.add_argument("--status", help="write the phase (JSON) here when the cyclic loop starts")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(
@@ -158,6 +180,7 @@ def main(argv: list[str] | None = None) -> int:
             overrun=overrun,
             telemetry=tel,
             max_stale=cfg.stale_feedback_limit,
+            on_started=None if not args.status else partial(write_status, args.status),
         )
         if realtime and cfg.rt_settings:
             cpu = cfg.rt_cpu if cfg.rt_cpu >= 0 else (os.cpu_count() or 1) - 1
@@ -184,9 +207,9 @@ def main(argv: list[str] | None = None) -> int:
     dstats = loop.monitor.stats()
     dstats.pop("histograms", None)
     summary = summarize(cfg, res, setup.k_alpha, dstats)
-    summary["injections"] = [i.as_dict() for i in injection_log(buses)]
+    summary.injections = [InjectionRecord.from_dict(i.as_dict()) for i in injection_log(buses)]
     if args.result:
-        Path(args.result).write_text(json.dumps(summary, indent=1))
+        write_atomic(args.result, summary.to_json())
     if args.samples:
         lg = res.log
         n = lg.cycles
@@ -211,7 +234,7 @@ def main(argv: list[str] | None = None) -> int:
         states = ", ".join(f"node {k}: {v}" for k, v in res.final_states.items())
         print(f"controller_rt: fault-stop: {res.trip.message}; drives: {states}", file=sys.stderr)
         return EXIT_FAULT_STOP
-    log.info("done: %d cycles, RMSE_q %.2f µm", res.log.cycles, summary["rmse_q"] * 1e6)  # type: ignore[operator]
+    log.info("done: %d cycles, RMSE_q %.2f µm", res.log.cycles, summary.rmse_q * 1e6)
     return EXIT_OK
 
 

@@ -214,6 +214,7 @@ class CyclicLoop:
         busy_tail_ns: realtime: busy-wait before each deadline.
         max_stale: realtime: cycles in a row on stale feedback before the trip.
         overrun: (first cycle, cycles, extra ns) of an injected compute overrun.
+        on_started: called with the SYNC index the cyclic phase starts at (once).
     """
 
     def __init__(
@@ -233,12 +234,15 @@ class CyclicLoop:
         max_stale: int = 3,
         overrun: tuple[int, int, int] | None = None,
         telemetry: ControllerTelemetry | None = None,
+        on_started: Callable[[int], None] | None = None,
     ) -> None:
         self.m = master
         self.controller = controller
         self.ref = ref
         self.period = period
         self.supervisor = supervisor
+        # called once with the SYNC index the cyclic phase starts at (after enabling)
+        self.on_started = on_started
         n = len(master.nodes)
         self.hold = np.zeros(n) if hold_torque is None else np.asarray(hold_torque, float)
         self.max_enable = max_enable_cycles
@@ -286,6 +290,8 @@ class CyclicLoop:
         t0 = time.perf_counter()
         enable_cycles = self.enable()
         log.info("all drives operation enabled after %d cycles: cyclic loop started", enable_cycles)
+        if self.on_started is not None:
+            self.on_started(enable_cycles)
         self._start_tracking(enable_cycles)
         k, trip = self.track()
         if trip is not None:

@@ -8,10 +8,8 @@ idle timeout, and writes a JSON report of every drive's final state and counters
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
-from pathlib import Path
 
 import numpy as np
 
@@ -21,6 +19,7 @@ from drive_emulator.plants.registry import make_plant
 from hil.core import config as hcfg
 from hil.core.bus import BusConfigError, make_bus, parse_bus_spec
 from hil.core.faults.bus import injection_log, wrap_buses
+from hil.core.reports import InjectionRecord, write_atomic
 from hil.core.robots.hexapod.params import Body
 from hil.core.robots.kinds import RobotKind
 from hil.core.robots.presets import preset_kind
@@ -159,12 +158,12 @@ def main(argv: list[str] | None = None) -> int:
             b.shutdown()
         sink.close()
     report = group.report()
-    report["exit_reason"] = reason
-    report["sync_losses"] = loop.sync_losses
-    report["heartbeat_losses"] = loop.heartbeat_losses
-    report["injections"] = [i.as_dict() for i in injection_log(buses)]
+    report.exit_reason = reason
+    report.sync_losses = loop.sync_losses
+    report.heartbeat_losses = loop.heartbeat_losses
+    report.injections = [InjectionRecord.from_dict(i.as_dict()) for i in injection_log(buses)]
     if args.report:
-        Path(args.report).write_text(json.dumps(report, indent=1))
+        write_atomic(args.report, report.to_json())
     if args.truth:
         np.savez_compressed(args.truth, **group.truth_arrays())  # type: ignore[arg-type]
     log.info("stopped (%s) after %d cycles", reason, group.cycle)

@@ -28,6 +28,7 @@ import numpy as np
 from drive_emulator.drive import AxisUnits, EmulatedDrive, Frame
 from drive_emulator.plants.base import Plant, PlantTruth
 from hil.core.bus import to_message
+from hil.core.reports import DriveReport, EmulatorReport, PlantEventRecord
 from hil.core.telemetry.loop_publish import DriveTelemetry
 from protocols import canopen as co
 from protocols.cia402 import State
@@ -369,35 +370,36 @@ class DriveGroup:
             d.nmt is co.NmtState.STOPPED for d in self.drives.values()
         )
 
-    def report(self) -> dict[str, object]:
+    def report(self) -> EmulatorReport:
+        """The end-of-run report (``drives.json``); the process adds its loop's figures."""
         truth = self.plant.truth()
-        return {
-            "cycles": self.cycle,
-            "t": self.t,
-            "unknown_frames": self.counters.unknown_frames,
-            "unknown_ids": {f"0x{k:03X}": v for k, v in sorted(self.counters.unknown_ids.items())},
-            "malformed_frames": self.counters.malformed_frames,
-            "plant_events": [{"t": t, "what": w} for t, w in self.events_fired],
-            "final_q": [float(v) for v in truth.q],
-            "drives": {
-                str(n): {
-                    "state": d.state.name,
-                    "nmt": d.nmt.name,
-                    "statusword": f"0x{d.statusword:04X}",
-                    "error_code": f"0x{d.od.get(0x603F):04X}",
-                    "brake": d.brake_engaged,
-                    "syncs": d.counters.syncs,
-                    "rpdos": d.counters.rpdos,
-                    "missed_rpdos": d.counters.missed_rpdos,
-                    "first_missed_rpdo_t": d.counters.first_missed_rpdo_t,
-                    "rpdo_length_errors": d.counters.rpdo_length_errors,
-                    "illegal_commands": d.counters.illegal_commands,
-                    "sdo_aborts": d.counters.sdo_aborts,
-                    "emcy": [f"0x{c:04X}" for c in d.counters.emcy_sent],
-                }
+        return EmulatorReport(
+            cycles=self.cycle,
+            t=self.t,
+            unknown_frames=self.counters.unknown_frames,
+            unknown_ids={f"0x{k:03X}": v for k, v in sorted(self.counters.unknown_ids.items())},
+            malformed_frames=self.counters.malformed_frames,
+            plant_events=[PlantEventRecord(t, w) for t, w in self.events_fired],
+            final_q=[float(v) for v in truth.q],
+            drives={
+                str(n): DriveReport(
+                    state=d.state.name,
+                    nmt=d.nmt.name,
+                    statusword=f"0x{d.statusword:04X}",
+                    error_code=f"0x{d.od.get(0x603F):04X}",
+                    brake=d.brake_engaged,
+                    syncs=d.counters.syncs,
+                    rpdos=d.counters.rpdos,
+                    missed_rpdos=d.counters.missed_rpdos,
+                    first_missed_rpdo_t=d.counters.first_missed_rpdo_t,
+                    rpdo_length_errors=d.counters.rpdo_length_errors,
+                    illegal_commands=d.counters.illegal_commands,
+                    sdo_aborts=d.counters.sdo_aborts,
+                    emcy=[f"0x{c:04X}" for c in d.counters.emcy_sent],
+                )
                 for n, d in sorted(self.drives.items())
             },
-        }
+        )
 
 
 class EmulatorLoop:

@@ -20,12 +20,13 @@ import logging
 import sys
 import time
 import uuid
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 from hil.apps.run import _parse_sets, launch
 from hil.core import config as hcfg
+from hil.core.reports import ControllerResult, EmulatorReport
 
 log = logging.getLogger(__name__)
 
@@ -47,17 +48,16 @@ class BenchRun:
     rt_settings: bool
     status: int
     message: str
-    result: dict[str, Any] | None
-    drives: dict[str, Any] | None
+    result: ControllerResult | None
+    drives: EmulatorReport | None
     rt_applied: str
     wall_s: float
     run_dir: str
 
     def summary(self) -> dict[str, Any]:
         """The figures of the run (for the JSON file)."""
-        r = self.result or {}
-        d = r.get("deadline") or {}
-        drv = self.drives or {}
+        r, drv = self.result, self.drives
+        d = (r.deadline if r is not None else None) or {}
         return {
             "label": self.label,
             "controller": self.controller,
@@ -65,18 +65,16 @@ class BenchRun:
             "rt_applied": self.rt_applied,
             "status": self.status,
             "message": self.message,
-            "cycles": r.get("cycles"),
-            "emulated_s": r.get("emulated_s"),
+            "cycles": None if r is None else r.cycles,
+            "emulated_s": None if r is None else r.emulated_s,
             "wall_s": self.wall_s,
-            "trip": r.get("trip"),
+            "trip": None if r is None or r.trip is None else asdict(r.trip),
             "deadline": d,
-            "drive_sync_losses": drv.get("sync_losses"),
-            "drive_missed_rpdos": sum(
-                int(v.get("missed_rpdos", 0)) for v in drv.get("drives", {}).values()
-            )
-            if drv
-            else None,
-            "drive_emcy": {n: v.get("emcy") for n, v in drv.get("drives", {}).items()},
+            "drive_sync_losses": None if drv is None else drv.sync_losses,
+            "drive_missed_rpdos": None
+            if drv is None
+            else sum(v.missed_rpdos for v in drv.drives.values()),
+            "drive_emcy": {} if drv is None else {n: v.emcy for n, v in drv.drives.items()},
             "run_dir": self.run_dir,
         }
 
@@ -134,14 +132,14 @@ def format_table(runs: list[BenchRun]) -> str:
         for st, st_name in STATS:
             cells = []
             for r in runs:
-                fig = ((r.result or {}).get("deadline") or {}).get("figures", {}).get(key, {})
+                fig = _deadline(r).get("figures", {}).get(key, {})
                 cells.append(_cell(fig.get(st)))
             label = f"{name} {st_name} µs"
             lines.append(f"{label:<22}" + "".join(f"{c:>{w}}" for c in cells))
     rows: list[tuple[str, list[str]]] = []
     for name, get in (
-        ("cycles run", lambda d, r: _cell(r.get("cycles"), "{:d}")),
-        ("emulated s", lambda d, r: _cell(r.get("emulated_s"), "{:.2f}")),
+        ("cycles run", lambda d, r: _cell(None if r is None else r.cycles, "{:d}")),
+        ("emulated s", lambda d, r: _cell(None if r is None else r.emulated_s, "{:.2f}")),
         ("misses", lambda d, r: _cell(d.get("misses"), "{:d}")),
         ("misses %", lambda d, r: _cell(_pct(d.get("miss_fraction")), "{:.3f}")),
         ("longest miss run", lambda d, r: _cell(d.get("longest_miss_run"), "{:d}")),
@@ -150,31 +148,36 @@ def format_table(runs: list[BenchRun]) -> str:
         rows.append(
             (
                 name,
-                [get(((x.result or {}).get("deadline") or {}), (x.result or {})) for x in runs],
+                [get(_deadline(x), x.result) for x in runs],
             )
         )
     rows.append(
         (
             "drive SYNC losses",
-            [_cell((x.drives or {}).get("sync_losses"), "{:d}") for x in runs],
+            [_cell(None if x.drives is None else x.drives.sync_losses, "{:d}") for x in runs],
         )
     )
     for name, cells in rows:
         lines.append(f"{name:<22}" + "".join(f"{c:>{w}}" for c in cells))
     lines.append("")
     for r in runs:
-        res = r.result or {}
-        trip = res.get("trip")
-        if trip:
-            end = f"fault-stop {trip['kind']} at t = {trip['t']:.4f} s: {trip['message']}"
+        res = r.result
+        trip = None if res is None else res.trip
+        if trip is not None:
+            end = f"fault-stop {trip.kind} at t = {trip.t:.4f} s: {trip.message}"
         elif r.status == 0:
             end = "completed"
         else:
             end = f"failed (exit {r.status}): {r.message}"
-        ran = f"{res['emulated_s']:.2f} s emulated" if res else "no controller summary"
+        ran = f"{res.emulated_s:.2f} s emulated" if res is not None else "no controller summary"
         rt = f"; RT settings: {r.rt_applied}" if r.rt_applied else ""
         lines.append(f"{r.label}: {ran}, wall {r.wall_s:.1f} s; {end}{rt}")
     return "\n".join(lines)
+
+
+def _deadline(run: BenchRun) -> dict[str, Any]:
+    """The deadline monitor's figures of ``run`` ({} without a controller summary)."""
+    return (run.result.deadline if run.result is not None else None) or {}
 
 
 def _pct(v: float | None) -> float | None:

@@ -7,7 +7,7 @@ from __future__ import annotations
 import sys
 from typing import Any
 
-from hil.apps import campaign
+from hil.apps.campaign import cli as campaign_cli
 from hil.core.faults.schedule import (
     FaultScheduleError,
     default_campaign_path,
@@ -40,7 +40,7 @@ def register(subparsers: Any) -> None:
         help="compact fault KIND[@AT]:FIELD=VALUE,... (repeatable; instead of a file)",
     )
     lp.set_defaults(func=_cli)
-    campaign.register(actions)
+    campaign_cli.register(actions)
 
 
 def _cli(args: Any) -> int:

@@ -39,6 +39,7 @@ from hil.apps.inprocess import run_closed_loop
 from hil.apps.run import EXIT_FAULT_STOP
 from hil.core import config as hcfg
 from hil.core.lpe import LpeResult, lpe_from_runs, peak_deviation, resample, rms_deviation
+from hil.core.reports import load_result
 from hil.core.robots.machine_tool import MachineToolParams, forward, gravity_torque, load_preset
 from hil.core.robots.machine_tool_preset import Scale, rate_for, scaled_preset_text
 from hil.core.similitude import GainSet, ScaledSetup, derive_scaled
@@ -415,8 +416,6 @@ class LiftOutcome:
 
 def lift_outcomes(specs: Sequence[RunSpec], dirs: dict[str, Path]) -> list[LiftOutcome]:
     """The lifting-axis runs of ``specs``, from their recordings and result files."""
-    import json
-
     from hil.core.similitude import cascade_root_modulus, lifting_linear_axis
 
     d = derive_scaled(PRESET, LAM_L, LAM_KT)
@@ -426,15 +425,17 @@ def lift_outcomes(specs: Sequence[RunSpec], dirs: dict[str, Path]) -> list[LiftO
         if s.role != "lift":
             continue
         _, e, _ = errors_from_recording(dirs[s.name] / "run.mcap")
-        result = json.loads((dirs[s.name] / "result.json").read_text())
-        trip = result.get("trip")
+        result = load_result(dirs[s.name] / "result.json")
+        if result is None:
+            raise FileNotFoundError(f"{dirs[s.name] / 'result.json'}: the run wrote no result")
+        trip = result.trip
         out.append(
             LiftOutcome(
                 s.period,
                 cascade_root_modulus(ax, d.gains, s.period),
                 float(np.max(np.abs(e))),
                 int(e.shape[0]),
-                None if not trip else str(trip["message"]),
+                None if trip is None else trip.message,
             )
         )
     return out

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import os
 import signal
 import subprocess
@@ -25,10 +24,19 @@ from typing import Any
 
 from hil.core import config as hcfg
 from hil.core.bus import BusConfigError, derive_specs, parse_bus_spec
+from hil.core.reports import (
+    ControllerResult,
+    EmulatorReport,
+    RecorderSummary,
+    load_drives,
+    load_result,
+)
 from hil.core.robots.presets import preset_path
 from protocols import busload
 
 EXIT_FAULT_STOP = 3
+# the controller's phase file in the run folder (hil.core.reports.RunStatus)
+STATUS_FILE = "status.json"
 
 
 @dataclass
@@ -36,8 +44,8 @@ class RunOutcome:
     status: int
     run_dir: Path
     config: hcfg.RunConfig
-    result: dict[str, Any] | None
-    drives: dict[str, Any] | None
+    result: ControllerResult | None
+    drives: EmulatorReport | None
     message: str
 
 
@@ -114,6 +122,7 @@ def launch(
     """
     cfg = resolve_buses(cfg)
     run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / STATUS_FILE).unlink(missing_ok=True)  # a retry reuses the folder
     recorder = None
     if cfg.record:
         from hil.apps.recorder import RecorderProcess
@@ -184,6 +193,8 @@ def launch(
                 str(run_dir / "result.json"),
                 "--samples",
                 str(run_dir / "samples.npz"),
+                "--status",
+                str(run_dir / STATUS_FILE),
             ],
             stdout=ctl_log,
             stderr=subprocess.STDOUT,
@@ -237,10 +248,12 @@ def launch(
         mcap = run_dir / f"{cfg.run_id}.mcap"
         if mcap.exists():
             mcap.rename(run_dir / "run.mcap")
-    result = _load(run_dir / "result.json")
-    drives = _load(run_dir / "drives.json")
+    result = load_result(run_dir / "result.json")
+    drives = load_drives(run_dir / "drives.json")
     if result is not None and rec_report is not None:
-        result["recorder"] = {k: rec_report.get(k) for k in ("received", "gaps", "dropped", "lost")}
+        result.recorder = RecorderSummary(
+            **{k: rec_report.get(k) for k in ("received", "gaps", "dropped", "lost")}
+        )
     if drv.returncode not in (0, None) and (
         ctl.returncode is None or ctl.returncode == 0 or result is None
     ):
@@ -250,10 +263,6 @@ def launch(
         msg = _tail(run_dir / "controller.log", 3) or f"exit status {ctl.returncode}"
         return RunOutcome(int(ctl.returncode or 1), run_dir, cfg, result, drives, msg)
     return RunOutcome(0, run_dir, cfg, result, drives, "")
-
-
-def _load(path: Path) -> dict[str, Any] | None:
-    return json.loads(path.read_text()) if path.exists() else None
 
 
 def format_report(out: RunOutcome) -> str:
@@ -266,24 +275,24 @@ def format_report(out: RunOutcome) -> str:
         return "\n".join(lines)
     lines.append(f"{'axis':>6} {'node':>5} {'RMSE [µm]':>11} {'max |e| [µm]':>13}")
     nodes = out.config.node_ids
-    for a, (rm, mx) in enumerate(zip(r["rmse_axis"], r["max_abs_axis"], strict=True)):
+    for a, (rm, mx) in enumerate(zip(r.rmse_axis, r.max_abs_axis, strict=True)):
         lines.append(f"{a:>6} {nodes[a]:>5} {rm * 1e6:>11.2f} {mx * 1e6:>13.2f}")
-    lines.append(f"RMSE_q {r['rmse_q'] * 1e6:.2f} µm, peak torque {r['peak_torque']:.3f} N·m")
-    tm = r["timing_us"]
+    lines.append(f"RMSE_q {r.rmse_q * 1e6:.2f} µm, peak torque {r.peak_torque:.3f} N·m")
+    tm = r.timing_us
     lines.append(
-        f"cycles {r['cycles']} ({r['emulated_s']:.3f} s emulated), wall {r['wall_s']:.2f} s, "
-        f"real-time factor {r['realtime_factor']:.2f}; cycle p50 {tm['cycle_p50']:.0f} µs "
-        f"(bus+drives {tm['wait_p50']:.0f}, compute {tm['compute_p50']:.0f}, "
-        f"send {tm['send_p50']:.0f})"
+        f"cycles {r.cycles} ({r.emulated_s:.3f} s emulated), wall {r.wall_s:.2f} s, "
+        f"real-time factor {r.realtime_factor:.2f}; cycle p50 {tm.cycle_p50:.0f} µs "
+        f"(bus+drives {tm.wait_p50:.0f}, compute {tm.compute_p50:.0f}, "
+        f"send {tm.send_p50:.0f})"
     )
-    if r.get("trip"):
-        lines.append(f"FAULT-STOP: {r['trip']['message']}")
-    lines.append("drives: " + ", ".join(f"node {k} {v}" for k, v in r["final_states"].items()))
-    rec = r.get("recorder")
+    if r.trip is not None:
+        lines.append(f"FAULT-STOP: {r.trip.message}")
+    lines.append("drives: " + ", ".join(f"node {k} {v}" for k, v in r.final_states.items()))
+    rec = r.recorder
     if rec is not None:
         lines.append(
-            f"recording: {out.run_dir / 'run.mcap'}: {rec['received']} samples received, "
-            f"{rec['lost']} lost, {rec['gaps']} gaps"
+            f"recording: {out.run_dir / 'run.mcap'}: {rec.received} samples received, "
+            f"{rec.lost} lost, {rec.gaps} gaps"
         )
     elif out.config.record:
         lines.append("recording: no recorder report (see recorder output)")

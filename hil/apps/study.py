@@ -27,6 +27,7 @@ from tqdm import tqdm
 from hil.apps.run import launch
 from hil.core import config as hcfg
 from hil.core.metrics import improvement, rmse_joint, rmse_rotation, rmse_translation
+from hil.core.reports import load_result
 from hil.core.robots.hexapod.dynamics import HexapodModel
 from hil.core.robots.hexapod.kinematics import SingularPoseError
 from hil.core.robots.hexapod.params import load_hexapod_preset
@@ -60,16 +61,15 @@ def _case_row(
     robot: str, scenario: str, controller: str, run_dir: Path, status: int, msg: str
 ) -> CaseRow:
     nan = math.nan
-    result = run_dir / "result.json"
-    if not result.exists():
+    r = load_result(run_dir / "result.json")
+    if r is None:
         return CaseRow(robot, scenario, controller, status, 0, *(nan,) * 7, 0.0, msg[-200:])
-    r = json.loads(result.read_text())
     s = np.load(run_dir / "samples.npz")
     q, q_d = s["q"], s["q_d"]
     rt = rr = trt = trr = nan
     note = "" if status == 0 else (msg.splitlines() or [f"exit {status}"])[-1][-200:]
-    if r.get("trip"):
-        note = "FAULT-STOP " + r["trip"]["message"]
+    if r.trip is not None:
+        note = "FAULT-STOP " + r.trip.message
     if "pose_d" in s and status == 0:
         model = HexapodModel(load_hexapod_preset(robot))
         pose_d = s["pose_d"]
@@ -81,7 +81,7 @@ def _case_row(
         truth = run_dir / "truth.npz"
         if truth.exists():
             t = np.load(truth)
-            e0 = int(r["enable_cycles"])
+            e0 = r.enable_cycles
             true_pose = t["pose"][e0 : e0 + q.shape[0]]
             te = pose_d[: true_pose.shape[0]] - true_pose
             trt, trr = rmse_translation(te) * 1e6, math.degrees(rmse_rotation(te)) * 1e3
@@ -90,15 +90,15 @@ def _case_row(
         scenario,
         controller,
         status,
-        int(r["cycles"]),
+        r.cycles,
         rmse_joint(q_d - q) * 1e6,
         rt,
         rr,
         trt,
         trr,
-        float(r["peak_torque"]),
-        float(r["energy"]),
-        float(r["wall_s"]),
+        float(r.peak_torque),
+        float(r.energy),
+        float(r.wall_s),
         note,
     )
 

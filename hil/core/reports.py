@@ -5,11 +5,29 @@ Each side writes its end-of-run report as JSON from these dataclasses, and ``hil
 the study, the campaign and the LPE study read them back into the same dataclasses:
 nothing is judged by parsing log text. Enumerations are ``str`` enums, so the JSON keeps
 the readable names.
+
+- :class:`EmulatorReport` (with one :class:`DriveReport` per node): ``drives.json``,
+  written by ``python -m drive_emulator``;
+- :class:`ControllerResult` (with :class:`TripRecord`, :class:`EmcyRecord`):
+  ``result.json``, written by ``python -m controller_rt``;
+- :class:`RunStatus`: ``status.json``, the controller's phase, replaced atomically when
+  it changes (the campaign waits on it before killing a process);
+- :class:`InjectionRecord`: one applied fault, in both reports.
+
+``to_dict``/``from_dict`` keep the JSON layout the reports have always had (keys are
+only ever added); ``from_dict`` ignores keys it does not know, so an older reader reads a
+newer report.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field, fields
 from enum import StrEnum
+from pathlib import Path
+from typing import Any
 
 
 class TripKind(StrEnum):
@@ -21,3 +39,301 @@ class TripKind(StrEnum):
     TORQUE_SATURATION = "torque_saturation"
     NO_REPLY = "no_reply"
     DEADLINE = "deadline"
+
+
+class FaultKind(StrEnum):
+    """What a fault schedule entry injects (docs/design.md §5): wire faults are applied to
+    frames by the fault wrapper, the others by the process they concern."""
+
+    # on the wire
+    LOSS = "loss"
+    BURST_LOSS = "burst_loss"
+    DELAY = "delay"
+    JITTER = "jitter"
+    CORRUPT = "corrupt"
+    DUPLICATE = "duplicate"
+    STALE = "stale"
+    REORDER = "reorder"
+    WRONG_COB_ID = "wrong_cob_id"
+    SYNC_LOSS = "sync_loss"
+    # elsewhere
+    CONTROLLER_OVERRUN = "controller_overrun"
+    KILL_PROCESS = "kill_process"
+    SENSOR_NOISE = "sensor_noise"
+    SENSOR_BIAS = "sensor_bias"
+    SENSOR_STUCK = "sensor_stuck"
+    ENCODER_JUMP = "encoder_jump"
+    PAYLOAD_STEP = "payload_step"
+
+
+class Phase(StrEnum):
+    """The controller's phase in ``status.json``."""
+
+    CYCLIC = "cyclic"
+
+
+def _known(cls: type, d: dict[str, Any]) -> dict[str, Any]:
+    names = {f.name for f in fields(cls)}
+    return {k: v for k, v in d.items() if k in names}
+
+
+def _code(code: int) -> str:
+    return f"0x{code:04X}"
+
+
+@dataclass
+class InjectionRecord:
+    """One fault applied to one frame (see :class:`hil.core.faults.injector.Injection`)."""
+
+    t_ns: int
+    bus: str
+    direction: str
+    frame: int
+    match: int
+    cycle: int
+    cob_id: int
+    kind: FaultKind
+    rule: str
+    details: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> InjectionRecord:
+        kw = _known(cls, d)
+        kw["kind"] = FaultKind(kw["kind"])
+        kw["details"] = dict(kw.get("details", {}))
+        return cls(**kw)
+
+
+@dataclass
+class PlantEventRecord:
+    """A scenario or fault event the plant underwent, at ``t`` s of emulated time."""
+
+    t: float
+    what: str
+
+
+@dataclass
+class DriveReport:
+    """One emulated drive's final state and counters."""
+
+    state: str  # protocols.cia402.State name
+    nmt: str  # protocols.canopen.NmtState name
+    statusword: str  # "0x0237"
+    error_code: str  # 0x603F, "0x0000" if none
+    brake: bool  # engaged
+    syncs: int = 0
+    rpdos: int = 0
+    missed_rpdos: int = 0
+    first_missed_rpdo_t: float | None = None
+    rpdo_length_errors: int = 0
+    illegal_commands: int = 0
+    sdo_aborts: int = 0
+    emcy: list[str] = field(default_factory=list)  # codes sent, "0x8100"
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> DriveReport:
+        kw = _known(cls, d)
+        kw["emcy"] = [str(c) for c in kw.get("emcy", [])]
+        return cls(**kw)
+
+
+@dataclass
+class EmulatorReport:
+    """``drives.json``: the drive emulator's end-of-run report."""
+
+    cycles: int
+    t: float
+    unknown_frames: int = 0
+    unknown_ids: dict[str, int] = field(default_factory=dict)  # "0x181" -> count
+    malformed_frames: int = 0
+    plant_events: list[PlantEventRecord] = field(default_factory=list)
+    final_q: list[float] = field(default_factory=list)
+    drives: dict[str, DriveReport] = field(default_factory=dict)  # by node id, as text
+    exit_reason: str = ""
+    sync_losses: int = 0
+    heartbeat_losses: int = 0
+    injections: list[InjectionRecord] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=1)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> EmulatorReport:
+        kw = _known(cls, d)
+        kw["plant_events"] = [PlantEventRecord(**e) for e in kw.get("plant_events", [])]
+        kw["drives"] = {str(n): DriveReport.from_dict(v) for n, v in kw.get("drives", {}).items()}
+        kw["injections"] = [InjectionRecord.from_dict(i) for i in kw.get("injections", [])]
+        return cls(**kw)
+
+    @classmethod
+    def from_json(cls, text: str) -> EmulatorReport:
+        return cls.from_dict(json.loads(text))
+
+
+@dataclass
+class TripRecord:
+    """Why and when the controller fault-stopped; ``cycle`` counts loop cycles (SYNC
+    ``enable_cycles + cycle``), ``t`` is that cycle's reference time in s."""
+
+    cycle: int
+    t: float
+    kind: TripKind
+    axis: int | None
+    node: int | None
+    value: float
+    limit: float
+    message: str
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TripRecord:
+        kw = _known(cls, d)
+        kw["kind"] = TripKind(kw["kind"])
+        return cls(**kw)
+
+
+@dataclass
+class EmcyRecord:
+    """An EMCY the master received: SYNC index ``cycle``, ``code`` as "0x8100"."""
+
+    cycle: int
+    node: int
+    code: str
+
+    @classmethod
+    def of(cls, cycle: int, node: int, code: int) -> EmcyRecord:
+        return cls(cycle, node, _code(code))
+
+
+@dataclass
+class TimingSummary:
+    """Cycle-time percentiles of the controller's loop, µs (cycle 0 left out)."""
+
+    cycle_p50: float = 0.0
+    cycle_p99: float = 0.0
+    wait_p50: float = 0.0
+    compute_p50: float = 0.0
+    compute_p99: float = 0.0
+    send_p50: float = 0.0
+
+
+@dataclass
+class RecorderSummary:
+    """The recorder's totals, added to the result by ``hil run``."""
+
+    received: int | None = None
+    gaps: int | None = None
+    dropped: int | None = None
+    lost: int | None = None
+
+
+@dataclass
+class ControllerResult:
+    """``result.json``: the controller's end-of-run summary (docs/design.md §6)."""
+
+    run_id: str
+    robot: str
+    controller: str
+    cycles: int
+    enable_cycles: int
+    stop_cycles: int
+    emulated_s: float
+    wall_s: float
+    realtime_factor: float
+    rmse_q: float
+    rmse_axis: list[float]
+    max_abs_axis: list[float]
+    peak_torque: float
+    energy: float
+    timing_us: TimingSummary = field(default_factory=TimingSummary)
+    # the deadline monitor's own figures (controller_rt.deadline.DeadlineMonitor.stats)
+    deadline: dict[str, Any] | None = None
+    trip: TripRecord | None = None
+    final_states: dict[str, str] = field(default_factory=dict)  # node id -> State name
+    emcy: list[EmcyRecord] = field(default_factory=list)
+    injections: list[InjectionRecord] = field(default_factory=list)
+    recorder: RecorderSummary | None = None  # set by hil run when recorded
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        if self.recorder is None:
+            del d["recorder"]  # as before: the key is there only when recorded
+        return d
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=1)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ControllerResult:
+        kw = _known(cls, d)
+        kw["timing_us"] = TimingSummary(**_known(TimingSummary, kw.get("timing_us", {})))
+        trip = kw.get("trip")
+        kw["trip"] = None if not trip else TripRecord.from_dict(trip)
+        kw["final_states"] = {str(k): str(v) for k, v in kw.get("final_states", {}).items()}
+        kw["emcy"] = [EmcyRecord(**_known(EmcyRecord, e)) for e in kw.get("emcy", [])]
+        kw["injections"] = [InjectionRecord.from_dict(i) for i in kw.get("injections", [])]
+        rec = kw.get("recorder")
+        kw["recorder"] = None if rec is None else RecorderSummary(**_known(RecorderSummary, rec))
+        return cls(**kw)
+
+    @classmethod
+    def from_json(cls, text: str) -> ControllerResult:
+        return cls.from_dict(json.loads(text))
+
+
+@dataclass
+class RunStatus:
+    """``status.json``: the controller's phase; ``cycle`` is the SYNC index it began at."""
+
+    phase: Phase
+    cycle: int
+
+    def to_json(self) -> str:
+        return json.dumps({"phase": str(self.phase), "cycle": self.cycle})
+
+    @classmethod
+    def from_json(cls, text: str) -> RunStatus:
+        d = json.loads(text)
+        return cls(Phase(d["phase"]), int(d["cycle"]))
+
+
+def write_atomic(path: str | Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and ``os.replace``, so a reader
+    polling the path sees either no file, the old one or the whole new one."""
+    p = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, p)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def read_status(path: str | Path) -> RunStatus | None:
+    """The controller's status, or None while it has written none."""
+    p = Path(path)
+    return RunStatus.from_json(p.read_text()) if p.exists() else None
+
+
+def load_result(path: str | Path) -> ControllerResult | None:
+    """``result.json`` as a :class:`ControllerResult`, None if the file is missing."""
+    p = Path(path)
+    return ControllerResult.from_json(p.read_text()) if p.exists() else None
+
+
+def load_drives(path: str | Path) -> EmulatorReport | None:
+    """``drives.json`` as an :class:`EmulatorReport`, None if the file is missing."""
+    p = Path(path)
+    return EmulatorReport.from_json(p.read_text()) if p.exists() else None
+
+
+def write_status(path: str | Path, cycle: int, phase: Phase = Phase.CYCLIC) -> None:
+    """Write ``status.json`` atomically: the controller is in ``phase`` since SYNC ``cycle``."""
+    write_atomic(path, RunStatus(phase, cycle).to_json())

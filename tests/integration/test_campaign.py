@@ -6,15 +6,16 @@ bound, and a run without faults never trips."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import pytest
 
-from hil.apps.campaign import CAMPAIGN_DEFAULTS, format_table, run_campaign, run_entry
+from hil.apps.campaign.report import format_table
+from hil.apps.campaign.runner import CAMPAIGN_DEFAULTS, run_campaign, run_entry
 from hil.apps.run import launch
 from hil.core.bus import BusSpec
 from hil.core.config import LoadStep, RunConfig
 from hil.core.faults.schedule import Fault, default_campaign_path, load_schedule
+from hil.core.reports import EmulatorReport
 
 pytestmark = pytest.mark.slow
 
@@ -30,10 +31,10 @@ def entry(name: str) -> Fault:
     return load_schedule(default_campaign_path()).single(name).faults[0]
 
 
-def assert_safe(drives: dict[str, Any]) -> None:
-    for node, d in drives["drives"].items():
-        assert d["state"] in ("FAULT", "SWITCH_ON_DISABLED"), node
-        assert d["brake"] is True, node
+def assert_safe(drives: EmulatorReport) -> None:
+    for node, d in drives.drives.items():
+        assert d.state in ("FAULT", "SWITCH_ON_DISABLED"), node
+        assert d.brake is True, node
 
 
 @pytest.mark.parametrize(
@@ -76,11 +77,11 @@ def test_torque_saturation_trips_when_the_window_lets_the_axis_go(
     out = launch(cfg, tmp_path)
     assert out.status == 3
     assert out.result is not None and out.drives is not None
-    trip = out.result["trip"]
-    assert trip["kind"] == "torque_saturation" and trip["node"] == 2
-    assert trip["limit"] == pytest.approx(6.0)
+    trip = out.result.trip
+    assert trip.kind == "torque_saturation" and trip.node == 2
+    assert trip.limit == pytest.approx(6.0)
     # held at the limit for 200 cycles after the step at cycle 400
-    assert trip["cycle"] >= 400 + 200
+    assert trip.cycle >= 400 + 200
     assert_safe(out.drives)
 
 
@@ -91,12 +92,12 @@ def test_a_run_without_faults_never_trips_and_is_recorded_to_the_end(
     assert out.status == 0, out.message
     r, d = out.result, out.drives
     assert r is not None and d is not None
-    assert r["trip"] is None and r["emcy"] == [] and r["injections"] == []
-    for drive in d["drives"].values():
-        assert drive["missed_rpdos"] == 0 and drive["first_missed_rpdo_t"] is None
-        assert drive["emcy"] == []
+    assert r.trip is None and r.emcy == [] and r.injections == []
+    for drive in d.drives.values():
+        assert drive.missed_rpdos == 0 and drive.first_missed_rpdo_t is None
+        assert drive.emcy == []
     assert_safe(d)
-    assert r["recorder"]["lost"] == 0
+    assert r.recorder.lost == 0
 
 
 def test_the_default_campaign_detects_every_fault_class_it_expects_to(tmp_path: Path) -> None:

@@ -26,14 +26,14 @@ def test_candump_log_of_a_run_counts_one_sync_rpdo_tpdo_per_cycle(
     assert r is not None and d is not None
     msgs = read_log(tmp_path / "frames.log")
     counts = Counter(m.arbitration_id for m in msgs)
-    syncs = r["enable_cycles"] + r["cycles"] + r["stop_cycles"]
-    assert r["cycles"] == 500
+    syncs = r.enable_cycles + r.cycles + r.stop_cycles
+    assert r.cycles == 500
     assert counts[0x080] == syncs
     for node in (1, 2):
-        drive = d["drives"][str(node)]
-        assert drive["syncs"] == syncs
+        drive = d.drives[str(node)]
+        assert drive.syncs == syncs
         assert counts[0x180 + node] == syncs  # TPDO1 answered on every SYNC
-        assert counts[0x200 + node] == drive["rpdos"] == syncs
+        assert counts[0x200 + node] == drive.rpdos == syncs
         assert counts[0x700 + node] >= 1  # boot-up and heartbeats
     assert counts[0x000] >= 2  # NMT start and stop
     assert set(m.channel for m in msgs) == {"can0"}

@@ -23,18 +23,18 @@ def test_2000_cycles_reach_operation_enabled_and_track(udp_spec: BusSpec, tmp_pa
     assert out.status == 0, out.message
     r, d = out.result, out.drives
     assert r is not None and d is not None
-    assert r["cycles"] == 2000
-    assert r["enable_cycles"] == 3
+    assert r.cycles == 2000
+    assert r.enable_cycles == 3
     for node in ("1", "2"):
-        drive = d["drives"][node]
+        drive = d.drives[node]
         # every cycle of enable + run + stop reached the drive, every one with its RPDO
-        assert drive["syncs"] == 3 + 2000 + r["stop_cycles"]
-        assert drive["missed_rpdos"] == 0 and drive["rpdo_length_errors"] == 0
-        assert drive["state"] == "SWITCH_ON_DISABLED" and drive["nmt"] == "STOPPED"
-    assert d["unknown_frames"] == 0
+        assert drive.syncs == 3 + 2000 + r.stop_cycles
+        assert drive.missed_rpdos == 0 and drive.rpdo_length_errors == 0
+        assert drive.state == "SWITCH_ON_DISABLED" and drive.nmt == "STOPPED"
+    assert d.unknown_frames == 0
     # tracking bound: a 20 Hz PD on the nominal model, 50/30 mm sinusoids
-    assert r["rmse_q"] < 10e-6
-    assert max(r["max_abs_axis"]) < 30e-6
+    assert r.rmse_q < 10e-6
+    assert max(r.max_abs_axis) < 30e-6
 
 
 def test_load_step_past_the_motor_limit_fault_stops(udp_spec: BusSpec, tmp_path: Path) -> None:
@@ -44,15 +44,15 @@ def test_load_step_past_the_motor_limit_fault_stops(udp_spec: BusSpec, tmp_path:
     assert out.status == 3
     r, d = out.result, out.drives
     assert r is not None and d is not None
-    trip = r["trip"]
-    assert trip["kind"] == "following_error" and trip["axis"] == 1 and trip["node"] == 2
-    assert abs(trip["value"]) > cfg.following_error_window
-    assert 0.5 < trip["t"] < 0.6  # detected within 100 ms of the step
+    trip = r.trip
+    assert trip.kind == "following_error" and trip.axis == 1 and trip.node == 2
+    assert abs(trip.value) > cfg.following_error_window
+    assert 0.5 < trip.t < 0.6  # detected within 100 ms of the step
     assert "following error" in out.message and "node 2" in out.message
     for node in ("1", "2"):
-        assert d["drives"][node]["state"] != "OPERATION_ENABLED"
-        assert d["drives"][node]["brake"] is True
-    assert d["plant_events"][0]["what"].startswith("load step -5000 N")
+        assert d.drives[node].state != "OPERATION_ENABLED"
+        assert d.drives[node].brake is True
+    assert d.plant_events[0].what.startswith("load step -5000 N")
 
 
 def test_two_lockstep_runs_with_the_same_seed_are_identical(

@@ -8,14 +8,12 @@ guest cannot trip them by accident; the SYNC-loss test sets its own.
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
 import time
 from collections import Counter
 from pathlib import Path
-from typing import Any
 
 import can
 import numpy as np
@@ -25,6 +23,7 @@ from hil.apps.run import RunOutcome, _children_env, resolve_buses
 from hil.core.bus import parse_bus_spec, socketcan_available
 from hil.core.canlog import FrameLog, read_log
 from hil.core.config import LoadStep, RunConfig
+from hil.core.reports import load_drives, load_result
 from protocols import canopen as co
 
 pytestmark = pytest.mark.vcan
@@ -122,12 +121,14 @@ def run_pair(cfg: RunConfig, d: Path, can_log: Path | None = None) -> RunOutcome
         if flog is not None:
             flog.close()
 
-    def load(name: str) -> dict[str, Any] | None:
-        return json.loads((d / name).read_text()) if (d / name).exists() else None
-
     log = (d / "controller.log").read_text(errors="replace").strip().splitlines()
     return RunOutcome(
-        int(ctl.returncode), d, cfg, load("result.json"), load("drives.json"), "\n".join(log[-3:])
+        int(ctl.returncode),
+        d,
+        cfg,
+        load_result(d / "result.json"),
+        load_drives(d / "drives.json"),
+        "\n".join(log[-3:]),
     )
 
 
@@ -160,29 +161,29 @@ def test_mistral_two_buses_bring_up_track_then_fault_stop(
     r, d = out.result, out.drives
     assert r is not None and d is not None
     assert out.config.buses == ("socketcan:vcan0", "socketcan:vcan1")
-    assert r["enable_cycles"] == 3  # shutdown, switch on, enable operation: one SYNC each
-    trip = r["trip"]
-    assert trip["kind"] == "following_error" and trip["node"] == 2 and trip["axis"] == 1
-    assert abs(trip["value"]) > out.config.following_error_window
-    assert 0.03 < trip["t"] < 0.05
+    assert r.enable_cycles == 3  # shutdown, switch on, enable operation: one SYNC each
+    trip = r.trip
+    assert trip.kind == "following_error" and trip.node == 2 and trip.axis == 1
+    assert abs(trip.value) > out.config.following_error_window
+    assert 0.03 < trip.t < 0.05
     s = np.load(out.run_dir / "samples.npz")
     sw = s["statusword"]
-    assert sw.shape == (r["cycles"], 6)
+    assert sw.shape == (r.cycles, 6)
     before = slice(0, 55)  # samples before the load step reaches the measurement
     assert np.all((sw[before] & 0x6F) == 0x27)  # Operation Enabled, every drive, every cycle
     assert np.all(sw[before] & (1 << 12))  # CST: target torque applied
     # tracking until the step: 2.3 µm at most on the host (lockstep: the same here)
     assert np.abs(s["q"][before] - s["q_d"][before]).max() < 5e-6
-    syncs = r["enable_cycles"] + r["cycles"] + r["stop_cycles"]
+    syncs = r.enable_cycles + r.cycles + r.stop_cycles
     for node in map(str, range(1, 7)):
-        drive = d["drives"][node]
-        assert drive["syncs"] == syncs, node
-        assert drive["rpdo_length_errors"] == 0, node
-        assert drive["state"] == "SWITCH_ON_DISABLED" and drive["nmt"] == "STOPPED", node
-        assert drive["brake"] is True, node
-    assert d["plant_events"][0]["what"].startswith("load step -200000 N on axis 1")
-    assert d["unknown_frames"] == 0 and d["malformed_frames"] == 0
-    assert d["sync_losses"] == 0
+        drive = d.drives[node]
+        assert drive.syncs == syncs, node
+        assert drive.rpdo_length_errors == 0, node
+        assert drive.state == "SWITCH_ON_DISABLED" and drive.nmt == "STOPPED", node
+        assert drive.brake is True, node
+    assert d.plant_events[0].what.startswith("load step -200000 N on axis 1")
+    assert d.unknown_frames == 0 and d.malformed_frames == 0
+    assert d.sync_losses == 0
 
 
 def test_mistral_frame_log_has_fd_pdos_per_bus(mistral_run: RunOutcome, canfd: None) -> None:
@@ -191,14 +192,14 @@ def test_mistral_frame_log_has_fd_pdos_per_bus(mistral_run: RunOutcome, canfd: N
     assert r is not None and d is not None, out.message
     msgs = read_log(out.run_dir / "frames.log")
     counts = Counter((m.channel, m.arbitration_id) for m in msgs)
-    syncs = r["enable_cycles"] + r["cycles"] + r["stop_cycles"]
+    syncs = r.enable_cycles + r.cycles + r.stop_cycles
     buses = {"vcan0": (1, 2, 3), "vcan1": (4, 5, 6)}
     for ch, nodes in buses.items():
         assert counts[(ch, co.SYNC_ID)] == syncs, ch
         for n in range(1, 7):
             here = n in nodes
             assert counts[(ch, 0x180 + n)] == (syncs if here else 0), (ch, n)
-            assert counts[(ch, 0x200 + n)] == (d["drives"][str(n)]["rpdos"] if here else 0)
+            assert counts[(ch, 0x200 + n)] == (d.drives[str(n)].rpdos if here else 0)
     tpdos = [m for m in msgs if 0x181 <= m.arbitration_id <= 0x186]
     rpdos = [m for m in msgs if 0x201 <= m.arbitration_id <= 0x206]
     assert len(tpdos) == 6 * syncs

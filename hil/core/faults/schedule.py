@@ -70,6 +70,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from hil.core.reports import FaultKind
 from hil.core.validate import ValidationError, choice, int_in, int_list, number
 from hil.presets import PRESET_DIR
 from protocols.canopen import SYNC_ID
@@ -79,26 +80,26 @@ log = logging.getLogger(__name__)
 
 MAX_COB_ID = 0x7FF
 
-WIRE_KINDS = (
-    "loss",
-    "burst_loss",
-    "delay",
-    "jitter",
-    "corrupt",
-    "duplicate",
-    "stale",
-    "reorder",
-    "wrong_cob_id",
-    "sync_loss",
+WIRE_KINDS: tuple[FaultKind, ...] = (
+    FaultKind.LOSS,
+    FaultKind.BURST_LOSS,
+    FaultKind.DELAY,
+    FaultKind.JITTER,
+    FaultKind.CORRUPT,
+    FaultKind.DUPLICATE,
+    FaultKind.STALE,
+    FaultKind.REORDER,
+    FaultKind.WRONG_COB_ID,
+    FaultKind.SYNC_LOSS,
 )
-OTHER_KINDS = (
-    "controller_overrun",
-    "kill_process",
-    "sensor_noise",
-    "sensor_bias",
-    "sensor_stuck",
-    "encoder_jump",
-    "payload_step",
+OTHER_KINDS: tuple[FaultKind, ...] = (
+    FaultKind.CONTROLLER_OVERRUN,
+    FaultKind.KILL_PROCESS,
+    FaultKind.SENSOR_NOISE,
+    FaultKind.SENSOR_BIAS,
+    FaultKind.SENSOR_STUCK,
+    FaultKind.ENCODER_JUMP,
+    FaultKind.PAYLOAD_STEP,
 )
 DIRECTIONS = ("tx", "rx", "both")
 PROCESSES = ("controller", "drive_emulator")

@@ -1,0 +1,104 @@
+"""The campaign's tables: the terminal table (:func:`format_table`) and the JSON and CSV
+files of every row (:func:`write_tables`), one row per schedule entry (docs/design.md §5)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+from hil.apps.campaign.runner import CampaignResult
+
+_COLUMNS = (
+    "name",
+    "kind",
+    "injected",
+    "inject_cycle",
+    "detected",
+    "latency_cycles",
+    "latency_ms",
+    "latency_clock",
+    "detected_by",
+    "reaction",
+    "final_states",
+    "safe",
+    "safe_note",
+    "recording_ok",
+    "recording",
+    "expect_detected",
+    "expect_within_cycles",
+    "matches",
+    "problems",
+    "notes",
+    "status",
+    "message",
+    "run_dir",
+)
+
+
+def _yn(v: bool | None) -> str:
+    return "-" if v is None else ("yes" if v else "no")
+
+
+def format_table(c: CampaignResult) -> str:
+    head = (
+        f"{'entry':<25} {'det':>3} {'lat cyc':>7} {'lat ms':>8} {'safe':>4} {'rec':>3} "
+        f"{'exp':>4} {'ok':>3}  final states / reaction"
+    )
+    lines = [head, "-" * len(head)]
+    for r in c.rows:
+        lat = "-" if r.latency_cycles is None else str(r.latency_cycles)
+        ms = (
+            "-"
+            if r.latency_ms is None
+            else f"{r.latency_ms:.1f}" + ("w" if r.latency_clock == "wall" else "")
+        )
+        exp = "-" if r.expect_detected is None else ("det" if r.expect_detected else "none")
+        states = ",".join(f"{n}:{s}" for n, s in r.final_states.items())
+        if r.safe is None and r.final_states:
+            states += " (master's last view)"
+        lines.append(
+            f"{r.name:<25} {_yn(r.detected):>3} {lat:>7} {ms:>8} {_yn(r.safe):>4} "
+            f"{_yn(r.recording_ok):>3} {exp:>4} {_yn(r.matches):>3}  {states}"
+        )
+        lines.append(f"{'':<27}reaction: {r.reaction}")
+        if r.detected_by:
+            lines.append(f"{'':<27}detected by: {r.detected_by}")
+        for n in r.notes:
+            lines.append(f"{'':<27}note: {n}")
+        if r.status not in (0, 3) and r.message:
+            lines.append(f"{'':<27}run message: {r.message.splitlines()[-1]}")
+        if r.problems:
+            lines.append(f"{'':<27}NOT AS EXPECTED: {'; '.join(r.problems)}")
+    det, inj = c.coverage
+    lines.append("(lat ms with 'w': wall-clock ms after a process kill)")
+    lines.append(f"coverage: {det}/{inj}")
+    return "\n".join(lines)
+
+
+def write_tables(c: CampaignResult, out_dir: Path) -> tuple[Path, Path]:
+    js = out_dir / "campaign.json"
+    det, inj = c.coverage
+    js.write_text(
+        json.dumps(
+            {
+                "schedule": c.schedule,
+                "config": c.config,
+                "coverage": {"detected": det, "injected": inj},
+                "all_match": c.all_match,
+                "rows": [asdict(r) for r in c.rows],
+            },
+            indent=1,
+        )
+    )
+    cs = out_dir / "campaign.csv"
+    with cs.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(_COLUMNS)
+        for r in c.rows:
+            d = asdict(r)
+            w.writerow(
+                [json.dumps(d[k]) if isinstance(d[k], dict | list) else d[k] for k in _COLUMNS]
+            )
+    return js, cs
