@@ -41,7 +41,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from hil.apps.analysis.reader import read_recording
-from hil.apps.recorder import RecorderProcess
+from hil.apps.recorder.process import RecorderProcess
 from hil.core.telemetry import ZenohOptions, ZenohSink
 from hil.core.telemetry.sink import TelemetrySink
 from hil.core.telemetry.synthetic import SyntheticRun

@@ -125,7 +125,7 @@ def launch(
     (run_dir / STATUS_FILE).unlink(missing_ok=True)  # a retry reuses the folder
     recorder = None
     if cfg.record:
-        from hil.apps.recorder import RecorderProcess
+        from hil.apps.recorder.process import RecorderProcess
         from hil.core.telemetry.zenoh_config import free_tcp_endpoint
 
         endpoint = cfg.telemetry_endpoint or free_tcp_endpoint()

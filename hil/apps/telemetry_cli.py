@@ -8,7 +8,7 @@ import sys
 
 
 def _record(args: argparse.Namespace) -> int:
-    from hil.apps.recorder import run_from_args
+    from hil.apps.recorder.cli import run_from_args
 
     return run_from_args(args)
 
@@ -65,7 +65,7 @@ def _recover(args: argparse.Namespace) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add the telemetry subcommands to the ``hil`` command."""
-    from hil.apps.recorder import add_arguments
+    from hil.apps.recorder.cli import add_arguments
 
     p = subparsers.add_parser("record", help="record a run's telemetry (Zenoh) into MCAP")
     add_arguments(p)

@@ -13,7 +13,7 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from hil.apps.analysis.reader import read_recording, recover
 from hil.apps.analysis.report import analyze_recording
-from hil.apps.recorder import Recorder, RecorderConfig
+from hil.apps.recorder.core import Recorder, RecorderConfig
 from hil.core.metrics import tracking_metrics
 from hil.core.telemetry import MemorySink, ZenohOptions, ZenohSink
 from hil.core.telemetry.synthetic import SyntheticRun

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from hil.apps.analysis.reader import field_array, read_recording
-from hil.apps.recorder import RecorderProcess
+from hil.apps.recorder.process import RecorderProcess
 from hil.apps.telemetry_cli import register
 from hil.core.telemetry import ZenohOptions, ZenohSink
 from hil.core.telemetry.synthetic import SyntheticRun

@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from hil.apps.recorder import StreamStats
+from hil.apps.recorder.core import StreamStats
 from hil.core.telemetry import MemorySink, NullSink
 from hil.core.telemetry.ring import FRAME, ShmRing
 from hil.core.telemetry.zenoh_config import ZenohOptions, key_expr

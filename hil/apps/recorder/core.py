@@ -1,51 +1,20 @@
-"""The recorder process: Zenoh telemetry of one run into MCAP files.
-
-``python -m hil.apps.recorder --run-id ID --out DIR`` subscribes to ``hil/<ID>/**`` and
-writes ``DIR/<ID>.mcap`` (zstd chunks, protobuf schemas with their
-FileDescriptorSet so Foxglove decodes them). Each ``Batch`` received is un-batched into
-one MCAP message per sample on channel ``/<topic>``, with log and publish time = the
-sample's cycle time (ns) and MCAP sequence = its sequence number (mod 2³²).
-
-Bookkeeping: per (topic, publisher) the recorder follows the sequence numbers and counts
-received samples, holes (``gaps``) and the samples missing in them (``dropped``); a
-``/recorder/stats`` channel gets these figures at 1 Hz, with log time = the newest
-sample time seen so that it shares the data's time base.
-
-Orchestration (line protocol on stdout): ``recorder ready <key>`` once subscribed
-(``--ready-file`` is also created), ``recorder flushed <n>`` each time the samples
-received so far are on disk in complete chunks, ``recorder eos <publisher>`` when a
-publisher's end-of-stream arrives, ``recorder report <json>`` at the end. The
-end-of-stream record says how many samples each topic published, so the report gives
-the exact loss per topic (``lost = published - received``; ``lost_at_source`` is the
-part the publisher's own sink dropped). With ``--expect-publishers N`` the recorder
-finishes by itself after N end-of-stream records and an empty queue.
-
-Stopping: SIGINT/SIGTERM finish cleanly (queue drained, summary written). On SIGKILL
-the file has no summary; every chunk completed before the kill is intact, and the
-recorder completes a chunk at least every ``--flush-interval`` seconds (1 s) and every
-``--chunk-size`` bytes, so the loss is bounded by the samples received since the last
-``recorder flushed`` line plus those still queued; ``hil recover`` rewrites such a file
-into a valid one.
-"""
+"""The recorder itself (see :mod:`hil.apps.recorder` for what it records and how it
+reports): :class:`Recorder`, its configuration :class:`RecorderConfig` and the per-stream
+bookkeeping :class:`StreamStats`."""
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import os
 import platform
 import queue
-import signal
-import sys
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, BinaryIO
 
 from mcap.writer import CompressionType, Writer
 
-from hil.core.telemetry.lines import LineReader
 from hil.core.telemetry.zenoh_config import DEFAULT_ENDPOINT, EOS_PREFIX, ZenohOptions
 from protocols.telemetry.schemas import (
     FILE_DESCRIPTOR_SET,
@@ -396,162 +365,3 @@ class Recorder:
             "publishers_finished": sorted(self.eos),
             "streams": streams,
         }
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    """The recorder's options (shared by ``python -m hil.apps.recorder`` and ``hil record``)."""
-    p.add_argument("--run-id", required=True, help="run identifier: records hil/<ID>/**")
-    p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--mode", default="peer", choices=("peer", "client", "router"))
-    p.add_argument(
-        "--listen",
-        action="append",
-        default=None,
-        help=f"Zenoh endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT})",
-    )
-    p.add_argument("--connect", action="append", default=[], help="Zenoh endpoint to connect to")
-    p.add_argument("--zenoh-config", help="a Zenoh JSON5 configuration file")
-    p.add_argument("--scenario", default="", help="scenario name (metadata)")
-    p.add_argument("--seed", default="", help="seed (metadata)")
-    p.add_argument("--config-json", help="full run configuration as a JSON file ('-' for stdin)")
-    p.add_argument("--meta", action="append", default=[], help="extra metadata KEY=VALUE")
-    p.add_argument("--chunk-size", type=int, default=1 << 20, help="MCAP chunk bytes")
-    p.add_argument(
-        "--flush-interval", type=float, default=1.0, help="seconds between chunk flushes"
-    )
-    p.add_argument("--split-mb", type=float, help="start a new file past this size")
-    p.add_argument("--split-seconds", type=float, help="start a new file after this long")
-    p.add_argument("--max-backlog", type=int, default=100_000, help="queued Zenoh messages")
-    p.add_argument(
-        "--expect-publishers", type=int, help="finish after this many end-of-stream records"
-    )
-    p.add_argument("--ready-file", help="create this file once subscribed")
-    p.add_argument("--report", help="write the final report JSON here")
-
-
-def config_from_args(args: argparse.Namespace) -> RecorderConfig:
-    """Build the configuration, validating what argparse cannot."""
-    metadata = {"scenario": args.scenario, "seed": str(args.seed)}
-    if args.config_json:
-        if args.config_json == "-":
-            text = sys.stdin.read()
-        else:
-            with open(args.config_json) as f:
-                text = f.read()
-        json.loads(text)  # fail early on a bad file, with json's message
-        metadata["config"] = text
-    for item in args.meta:
-        if "=" not in item:
-            raise SystemExit(f"--meta {item!r}: expected KEY=VALUE")
-        k, v = item.split("=", 1)
-        metadata[k] = v
-    listen = tuple(args.listen) if args.listen is not None else (DEFAULT_ENDPOINT,)
-    return RecorderConfig(
-        run_id=args.run_id,
-        out_dir=args.out,
-        options=ZenohOptions(
-            mode=args.mode,
-            listen=listen,
-            connect=tuple(args.connect),
-            config_file=args.zenoh_config,
-        ),
-        metadata=metadata,
-        chunk_size=args.chunk_size,
-        flush_interval_s=args.flush_interval,
-        split_bytes=None if args.split_mb is None else int(args.split_mb * 1e6),
-        split_seconds=args.split_seconds,
-        max_backlog=args.max_backlog,
-        expect_publishers=args.expect_publishers,
-        ready_file=args.ready_file,
-        report_file=args.report,
-    )
-
-
-def run_from_args(args: argparse.Namespace) -> int:
-    """Start, record until told to stop, report; exit status 0 on a clean finish."""
-    rec = Recorder(config_from_args(args))
-    signal.signal(signal.SIGINT, rec.request_stop)
-    signal.signal(signal.SIGTERM, rec.request_stop)
-    rec.start()
-    rec.run()
-    return 0
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m hil.apps.recorder", description=__doc__.split("\n")[0]
-    )
-    add_arguments(p)
-    args = p.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    return run_from_args(args)
-
-
-if __name__ == "__main__":
-    sys.exit(main())
-
-
-class RecorderProcess:
-    """A recorder child process and its stdout line protocol, for orchestrators and tests.
-
-    Every wait is on a line the recorder prints, with a timeout; none sleeps.
-    """
-
-    def __init__(self, run_id: str, out_dir: str, *extra: str, listen: str | None = None) -> None:
-        import subprocess
-
-        cmd = [sys.executable, "-m", "hil.apps.recorder", "--run-id", run_id, "--out", out_dir]
-        if listen is not None:
-            cmd += ["--listen", listen]
-        self.proc = subprocess.Popen(
-            [*cmd, *extra], stdout=subprocess.PIPE, stdin=subprocess.DEVNULL
-        )
-        assert self.proc.stdout is not None
-        self._reader = LineReader(self.proc.stdout.fileno())
-        self.lines: list[str] = []
-        self.report: dict[str, Any] | None = None
-
-    def wait_line(self, prefix: str, timeout_s: float = 20.0) -> str:
-        """Read lines until one starts with ``prefix``; TimeoutError if none comes in time."""
-        deadline = time.monotonic() + timeout_s
-        while (left := deadline - time.monotonic()) > 0:
-            line = self._reader.readline(left)
-            if line is None:
-                break
-            if line == "" and self._reader.eof:
-                raise RuntimeError(
-                    f"recorder exited ({self.proc.wait()}) before printing {prefix!r}"
-                )
-            self.lines.append(line)
-            if line.startswith("recorder report "):
-                self.report = json.loads(line[len("recorder report ") :])
-            if line.startswith(prefix):
-                return line
-        raise TimeoutError(f"recorder printed no {prefix!r} line within {timeout_s} s")
-
-    def wait_ready(self, timeout_s: float = 20.0) -> None:
-        self.wait_line("recorder ready", timeout_s)
-
-    def wait_report(self, timeout_s: float = 20.0) -> dict[str, Any]:
-        """Wait for the final report (after end of stream or a stop signal) and the exit."""
-        if self.report is None:
-            self.wait_line("recorder report", timeout_s)
-        self.proc.wait(timeout_s)
-        assert self.report is not None
-        return self.report
-
-    def stop(self, timeout_s: float = 20.0) -> dict[str, Any]:
-        """SIGTERM, then the report."""
-        self.proc.send_signal(signal.SIGTERM)
-        return self.wait_report(timeout_s)
-
-    def kill(self) -> None:
-        """SIGKILL (the bounded-loss case)."""
-        self.proc.kill()
-        self.proc.wait()
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.kill()
-        if self.proc.stdout is not None:
-            self.proc.stdout.close()
