@@ -32,16 +32,17 @@ def test_a_realtime_run_starts_records_timing_and_ends_safe(
     assert run.status in (0, 3), run.message  # 3: a fault-stop (e.g. stale feedback)
     r, d = run.result, run.drives
     assert r is not None and d is not None
-    dl = r["deadline"]
+    dl = r.deadline
+    assert dl is not None
     assert dl["mode"] == "realtime"
     assert dl["cycles"] > 0
     figs = dl["figures"]
     for key in ("wake_latency_ns", "compute_ns", "end_to_end_ns", "slack_ns"):
         assert figs[key]["p50"] <= figs[key]["p99"] <= figs[key]["max"], key
     assert 0 <= dl["misses"] <= dl["cycles"]
-    for node, drive in d["drives"].items():
-        assert drive["state"] in ("SWITCH_ON_DISABLED", "FAULT"), node
-        assert drive["brake"] is True, node
+    for node, drive in d.drives.items():
+        assert drive.state in ("SWITCH_ON_DISABLED", "FAULT"), node
+        assert drive.brake is True, node
     table = format_table([run])
     assert "wake latency p99.9 µs" in table
     assert "pd rt=off" in table.splitlines()[0]
