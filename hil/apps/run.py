@@ -119,6 +119,8 @@ def launch(
     mid-run. It must not block (start a thread for anything that waits).
     ``can_log``: write every frame on the run's buses there (.log candump, .asc Vector
     ASCII; see :mod:`hil.core.canlog`), from listening sockets opened before the processes.
+    The reports come back typed (:mod:`hil.core.reports`); the controller also writes
+    ``status.json`` (:class:`~hil.core.reports.RunStatus`) when its cyclic loop starts.
     """
     cfg = resolve_buses(cfg)
     run_dir.mkdir(parents=True, exist_ok=True)
