@@ -86,7 +86,7 @@ def fault_injections(cfg: hcfg.RunConfig) -> tuple[list[SensorFault], list[Plant
 
 
 def build_group(cfg: hcfg.RunConfig, telemetry: DriveTelemetry | None = None) -> DriveGroup:
-    plant = make_plant(cfg.robot)
+    plant = make_plant(cfg.robot, cfg.plant_backend)
     sensors, fault_events = fault_injections(cfg)
     plant.reset(cfg.seed)
     return DriveGroup(

@@ -3,7 +3,11 @@
 :class:`DriveGroup` is the pure core: frames in, frames out, the plant stepped once per
 SYNC cycle (docs/design.md §1.4): on SYNC_k every drive applies its latched RPDO, samples the
 plant at t_k and answers its TPDO; when every bus has seen SYNC_k the plant evolves
-over [t_k, t_k + T] under the applied torques (zero-order hold).
+over [t_k, t_k + T] under the applied torques (zero-order hold). That step is left due
+(:attr:`DriveGroup.step_due`) until the I/O edge has sent every bus's TPDOs and calls
+:meth:`DriveGroup.step_pending`, so the plant runs while the controller computes; any
+frame or reaction handled before then runs it first, so nothing can change the drives
+between the last SYNC_k and the step.
 :class:`EmulatorLoop` is the I/O edge: it receives from the buses, runs the wall-clock
 supervision (SYNC watchdog, heartbeat production and consumption) and sends.
 
@@ -116,6 +120,7 @@ class DriveGroup:
         self.counters = GroupCounters()
         self.cycle = 0
         self._synced = [False] * len(self.bus_nodes)
+        self.step_due = False  # every bus has seen SYNC_k; the plant step waits for the send
         self._sample: tuple[np.ndarray, np.ndarray] | None = None
         self._truth: PlantTruth | None = None
         self._events = sorted(events, key=lambda e: e[0])
@@ -180,14 +185,19 @@ class DriveGroup:
         return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(ids)]
 
     def handle(self, bus_index: int, can_id: int, data: bytes) -> list[Frame]:
-        """Frames to send on ``bus_index`` in answer to one received frame."""
-        return self.dispatch(bus_index, can_id, data)[1]
+        """Frames to send on ``bus_index`` in answer to one received frame, the cycle's
+        plant step included (for callers that are their own I/O edge, e.g. tests)."""
+        frames = self.dispatch(bus_index, can_id, data)[1]
+        self.step_pending()
+        return frames
 
     def dispatch(
         self, bus_index: int, can_id: int, data: bytes
     ) -> tuple[Route | None, list[Frame]]:
         """Route one received frame with one lookup: (what it was, None if unknown; the
         frames to send on ``bus_index`` in answer)."""
+        if self.step_due:  # the edge did not step after the send: step before anything else
+            self.step_pending()
         route, drive = self._routes.get((bus_index, can_id), (None, None))
         if route is Route.SYNC:
             return route, self._on_sync(bus_index)
@@ -235,8 +245,9 @@ class DriveGroup:
            (encoder with the injected sensor faults, and the ground truth);
         3. each drive of this bus applies its latched RPDO, samples its axis and
            answers its TPDO(s);
-        4. once every bus has seen SYNC_k: publish the cycle, then the plant evolves
-           over [t_k, t_k + T] under the applied torques (zero-order hold).
+        4. once every bus has seen SYNC_k the cycle is due (:attr:`step_due`): once the
+           TPDOs are out, :meth:`step_pending` publishes it and the plant evolves over
+           [t_k, t_k + T] under the applied torques (zero-order hold).
         """
         if self._synced[bus_index]:  # 0.
             self._step_plant()
@@ -263,11 +274,18 @@ class DriveGroup:
             out += self.drives[n].on_sync(t, float(q[a]), float(qdot[a]))
         self._synced[bus_index] = True
         if all(self._synced):  # 4.
-            self._step_plant()
+            self.step_due = True
         return out
+
+    def step_pending(self) -> None:
+        """Step 4 of :meth:`_on_sync` if it is due (call after sending the TPDOs)."""
+        if self.step_due:
+            self.step_due = False
+            self._step_plant()
 
     def _step_plant(self) -> None:
         """Step 4 of :meth:`_on_sync`: publish cycle k, step the plant to t_{k+1}."""
+        self.step_due = False
         if self.telemetry is not None:
             self._publish()
         torques = np.zeros(self.plant.n_axes)
@@ -346,6 +364,7 @@ class DriveGroup:
 
     def comm_loss(self, code: int, bus_index: int | None = None) -> list[tuple[int, Frame]]:
         """Apply a communication-loss reaction to every drive (of one bus)."""
+        self.step_pending()
         out = []
         for b, nodes in enumerate(self.bus_nodes):
             if bus_index is not None and b != bus_index:
@@ -372,6 +391,7 @@ class DriveGroup:
 
     def report(self) -> EmulatorReport:
         """The end-of-run report (``drives.json``); the process adds its loop's figures."""
+        self.step_pending()
         truth = self.plant.truth()
         return EmulatorReport(
             cycles=self.cycle,
@@ -492,6 +512,7 @@ class EmulatorLoop:
                         hb_lost[b] = False
                     self._send(b, frames)
                     msg = self.buses[b].recv(0.0)
+            g.step_pending()  # every TPDO of this wake-up is out: the plant overlaps the master
             now = time.monotonic()
             if now >= next_hb:
                 self._heartbeats()

@@ -47,6 +47,12 @@ effect on the motion measured at 1.5 nm); ``reuse_kinematics`` also keeps J and 
 the first substep (2.4 µm on a 31 mm motion, a small saving). Figures and the test that
 measures them: tests/component/test_hexapod_plant.py.
 
+Backends (``backend``): ``"python"`` is the reference written above, operation by
+operation; ``"compiled"`` runs the same period as one numba kernel on preallocated
+arrays (``drive_emulator.plants.hexapod_kernel``), agreeing with the reference to
+rounding (measured in tests/component/test_hexapod_kernel.py) at a few µs per period.
+Both draw the measurement noise from the same seeded stream, once per period.
+
 Torque and encoder quantization and the velocity estimate belong to the drive.
 """
 
@@ -54,8 +60,10 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from collections.abc import Sequence
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 from scipy.linalg import lapack
@@ -65,13 +73,14 @@ from hil.core.robots.hexapod.dynamics import HexapodModel
 from hil.core.robots.hexapod.kinematics import leg_rates, leg_state
 from hil.core.robots.hexapod.params import Body, HexapodParams, TruePlantDefaults, composite_body
 from hil.core.robots.hexapod.spatial import (
-    euler_from_rotation,
     rigid_body_bias,
     rigid_body_inertia,
     rotation,
 )
 
 logger = logging.getLogger(__name__)
+
+BACKENDS = ("python", "compiled")
 
 _dposv = lapack.dposv
 
@@ -102,9 +111,11 @@ class HexapodPlant(Plant):
         effects: true-plant effect settings; default ``params.plant``.
         initial_pose: pose at reset; default the home pose.
         substeps: overrides ``effects.substeps`` (≥ 1; docs/design.md §2.1 asks for ≥ 4).
+        backend: ``"python"`` (the reference) or ``"compiled"`` (the numba kernel, compiled
+            or loaded from its disk cache here, before the first step).
 
-    ``step`` is real-time safe in the sense of doing no I/O; it allocates only small
-    temporaries.
+    ``step`` is real-time safe in the sense of doing no I/O; the Python backend allocates
+    small temporaries, the compiled one works on arrays allocated here.
     """
 
     n_axes = 6
@@ -116,12 +127,33 @@ class HexapodPlant(Plant):
         effects: TruePlantDefaults | None = None,
         initial_pose: np.ndarray | None = None,
         substeps: int | None = None,
+        backend: str = "python",
     ) -> None:
+        if backend not in BACKENDS:
+            raise ValueError(f"backend={backend!r}: expected one of {', '.join(BACKENDS)}")
         self.params = params
         self.effects = params.plant if effects is None else effects
         self.substeps = int(self.effects.substeps if substeps is None else substeps)
         if self.substeps < 1:
             raise ValueError(f"substeps={self.substeps}: must be an integer >= 1")
+        self.backend = backend
+        self._kernel: Any = None
+        if backend == "compiled":
+            from drive_emulator.plants import hexapod_kernel
+
+            self._kernel = hexapod_kernel
+            self._kst = np.zeros(hexapod_kernel.S_SIZE)
+            self._kc = np.zeros(hexapod_kernel.C_SIZE)
+            self._kwk = np.zeros(hexapod_kernel.W_SIZE)
+            self._ktorques = np.zeros(6)
+            k, st = hexapod_kernel, self._kst
+            # views: the kernel writes them in place each period; readers copy
+            self._q_true = st[k.S_Q : k.S_Q + 6]
+            self._qd_true = st[k.S_QD : k.S_QD + 6]
+            noisy = self.effects.noise_q > 0.0 or self.effects.noise_qdot > 0.0
+            self._q_meas = st[k.S_QM : k.S_QM + 6] if noisy else self._q_true
+            self._qd_meas = st[k.S_QDM : k.S_QDM + 6] if noisy else self._qd_true
+            self._kz = st[k.S_Z : k.S_Z + 12]
         self.model = HexapodModel(params)  # geometry + nominal helpers (not in the hot path)
         self.k_alpha = np.full(6, params.k_alpha)
         self.rated_torque = np.full(6, params.rated_torque)
@@ -146,6 +178,8 @@ class HexapodPlant(Plant):
         self._buf = np.empty(84)  # J rows | [w_i J_i, f_i] rows | C_pẋ + G_p
         self._set_body()
         self.reset(0)
+        if self._kernel is not None:
+            self.warm_up()
 
     # -- configuration -------------------------------------------------------------------
     def _set_body(self) -> None:
@@ -158,6 +192,8 @@ class HexapodPlant(Plant):
         self._m = self.body.mass
         self._d = tuple(float(v) for v in self.body.com)
         self._Ic_l = self.body.inertia.tolist()
+        if self._kernel is not None:
+            self._load_constants()
 
     def set_payloads(self, bodies: Sequence[Body]) -> None:
         """Replace the payload bodies now (mid-run allowed; the state is kept)."""
@@ -206,6 +242,8 @@ class HexapodPlant(Plant):
                 strict=True,
             )
         ]
+        if self._kernel is not None:
+            self._load_constants()
         self._t = 0.0
         self.external_force[:] = 0.0
         self._brake_on = [False] * 6
@@ -220,6 +258,15 @@ class HexapodPlant(Plant):
         self._P = [float(pose[0]), float(pose[1]), float(pose[2])]
         self._R = rotation(pose[3], pose[4], pose[5]).reshape(-1).tolist()
         self._tw = [float(v) for v in twist]
+        if self._kernel is not None:
+            k, st = self._kernel, self._kst
+            st[k.S_P : k.S_P + 3] = self._P
+            st[k.S_R : k.S_R + 9] = self._R
+            st[k.S_TW : k.S_TW + 6] = self._tw
+            st[k.S_WORK : k.S_WORK + 2] = (self.work_motor, self.work_friction)
+            st[k.S_QLOCK : k.S_QLOCK + 6] = self._qlock
+            st[k.S_BRON : k.S_BRON + 6] = self._brake_on
+            k.joints(st, self._kc)
         self._update_measurement()
 
     @property
@@ -228,9 +275,10 @@ class HexapodPlant(Plant):
         return self._t
 
     def pose(self) -> np.ndarray:
-        """True pose [x y z φ θ ψ]."""
-        R = np.array(self._R).reshape(3, 3)
-        return np.array([*self._P, *euler_from_rotation(R)])
+        """True pose [x y z φ θ ψ] (``euler_from_rotation`` on the row-major R)."""
+        R = self._R
+        theta = -math.asin(max(-1.0, min(1.0, R[6])))
+        return np.array([*self._P, math.atan2(R[7], R[8]), theta, math.atan2(R[3], R[0])])
 
     def twist(self) -> np.ndarray:
         """True base-frame twist [v; ω]."""
@@ -288,6 +336,81 @@ class HexapodPlant(Plant):
         """C_pẋ + G_p (closed form, docs/design.md §2.1) in plain floats."""
         return rigid_body_bias(self._m, self._g, r, Iw, self._tw[3:])
 
+    # -- compiled backend ------------------------------------------------------------------
+    def _load_constants(self) -> None:
+        """The kernel's constants array from the preset, the seeded friction and the body."""
+        if not self._leg_consts:
+            return  # reset() fills the legs; _set_body runs once before it
+        k, c = self._kernel, self._kc
+        e, p = self.effects, self.params
+        c[k.C_LEGS : k.C_LEGS + 48] = np.array(self._leg_consts, dtype=float).reshape(-1)
+        c[k.C_MR] = self._mr
+        c[k.C_IVR] = 1.0 / e.regularisation_velocity
+        c[k.C_IVS] = 1.0 / e.stribeck_velocity
+        c[k.C_DIST] = e.screw_disturbance
+        c[k.C_KA] = p.k_alpha
+        c[k.C_KB] = e.brake_stiffness
+        c[k.C_DB] = e.brake_damping
+        c[k.C_KS] = e.end_stop_stiffness
+        c[k.C_DS] = e.end_stop_damping
+        c[k.C_QMIN] = p.leg_min
+        c[k.C_QMAX] = p.leg_max
+        c[k.C_M] = self._m
+        c[k.C_G] = self._g
+        c[k.C_D : k.C_D + 3] = self._d
+        c[k.C_IC : k.C_IC + 9] = np.array(self._Ic_l, dtype=float).reshape(-1)
+        c[k.C_IKF] = 1.0 / self._kf
+        flags = k.F_STRIBECK if e.stribeck else 0
+        if e.reuse_mass_matrix or e.reuse_kinematics:
+            flags |= k.F_REUSE
+        if e.reuse_kinematics:
+            flags |= k.F_FREEZE
+        self._kflags = flags
+
+    def warm_up(self) -> float:
+        """Compile (or load from the disk cache) the kernel on a scratch copy of the state;
+        returns the seconds it took. The plant's state is untouched."""
+        k = self._kernel
+        if k is None:
+            return 0.0
+        t0 = time.perf_counter()
+        st = self._kst.copy()
+        info = k.step_period(
+            st, self._kc, np.zeros(k.W_SIZE), np.zeros(6), np.zeros(6), 5e-4, self.substeps, 0
+        )
+        k.joints(st, self._kc)
+        elapsed = time.perf_counter() - t0
+        logger.debug(
+            "compiled hexapod plant ready in %.3f s (info %d, cache %s)",
+            elapsed,
+            info,
+            k.cache_dir(),
+        )
+        return elapsed
+
+    def _step_compiled(self, torques: np.ndarray, dt: float, brake: np.ndarray | None) -> None:
+        """:meth:`step` through the kernel; the state lives in ``self._kst``."""
+        k, st = self._kernel, self._kst
+        tq = self._ktorques
+        tq[:] = torques
+        if brake is None:
+            st[k.S_BRK : k.S_BRK + 6] = 0.0
+        else:
+            st[k.S_BRK : k.S_BRK + 6] = brake
+        flags = self._kflags | (k.F_TRACK if self.track_energy else 0)
+        info = k.step_period(st, self._kc, self._kwk, tq, self.external_force, dt, self.substeps, flags)
+        if info == -1:
+            raise ValueError(f"torques {list(torques)} / external_force: must be finite")
+        self._P = st[k.S_P : k.S_P + 3].tolist()
+        self._R = st[k.S_R : k.S_R + 9].tolist()
+        self._tw = st[k.S_TW : k.S_TW + 6].tolist()
+        self.work_motor = float(st[k.S_WORK])
+        self.work_friction = float(st[k.S_WORK + 1])
+        if info != 0:
+            raise FloatingPointError(f"hexapod plant: step matrix not positive (info={info})")
+        self._t += dt
+        self._update_measurement()
+
     # -- dynamics ------------------------------------------------------------------------
     def step(self, torques: np.ndarray, dt: float, brake: np.ndarray | None = None) -> None:
         """Advance by ``dt`` under motor torques (N·m) held constant.
@@ -301,6 +424,9 @@ class HexapodPlant(Plant):
         h = dt / n
         if len(torques) != 6:
             raise ValueError(f"torques has {len(torques)} entries, expected 6")
+        if self._kernel is not None:
+            self._step_compiled(torques, dt, brake)
+            return
         ikf = 1.0 / self._kf
         F = [float(t) * ikf + x for t, x in zip(torques, self.external_force.tolist(), strict=True)]
         if not all(math.isfinite(f) for f in F):
@@ -464,11 +590,18 @@ class HexapodPlant(Plant):
         ]
 
     def _update_measurement(self) -> None:
+        e = self.effects
+        noisy = e.noise_q > 0.0 or e.noise_qdot > 0.0
+        if self._kernel is not None:  # the kernel has written (q, q̇) into its state
+            k, st = self._kernel, self._kst
+            if noisy:
+                self._rng.standard_normal(out=self._kz)
+                k.add_noise(st, e.noise_q, e.noise_qdot)
+            return
         qs, qds = self._joints()
         self._q_true = np.array(qs)
         self._qd_true = np.array(qds)
-        e = self.effects
-        if e.noise_q > 0.0 or e.noise_qdot > 0.0:
+        if noisy:
             z = self._rng.standard_normal(12)
             self._q_meas = self._q_true + e.noise_q * z[:6]
             self._qd_meas = self._qd_true + e.noise_qdot * z[6:]

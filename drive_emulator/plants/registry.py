@@ -12,32 +12,33 @@ from hil.core.robots.kinds import RobotKind, check_covers, kind_record
 from hil.core.robots.presets import preset_kind
 
 
-def _single_axes(params: Any) -> Plant:
+def _single_axes(params: Any, backend: str = "python") -> Plant:
     from drive_emulator.plants.single_axis import SingleAxesPlant
 
     return SingleAxesPlant(params)
 
 
-def _hexapod(params: Any) -> Plant:
+def _hexapod(params: Any, backend: str = "python") -> Plant:
     from drive_emulator.plants.hexapod import HexapodPlant
 
-    return HexapodPlant(params)
+    return HexapodPlant(params, backend=backend)
 
 
-def _machine_tool(run: Any) -> Plant:
+def _machine_tool(run: Any, backend: str = "python") -> Plant:
     from drive_emulator.plants.machine_tool import MachineToolPlant
 
     return MachineToolPlant(run.machine_tool, q0=run.q0)
 
 
-def _lifting_axis(run: Any) -> Plant:
+def _lifting_axis(run: Any, backend: str = "python") -> Plant:
     from drive_emulator.plants.machine_tool import LiftingAxisPlant
 
     return LiftingAxisPlant(run.lifting_axis)
 
 
-#: kind -> plant from the kind's loaded preset (``KindRecord.load``)
-BUILDERS: dict[RobotKind, Callable[[Any], Plant]] = {
+#: kind -> plant from the kind's loaded preset (``KindRecord.load``) and the plant
+#: backend (``RunConfig.plant_backend``; only the hexapod has a compiled one so far)
+BUILDERS: dict[RobotKind, Callable[[Any, str], Plant]] = {
     RobotKind.SINGLE_AXES: _single_axes,
     RobotKind.HEXAPOD: _hexapod,
     RobotKind.MACHINE_TOOL: _machine_tool,
@@ -46,6 +47,7 @@ BUILDERS: dict[RobotKind, Callable[[Any], Plant]] = {
 check_covers(BUILDERS, "drive_emulator.plants.registry.BUILDERS")
 
 
-def make_plant(name: str) -> Plant:
+def make_plant(name: str, backend: str = "python") -> Plant:
+    """The plant of robot preset ``name``; ``backend`` "python" or "compiled"."""
     record = kind_record(preset_kind(name), name)
-    return BUILDERS[record.kind](record.load(name))
+    return BUILDERS[record.kind](record.load(name), backend)

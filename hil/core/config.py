@@ -66,6 +66,8 @@ class RunConfig:
     deadline_hard_periods: float = 2.0  # a command later than this many periods trips at once
     rt_settings: bool = False  # realtime: SCHED_FIFO, CPU affinity, mlockall (fall back if refused)
     rt_cpu: int = -1  # CPU for the controller with rt_settings (-1: the last one)
+    rt_cpu_emulator: int = -1  # CPU for the drive emulator with rt_settings (-1: the first one)
+    plant_backend: str = "compiled"  # hexapod plant: "compiled" (numba kernel) or "python"
     busy_tail_us: int = 50  # realtime: busy-wait this long before each deadline
     stale_feedback_limit: int = 3  # realtime: cycles in a row without TPDO before no_reply
     sync_timeout_periods: float = 1.5  # realtime: drives' SYNC timeout (docs/design.md §1.5)
@@ -178,6 +180,8 @@ def validate(cfg: RunConfig) -> RunConfig:
         overrun_spec(cfg)
     if cfg.brake_delay < 0:
         raise ConfigError("brake_delay", cfg.brake_delay, ">= 0 s")
+    if cfg.plant_backend not in ("compiled", "python"):
+        raise ConfigError("plant_backend", cfg.plant_backend, "compiled or python")
     return cfg
 
 
