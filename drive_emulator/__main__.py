@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import time
 
 import numpy as np
 
@@ -23,6 +24,7 @@ from hil.core.reports import InjectionRecord, write_atomic
 from hil.core.robots.hexapod.params import Body
 from hil.core.robots.kinds import RobotKind
 from hil.core.robots.presets import preset_kind
+from hil.core.rt import RtSettings, apply_rt_settings, revert_rt_settings
 from hil.core.scenarios import resolve_scenario, to_body
 from hil.core.telemetry.loop_publish import DriveTelemetry, make_sink
 
@@ -85,8 +87,19 @@ def fault_injections(cfg: hcfg.RunConfig) -> tuple[list[SensorFault], list[Plant
     return sensors, events
 
 
-def build_group(cfg: hcfg.RunConfig, telemetry: DriveTelemetry | None = None) -> DriveGroup:
+def build_group(
+    cfg: hcfg.RunConfig, telemetry: DriveTelemetry | None = None, truth_spill: str | None = None
+) -> DriveGroup:
+    """The drives and their plant for ``cfg``; the plant is ready to step (a compiled
+    plant is compiled or loaded from its cache here, before any frame)."""
+    t0 = time.perf_counter()
     plant = make_plant(cfg.robot, cfg.plant_backend)
+    log.info(
+        "plant %s (%s) ready in %.2f s",
+        cfg.robot,
+        getattr(plant, "backend", "python"),
+        time.perf_counter() - t0,
+    )
     sensors, fault_events = fault_injections(cfg)
     plant.reset(cfg.seed)
     return DriveGroup(
@@ -101,6 +114,7 @@ def build_group(cfg: hcfg.RunConfig, telemetry: DriveTelemetry | None = None) ->
         telemetry=telemetry,
         sensor_faults=sensors,
         seed=cfg.seed,
+        truth_spill=truth_spill,
     )
 
 
@@ -125,7 +139,8 @@ def main(argv: list[str] | None = None) -> int:
         sink = make_sink(cfg.run_id, cfg.telemetry_endpoint, "drive_emulator")
         if cfg.telemetry_endpoint and not sink.wait_matched(30.0):  # type: ignore[attr-defined]
             log.warning("no recorder matched %s within 30 s", cfg.telemetry_endpoint)
-        group = build_group(cfg, DriveTelemetry(sink, list(cfg.node_ids)))
+        spill = f"{args.truth}.part" if args.truth else None
+        group = build_group(cfg, DriveTelemetry(sink, list(cfg.node_ids)), spill)
         specs = [parse_bus_spec(b, fd=cfg.fd) for b in cfg.buses]
         buses = [
             make_bus(s, group.filters(i) if s.interface == "socketcan" else None)
@@ -144,6 +159,22 @@ def main(argv: list[str] | None = None) -> int:
     realtime = cfg.mode == "realtime"
     sync_timeout = cfg.sync_timeout_periods * cfg.period if realtime else cfg.lockstep_watchdog
     loop = EmulatorLoop(group, buses, sync_timeout=sync_timeout)
+    rt_applied = realtime and cfg.rt_settings
+    if rt_applied:
+        # its own CPU (the first by default; the controller keeps the last), SCHED_FIFO,
+        # memory locked, gc frozen: after start-up, before the boot-up frames
+        cpu = cfg.rt_cpu_emulator if cfg.rt_cpu_emulator >= 0 else 0
+        try:
+            applied = apply_rt_settings(RtSettings.full(cpu=cpu))
+        except ValueError as exc:  # a CPU this machine does not have
+            print(f"drive_emulator: rt_cpu_emulator: {exc}", file=sys.stderr)
+            for b in buses:
+                b.shutdown()
+            sink.close()
+            return 2
+        log.info("real-time settings: %s", ", ".join(applied))
+    elif realtime:
+        log.info("real-time settings off (rt_settings = false)")
     log.info(
         "%d drives %s on %s, plant %s, ready",
         len(group.drives),
@@ -154,6 +185,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         reason = loop.run(install_signals=True)
     finally:
+        if rt_applied:
+            revert_rt_settings()
         for b in buses:
             b.shutdown()
         sink.close()
@@ -166,6 +199,7 @@ def main(argv: list[str] | None = None) -> int:
         write_atomic(args.report, report.to_json())
     if args.truth:
         np.savez_compressed(args.truth, **group.truth_arrays())  # type: ignore[arg-type]
+    group.truth_log.close()
     log.info("stopped (%s) after %d cycles", reason, group.cycle)
     return 1 if reason.startswith("no frame") else 0
 

@@ -10,6 +10,7 @@ through k_α), torques in per mille of the rated torque 0x6076.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from dataclasses import dataclass, field
@@ -40,7 +41,18 @@ _INTERNAL_LIMIT = int(Status.INTERNAL_LIMIT)
 _TORQUE_APPLIED = int(Status.TORQUE_APPLIED)
 _TARGET_REACHED = int(Status.TARGET_REACHED)
 _CST = int(Mode.CST)
+_OPERATIONAL = co.NmtState.OPERATIONAL
+_OP_ENABLED = State.OPERATION_ENABLED
+_QUICK_STOP = State.QUICK_STOP_ACTIVE
+_FAULT_REACTION = State.FAULT_REACTION_ACTIVE
+_I32 = 1 << 31
+_U32 = 1 << 32
+# RPDO objects the drive consumes itself; any other mapped object is written to the OD
+_RPDO_CW, _RPDO_TORQUE, _RPDO_OFFSET, _RPDO_OTHER = 0, 1, 2, 3
 Frame = tuple[int, bytes]
+
+# decode_command depends only on the word and the previous word's fault-reset bit
+_decode_command = functools.lru_cache(maxsize=1024)(decode_command)
 
 
 @dataclass
@@ -140,6 +152,11 @@ class EmulatedDrive:
         self._e_status, self._e_pos = od.entry(0x6041, 0), od.entry(0x6064, 0)
         self._e_vel, self._e_torque = od.entry(0x606C, 0), od.entry(0x6077, 0)
         self._e_mode, self._e_period = od.entry(0x6061, 0), od.entry(0x1006, 0)
+        self._e_rpdo_timer = od.entry(0x1400, 5)
+        self._counts_per_m = units.counts_per_m
+        self._rated = units.rated_torque
+        self._status_base = statusword(self.state, 0)
+        self._held: tuple[int, State] | None = None  # (controlword, state) that changes nothing
         self._rebuild_maps()
         self.od.on_write(0x1600, self._on_mapping_write)
         self.od.on_write(0x1A00, self._on_mapping_write)
@@ -157,7 +174,17 @@ class EmulatedDrive:
             self.tpdo_maps.append(map_from_od(self.od, 0x1A01))
         self.rpdo_cob = self.od.get(0x1400, 1) & 0x7FF
         self.tpdo_cobs = [self.od.get(0x1800 + i, 1) & 0x7FF for i in range(len(self.tpdo_maps))]
-        self._tpdo_entries: list[list[Entry]] | None = None
+        # per RPDO object what to do with its value, in mapping order
+        self._rpdo_slots = tuple(
+            {0x6040: _RPDO_CW, 0x6071: _RPDO_TORQUE, 0x60B2: _RPDO_OFFSET}.get(idx, _RPDO_OTHER)
+            for idx, _sub in self.rpdo_map.objects
+        )
+        # per TPDO (COB-ID, its map, the OD entries it carries), resolved once per mapping;
+        # the PdoMap stays the one source of the layout (its precompiled struct packs)
+        self._tpdo_plan = tuple(
+            (cob, pdo, tuple(self.od.entry(i, s) for i, s in pdo.objects))
+            for cob, pdo in zip(self.tpdo_cobs, self.tpdo_maps, strict=True)
+        )
 
     def _on_mapping_write(self, entry: Entry, value: int) -> None:
         if entry.subindex != 0 or value == 0:
@@ -196,6 +223,8 @@ class EmulatedDrive:
         if new is old:
             return
         self.state = new
+        self._status_base = statusword(new, 0)
+        self._held = None
         self.transitions.append((self.t, old, new, transition))
         log.debug("node %d: %s -> %s (transition %d)", self.node, old.name, new.name, transition)
         if new not in TORQUE_STATES:
@@ -211,7 +240,10 @@ class EmulatedDrive:
             self._brake_since = self.t
 
     def _apply_controlword(self, cw: int) -> None:
-        cmd = decode_command(cw, self._cw_prev)
+        held = self._held
+        if held is not None and held[0] == cw and held[1] is self.state and cw == self._cw_prev:
+            return  # the same word again in the same state: it held the state last time
+        cmd = _decode_command(cw & 0xFFFF, self._cw_prev & 0x80)
         self._cw_prev = cw
         if cmd is Command.NONE:
             return
@@ -227,7 +259,10 @@ class EmulatedDrive:
             return
         new, tr = next_state(self.state, cmd)
         if tr is None:
-            self.counters.illegal_commands += int(is_illegal(self.state, cmd))
+            if is_illegal(self.state, cmd):
+                self.counters.illegal_commands += 1
+            elif cmd is not Command.FAULT_RESET:  # a hold: repeating it changes nothing
+                self._held = (cw, self.state)
             return
         if tr == 15:
             self.od.set(0x603F, 0, 0)
@@ -300,7 +335,7 @@ class EmulatedDrive:
 
     def on_rpdo(self, data: bytes) -> list[Frame]:
         """Latch an RPDO; it is applied at the next SYNC. A wrong length raises EMCY."""
-        if self.nmt is not co.NmtState.OPERATIONAL:
+        if self.nmt is not _OPERATIONAL:
             return []
         try:
             values = self.rpdo_map.decode(data)
@@ -309,22 +344,22 @@ class EmulatedDrive:
             code = co.EmcyCode.PDO_LENGTH_SHORT if exc.too_short else co.EmcyCode.PDO_LENGTH_LONG
             return self._emcy(code, co.ErrorRegister.COMMUNICATION)
         self.counters.rpdos += 1
-        for (idx, _sub), v in zip(self.rpdo_map.objects, values, strict=True):
-            if idx == 0x6040:
+        for slot, v in zip(self._rpdo_slots, values, strict=True):
+            if slot == _RPDO_CW:
                 self._latched_cw = v
-            elif idx == 0x6071:
+            elif slot == _RPDO_TORQUE:
                 self._latched_torque = v
-            elif idx == 0x60B2:
+            elif slot == _RPDO_OFFSET:
                 self.od.set(0x60B2, 0, v)
         self._fresh_rpdo = True
         return []
 
     def check_rpdo_timeout(self, t: float) -> list[Frame]:
         """RPDO event timer 0x1400:5 (ms) in emulated time; 0 disables it."""
-        timer_ms = self.od.get(0x1400, 5)
-        if timer_ms == 0 or self.nmt is not co.NmtState.OPERATIONAL:
+        timer_ms = self._e_rpdo_timer.value
+        if timer_ms == 0 or self.nmt is not _OPERATIONAL:
             return []
-        if self.state is not State.OPERATION_ENABLED:
+        if self.state is not _OP_ENABLED:
             return []
         if t - self._last_rpdo_time > timer_ms * 1e-3 + 1e-12:
             self._last_rpdo_time = t  # one report per expiry
@@ -337,27 +372,31 @@ class EmulatedDrive:
         ``q``/``qdot`` are the plant's true joint position and velocity at ``t``.
         """
         self.t = t
-        frames: list[Frame] = []
-        if self.nmt is not co.NmtState.OPERATIONAL:
-            return frames
-        self.counters.syncs += 1
+        if self.nmt is not _OPERATIONAL:
+            return []
+        counters = self.counters
+        counters.syncs += 1
         if self._fresh_rpdo:
             self._last_rpdo_time = t
             if self._latched_cw is not None:
                 self._e_cw.value = self._latched_cw  # decoded as U16: in range
                 self._apply_controlword(self._latched_cw)
             self._e_target.value = self._latched_torque
-        elif self.counters.syncs > 1:
-            self.counters.missed_rpdos += 1
-            if self.counters.first_missed_rpdo_t is None:
-                self.counters.first_missed_rpdo_t = t
+        elif counters.syncs > 1:
+            counters.missed_rpdos += 1
+            if counters.first_missed_rpdo_t is None:
+                counters.first_missed_rpdo_t = t
         self._fresh_rpdo = False
-        frames += self.check_rpdo_timeout(t)
-        counts = self.units.position_counts(q)
-        if self._last_counts is not None:
+        frames = self.check_rpdo_timeout(t) if self._e_rpdo_timer.value else []
+        # AxisUnits.position_counts, inline: I32 wraps like an encoder
+        counts = round(q * self._counts_per_m)
+        if not -_I32 <= counts < _I32:
+            counts = ((counts + _I32) % _U32) - _I32
+        last = self._last_counts
+        if last is not None:
             # the drive's own velocity estimate: encoder difference over the period
             dt = self._e_period.value * 1e-6
-            diff = ((counts - self._last_counts + (1 << 31)) % (1 << 32)) - (1 << 31)
+            diff = ((counts - last + _I32) % _U32) - _I32
             self._velocity_counts = round(diff / dt)
         self._last_counts = counts
         self._velocity_si = qdot
@@ -366,17 +405,19 @@ class EmulatedDrive:
         return frames
 
     def _update_torque(self, qdot: float) -> None:
-        mode = self._e_mode.value
-        limit = self.units.torque_nm(self._e_max.value)
-        self._flags = _REMOTE
-        if self.state is State.OPERATION_ENABLED and mode == _CST:
-            demand = self.units.torque_nm(self._e_target.value + self._e_offset.value)
+        state = self.state
+        # AxisUnits.torque_nm, inline: per mille · 1e-3 · rated torque
+        limit = self._e_max.value * 1e-3 * self._rated
+        if state is _OP_ENABLED and self._e_mode.value == _CST:
+            demand = (self._e_target.value + self._e_offset.value) * 1e-3 * self._rated
             if demand > limit or demand < -limit:
-                self._flags |= _INTERNAL_LIMIT
+                self._flags = _REMOTE | _INTERNAL_LIMIT | _TORQUE_APPLIED
                 demand = limit if demand > 0 else -limit
+            else:
+                self._flags = _REMOTE | _TORQUE_APPLIED
             self._applied_torque = demand
-            self._flags |= _TORQUE_APPLIED
-        elif self.state in (State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE):
+        elif state is _QUICK_STOP or state is _FAULT_REACTION:
+            self._flags = _REMOTE
             # ramp down: brake the axis with the drive's own velocity damping
             gain = self.quick_stop_gain or 0.0
             self._applied_torque = max(-limit, min(limit, -gain * qdot))
@@ -384,36 +425,38 @@ class EmulatedDrive:
             # the damping alone only lowers slowly): the brake takes over from there
             if abs(qdot) < self.standstill_velocity or self.t - self._ramp_since >= self.ramp_time:
                 self._applied_torque = 0.0
-                if self.state is State.FAULT_REACTION_ACTIVE:
+                if state is _FAULT_REACTION:
                     self._enter(State.FAULT, 14)
                 elif self.od.get(0x605A) in (1, 2):
                     self._enter(State.SWITCH_ON_DISABLED, 12)
                 else:
                     self._flags |= _TARGET_REACHED
         else:
+            self._flags = _REMOTE
             self._applied_torque = 0.0
 
     def _tpdos(self, counts: int) -> list[Frame]:
-        vel = max(-(1 << 31), min((1 << 31) - 1, self._velocity_counts))
-        self._e_status.value = self.statusword
+        vel = self._velocity_counts
+        if vel > _I32 - 1:
+            vel = _I32 - 1
+        elif vel < -_I32:
+            vel = -_I32
+        self._e_status.value = (self._status_base | self._flags) & 0xFFFF
         self._e_pos.value = counts
         self._e_vel.value = vel
-        self._e_torque.value = self.units.torque_permille(self._applied_torque)
-        if self._tpdo_entries is None:  # resolved once per mapping
-            self._tpdo_entries = [
-                [self.od.entry(i, s) for i, s in p.objects] for p in self.tpdo_maps
-            ]
-        return [
-            (cob, pdo.encode(*[e.value for e in entries]))
-            for cob, pdo, entries in zip(
-                self.tpdo_cobs, self.tpdo_maps, self._tpdo_entries, strict=True
-            )
-        ]
+        # AxisUnits.torque_permille, inline
+        tq = round(self._applied_torque / self._rated * 1e3)
+        self._e_torque.value = -32768 if tq < -32768 else (32767 if tq > 32767 else tq)
+        plan = self._tpdo_plan
+        if len(plan) == 1:
+            cob, pdo, entries = plan[0]
+            return [(cob, pdo.encode(*[e.value for e in entries]))]
+        return [(cob, pdo.encode(*[e.value for e in entries])) for cob, pdo, entries in plan]
 
     # -- outputs for the plant -------------------------------------------------------
     @property
     def statusword(self) -> int:
-        return statusword(self.state, self._flags)
+        return (self._status_base | self._flags) & 0xFFFF
 
     @property
     def torque(self) -> float:

@@ -31,6 +31,7 @@ import numpy as np
 
 from drive_emulator.drive import AxisUnits, EmulatedDrive, Frame
 from drive_emulator.plants.base import Plant, PlantTruth
+from drive_emulator.truth_log import TruthLog
 from hil.core.bus import to_message
 from hil.core.reports import DriveReport, EmulatorReport, PlantEventRecord
 from hil.core.telemetry.loop_publish import DriveTelemetry
@@ -90,6 +91,7 @@ class DriveGroup:
         telemetry: DriveTelemetry | None = None,
         sensor_faults: Sequence[SensorFault] = (),
         seed: int = 0,
+        truth_spill: str | None = None,
     ) -> None:
         nodes = [n for group in bus_nodes for n in group]
         if len(nodes) != plant.n_axes:
@@ -121,7 +123,7 @@ class DriveGroup:
         self.cycle = 0
         self._synced = [False] * len(self.bus_nodes)
         self.step_due = False  # every bus has seen SYNC_k; the plant step waits for the send
-        self._sample: tuple[np.ndarray, np.ndarray] | None = None
+        self._sample: tuple[list[float], list[float]] | None = None
         self._truth: PlantTruth | None = None
         self._events = sorted(events, key=lambda e: e[0])
         self.telemetry = telemetry
@@ -133,10 +135,16 @@ class DriveGroup:
         self._seen_emcy = dict.fromkeys(nodes, 0)
         self.events_fired: list[tuple[float, str]] = []
         self.ever_operational = False
-        # ground truth per cycle (time, true q, and the pose where the plant has one)
-        self.truth_t: list[float] = []
-        self.truth_q: list[np.ndarray] = []
-        self.truth_pose: list[np.ndarray] = []
+        # ground truth per cycle (time, true q, and the pose where the plant has one),
+        # bounded in memory (spilled to ``truth_spill`` block by block)
+        self.truth_log = TruthLog(
+            plant.n_axes, plant.truth().pose is not None, spill_path=truth_spill
+        )
+        # the hot path's tables: (drive, axis) per bus and for the whole plant
+        self._bus_drives = [[(self.drives[n], self.axis_of[n]) for n in g] for g in self.bus_nodes]
+        self._all_drives = [(d, self.axis_of[n]) for n, d in self.drives.items()]
+        self._torques = np.zeros(plant.n_axes)
+        self._brake = np.zeros(plant.n_axes, dtype=bool)
         self._routes = self._dispatch_table(nodes)
         # NMT target (0 = all) -> the drives of each bus it addresses, in bus order
         self._nmt_targets: list[dict[int, list[EmulatedDrive]]] = [
@@ -261,17 +269,13 @@ class DriveGroup:
             log.info("plant event at t=%.4f s: %s", t, what)
         if self._sample is None:  # 2.
             s = self.plant.measure()
-            self._sample = (self._faulty(t, s.q), s.qdot)
+            self._sample = (self._faulty(t, s.q).tolist(), s.qdot.tolist())
             truth = self._truth = self.plant.truth()
-            self.truth_t.append(t)
-            self.truth_q.append(truth.q)
-            if truth.pose is not None:
-                self.truth_pose.append(truth.pose)
+            self.truth_log.append(t, truth.q, truth.pose)
         q, qdot = self._sample
         out: list[Frame] = []
-        for n in self.bus_nodes[bus_index]:  # 3.
-            a = self.axis_of[n]
-            out += self.drives[n].on_sync(t, float(q[a]), float(qdot[a]))
+        for d, a in self._bus_drives[bus_index]:  # 3.
+            out += d.on_sync(t, q[a], qdot[a])
         self._synced[bus_index] = True
         if all(self._synced):  # 4.
             self.step_due = True
@@ -288,16 +292,16 @@ class DriveGroup:
         self.step_due = False
         if self.telemetry is not None:
             self._publish()
-        torques = np.zeros(self.plant.n_axes)
-        brake = np.zeros(self.plant.n_axes, dtype=bool)
-        for n, d in self.drives.items():
-            a = self.axis_of[n]
+        torques, brake = self._torques, self._brake
+        for d, a in self._all_drives:
             torques[a] = d.torque
             brake[a] = d.brake_engaged
         self.plant.step(torques, self.period, brake)
         self.cycle += 1
         self.counters.cycles += 1
-        self._synced = [False] * len(self._synced)
+        synced = self._synced
+        for b in range(len(synced)):
+            synced[b] = False
         self._sample = None
         self._truth = None
 
@@ -318,10 +322,8 @@ class DriveGroup:
         return q
 
     def truth_arrays(self) -> dict[str, np.ndarray]:
-        out = {"t": np.array(self.truth_t), "q": np.array(self.truth_q)}
-        if self.truth_pose:
-            out["pose"] = np.array(self.truth_pose)
-        return out
+        """The ground truth of every cycle so far: t (N,), q (N, axes), pose (N, 6)."""
+        return self.truth_log.arrays()
 
     def _publish(self) -> None:
         """Every drive's state and the plant's truth at t_k, and what changed (events)."""

@@ -398,7 +398,9 @@ class HexapodPlant(Plant):
         else:
             st[k.S_BRK : k.S_BRK + 6] = brake
         flags = self._kflags | (k.F_TRACK if self.track_energy else 0)
-        info = k.step_period(st, self._kc, self._kwk, tq, self.external_force, dt, self.substeps, flags)
+        info = k.step_period(
+            st, self._kc, self._kwk, tq, self.external_force, dt, self.substeps, flags
+        )
         if info == -1:
             raise ValueError(f"torques {list(torques)} / external_force: must be finite")
         self._P = st[k.S_P : k.S_P + 3].tolist()

@@ -144,9 +144,10 @@ def joints(st: np.ndarray, c: np.ndarray) -> None:  # pragma: no cover - compile
     wz = st[S_TW + 5]
     for i in range(6):
         o = C_LEGS + 8 * i
-        bx, by, bz, lx, ly, lz, q, iq, sx, sy, sz, cx, cy, cz = _leg_state(
+        leg = _leg_state(
             r00, r01, r10, r11, r20, r21, px, py, pz, c[o], c[o + 1], c[o + 2], c[o + 3]
         )
+        bx, by, bz, lx, ly, lz, q = leg[0], leg[1], leg[2], leg[3], leg[4], leg[5], leg[6]
         st[S_Q + i] = q
         st[S_QD + i] = (
             lx * (vx + wy * bz - wz * by)
@@ -235,7 +236,9 @@ def _mass_matrix(st: np.ndarray, c: np.ndarray, Mp: np.ndarray, r: np.ndarray, I
 
 
 @numba.njit(cache=True)
-def _bias(c: np.ndarray, r: np.ndarray, Iw: np.ndarray, wx: float, wy: float, wz: float, out: np.ndarray) -> None:  # pragma: no cover
+def _bias(
+    c: np.ndarray, r: np.ndarray, Iw: np.ndarray, wx: float, wy: float, wz: float, out: np.ndarray
+) -> None:  # pragma: no cover
     """``rigid_body_bias`` (C_pẋ + G_p), same operation order."""
     m = c[C_M]
     g = c[C_G]
@@ -448,10 +451,7 @@ def step_period(  # pragma: no cover - compiled
                 x = qd * ivs
                 level += (fst - fc) * math.exp(-x * x)
             y = qd * ivr
-            if abs(y) > 1e-8:
-                cf = fv + level * ivr * math.tanh(y) / y
-            else:
-                cf = fv + level * ivr
+            cf = fv + (level * ivr * math.tanh(y) / y if abs(y) > 1e-8 else level * ivr)
             fi = F[i] - mr * jd
             if dist > 0.0:
                 fi -= dist * math.sin(ka * q + ph)

@@ -100,7 +100,7 @@ def test_compiled_matches_reference_through_brakes_and_end_stops():
 
 
 def test_compiled_rejects_non_finite_torque_and_keeps_its_state():
-    ref, fast = _pair("mistral", 0)
+    _, fast = _pair("mistral", 0)
     before = fast.truth().q
     with pytest.raises(ValueError, match="must be finite"):
         fast.step(np.array([np.nan, 0, 0, 0, 0, 0]), T)
