@@ -42,7 +42,7 @@ class TruthLog:
         self._kept: list[np.ndarray] = []
         self._spilled = 0
         self.spill_path = spill_path
-        self._file = open(spill_path, "wb") if spill_path else None  # noqa: SIM115
+        self._file = open(spill_path, "wb", buffering=0) if spill_path else None  # noqa: SIM115
 
     def __len__(self) -> int:
         return self._spilled + sum(len(b) for b in self._kept) + self._fill

@@ -1,0 +1,163 @@
+#!/usr/bin/env python3
+"""Benchmark: the drive emulator's per-cycle work without the bus.
+
+1. The hexapod plant's step (one 500 µs servo period, its substeps, the noise draw),
+   Python reference against the compiled kernel, in the same run on the same torques:
+   p50 / p99 per step.
+2. The drives' per-SYNC work (docs/design.md §1.4): a :class:`DriveGroup` of a preset's
+   drives on the preset's buses with the plant stubbed (constant samples, a step that only
+   advances time), fed pre-encoded frames as the master would send them: one RPDO per
+   drive then one SYNC per bus, and the plant step after the TPDOs. p50 / p99 per cycle,
+   for the presets demo2, mistral (6), demo12 and demo24 where they exist.
+
+Figures depend on the machine and its load (printed with ``uptime``): compare the rows of
+one run, not across runs.
+
+    python3 tools/bench_plant.py [--steps 4000] [--cycles 20000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from drive_emulator.emulator import DriveGroup
+from drive_emulator.plants.base import JointSample, Plant, PlantTruth
+from drive_emulator.plants.hexapod import HexapodPlant
+from drive_emulator.plants.registry import make_plant
+from hil.core import config as hcfg
+from hil.core.robots.hexapod.dynamics import HexapodModel
+from hil.core.robots.hexapod.params import load_hexapod_preset
+from hil.core.robots.presets import preset_kind
+from protocols import canopen as co
+from protocols import sdo
+from protocols.drive_od import default_maps
+from protocols.od import DataType, pack_value
+
+
+def pct(x: list[float]) -> str:
+    a = np.array(x) * 1e6
+    return f"p50 {np.percentile(a, 50):7.1f} us  p99 {np.percentile(a, 99):7.1f} us"
+
+
+def bench_plant(steps: int) -> None:
+    p = load_hexapod_preset("mistral")
+    t0 = time.perf_counter()
+    fast = HexapodPlant(p, backend="compiled")
+    ready = time.perf_counter() - t0
+    ref = HexapodPlant(p, backend="python")
+    for plant in (ref, fast):
+        plant.reset(3)
+    model = HexapodModel(p)
+    G = model.joint_dynamics(model.home_pose(), np.zeros(6))[2]
+    freq = np.array([3.7, 4.1, 4.3, 4.7, 5.9, 5.3])
+    times: dict[str, list[float]] = {"python": [], "compiled": []}
+    for k in range(steps):
+        tq = G + 0.1 * p.rated_torque * np.sin(2 * np.pi * freq * k * 5e-4)
+        for name, plant in (("python", ref), ("compiled", fast)):
+            t = time.perf_counter()
+            plant.step(tq, 5e-4)
+            times[name].append(time.perf_counter() - t)
+    gap = float(np.abs(ref.truth().q - fast.truth().q).max())
+    print(f"hexapod plant step (mistral, {ref.substeps} substeps, {steps} periods):")
+    for name, x in times.items():
+        print(f"  {name:9s} {pct(x)}")
+    print(f"  compiled plant built and warmed in {ready:.2f} s; |q gap| at the end {gap:.1e} m")
+
+
+class StubPlant(Plant):
+    """The preset's motor constants, constant samples, a step that advances time only."""
+
+    def __init__(self, real: Plant) -> None:
+        self.n_axes = real.n_axes
+        self.k_alpha = real.k_alpha
+        self.rated_torque = real.rated_torque
+        self.max_torque = real.max_torque
+        self._t = 0.0
+        self._q = np.full(self.n_axes, 0.1)
+        self._qd = np.zeros(self.n_axes)
+
+    def reset(self, seed: int) -> None:
+        self._t = 0.0
+
+    def step(self, torques: np.ndarray, dt: float, brake: np.ndarray | None = None) -> None:
+        self._t += dt
+
+    def measure(self) -> JointSample:
+        return JointSample(self._q.copy(), self._qd.copy())
+
+    def truth(self) -> PlantTruth:
+        return PlantTruth(self._t, self._q.copy(), self._qd.copy())
+
+    @property
+    def time(self) -> float:
+        return self._t
+
+
+def bench_group(robot: str, cycles: int) -> None:
+    cfg = hcfg.resolve(hcfg.RunConfig(robot=robot))
+    buses = hcfg.split_nodes(cfg)
+    g = DriveGroup(StubPlant(make_plant(robot)), buses, cfg.period, fd=cfg.fd)
+    rpdo, _ = default_maps(cfg.fd)
+    bus_of = {n: b for b, nodes in enumerate(buses) for n in nodes}
+    for b in range(len(buses)):
+        g.handle(b, co.NMT_ID, co.encode_nmt(co.NmtCommand.START))
+    for n, b in bus_of.items():
+        g.handle(
+            b, co.sdo_rx_id(n), sdo.encode_download(0x6060, 0, pack_value(DataType.INTEGER8, 10))
+        )
+
+    def frames(cw: int) -> list[tuple[int, int, bytes]]:
+        out = [(b, co.rpdo_id(1, n), rpdo.encode(cw, 50)) for n, b in bus_of.items()]
+        return out + [(b, co.SYNC_ID, b"") for b in range(len(buses))]
+
+    for cw in (0x06, 0x07, 0x0F):
+        for b, cob, data in frames(cw):
+            g.dispatch(b, cob, data)
+        g.step_pending()
+    cycle = frames(0x0F)
+    dispatch = g.dispatch
+    times = []
+    for _ in range(cycles):
+        t = time.perf_counter()
+        for b, cob, data in cycle:
+            dispatch(b, cob, data)
+        g.step_pending()
+        times.append(time.perf_counter() - t)
+    assert all(d.counters.missed_rpdos == 0 for d in g.drives.values())
+    n = len(bus_of)
+    med = float(np.median(times)) * 1e6
+    print(
+        f"  {robot:8s} {n:2d} axes on {len(buses)} bus(es): {pct(times)}  "
+        f"({med / n:.1f} us per axis)"
+    )
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--steps", type=int, default=4000, help="plant periods per backend")
+    ap.add_argument("--cycles", type=int, default=20000, help="DriveGroup cycles per preset")
+    args = ap.parse_args()
+    print(subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
+    bench_plant(args.steps)
+    print(f"DriveGroup per-SYNC cycle, stubbed plant ({args.cycles} cycles):")
+    for robot in ("demo2", "mistral", "demo12", "demo24"):
+        try:
+            preset_kind(robot)
+        except (KeyError, ValueError, FileNotFoundError) as exc:
+            print(f"  {robot:8s} skipped: {exc}")
+            continue
+        bench_group(robot, args.cycles)
+    print(subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
