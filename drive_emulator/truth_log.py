@@ -47,7 +47,9 @@ class TruthLog:
     def __len__(self) -> int:
         return self._spilled + sum(len(b) for b in self._kept) + self._fill
 
-    def append(self, t: float, q: Sequence[float], pose: Sequence[float] | None) -> None:
+    def append(
+        self, t: float, q: Sequence[float] | np.ndarray, pose: Sequence[float] | np.ndarray | None
+    ) -> None:
         row = self._block[self._fill]
         row[0] = t
         n = self.n_axes

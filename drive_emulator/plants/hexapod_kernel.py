@@ -66,14 +66,17 @@ import numpy as np  # noqa: E402
 
 from hil.core.robots.hexapod.kinematics import leg_rates, leg_state  # noqa: E402
 
-if not numba.config.CACHE_DIR:  # numba was imported before this module set the variable
-    numba.config.CACHE_DIR = _CACHE_DIR
-log.debug("numba cache directory: %s", numba.config.CACHE_DIR or _CACHE_DIR)
+_config = numba.config
+if not getattr(_config, "CACHE_DIR", ""):  # numba was imported before the variable was set
+    setattr(_config, "CACHE_DIR", _CACHE_DIR)  # noqa: B010  (numba's config has no stubs)
 
 
 def cache_dir() -> str:
     """The directory numba caches the compiled plant in."""
-    return str(numba.config.CACHE_DIR or _CACHE_DIR)
+    return str(getattr(_config, "CACHE_DIR", "") or _CACHE_DIR)
+
+
+log.debug("numba cache directory: %s", cache_dir())
 
 
 _leg_state = numba.njit(cache=True)(leg_state)
