@@ -8,7 +8,7 @@
    drives on the preset's buses with the plant stubbed (constant samples, a step that only
    advances time), fed pre-encoded frames as the master would send them: one RPDO per
    drive then one SYNC per bus, and the plant step after the TPDOs. p50 / p99 per cycle,
-   for the presets demo2, mistral (6), demo12 and demo24 where they exist.
+   for the presets demo2, demo6, mistral (6 axes), demo12 and demo24 where they exist.
 
 Figures depend on the machine and its load (printed with ``uptime``): compare the rows of
 one run, not across runs.
@@ -148,7 +148,7 @@ def main() -> int:
     print(subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
     bench_plant(args.steps)
     print(f"DriveGroup per-SYNC cycle, stubbed plant ({args.cycles} cycles):")
-    for robot in ("demo2", "mistral", "demo12", "demo24"):
+    for robot in ("demo2", "demo6", "mistral", "demo12", "demo24"):
         try:
             preset_kind(robot)
         except (KeyError, ValueError, FileNotFoundError) as exc:
