@@ -20,8 +20,8 @@ otherwise; an installed package may not be writable, so if the variable is unset
 module sets it, before importing numba, to ``$XDG_CACHE_HOME/pkm-hil/numba`` (else
 ``~/.cache/pkm-hil/numba``), or a temporary directory if neither can be created.
 numba does not invalidate a cached caller when a compiled callee's source changes
-(here: kinematics.py); the kernel's cache index keys on this file only, so after editing
-the shared leg functions remove the cache directory.
+(here: kinematics.py), so the cache directory is named by a digest of both sources
+(:func:`_source_key`): an edit of either compiles afresh into a new directory.
 """
 
 from __future__ import annotations
@@ -43,14 +43,29 @@ def _writable(path: Path) -> bool:
     return os.access(path, os.W_OK | os.X_OK)
 
 
+def _source_key() -> str:
+    """A digest of the sources the compiled code depends on: this file and the shared leg
+    functions it compiles. numba keys its cache on this file's path and time stamp only,
+    so an edit of the leg functions would otherwise reuse stale machine code."""
+    import hashlib
+
+    here = Path(__file__).resolve()
+    kin = here.parents[2] / "hil" / "core" / "robots" / "hexapod" / "kinematics.py"
+    h = hashlib.sha256()
+    for f in (here, kin):
+        h.update(f.read_bytes() if f.exists() else f.name.encode())
+    return h.hexdigest()[:12]
+
+
 def _choose_cache_dir() -> str:
-    """``NUMBA_CACHE_DIR`` if set, else the per-user cache (set in the environment)."""
+    """``NUMBA_CACHE_DIR`` if set, else the per-user cache (set in the environment), in a
+    subdirectory named by :func:`_source_key`."""
     given = os.environ.get("NUMBA_CACHE_DIR")
     if given:
         return given
     xdg = os.environ.get("XDG_CACHE_HOME")
     base = Path(xdg) if xdg else Path.home() / ".cache"
-    path = base / "pkm-hil" / "numba"
+    path = base / "pkm-hil" / "numba" / _source_key()
     if not _writable(path):
         path = Path(tempfile.gettempdir()) / f"pkm-hil-numba-{os.getuid()}"
         if not _writable(path):

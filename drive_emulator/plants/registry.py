@@ -4,6 +4,7 @@ maps each kind to the drive side's plant class."""
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -51,3 +52,21 @@ def make_plant(name: str, backend: str = "python") -> Plant:
     """The plant of robot preset ``name``; ``backend`` "python" or "compiled"."""
     record = kind_record(preset_kind(name), name)
     return BUILDERS[record.kind](record.load(name), backend)
+
+
+_WARMED: set[str] = set()
+
+
+def warm_compiled(name: str = "mistral") -> float:
+    """Compile, or load from the disk cache, the compiled plant of preset ``name`` in this
+    process (once per kind), so that a drive emulator started afterwards loads the kernel
+    from the cache in about a second instead of compiling it while its master waits for
+    the boot-up (a cold compile took 17 s at load 9 and up to 40 s at load 45 here).
+    Returns the seconds spent; 0.0 when the kind has no compiled plant or was warmed."""
+    record = kind_record(preset_kind(name), name)
+    if record.kind != RobotKind.HEXAPOD or record.kind in _WARMED:
+        return 0.0
+    t0 = time.perf_counter()
+    BUILDERS[record.kind](record.load(name), "compiled")
+    _WARMED.add(record.kind)
+    return time.perf_counter() - t0

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import logging
 import os
 import signal
 import subprocess
@@ -33,6 +34,8 @@ from hil.core.reports import (
 )
 from hil.core.robots.presets import preset_path
 from protocols import busload
+
+log = logging.getLogger(__name__)
 
 EXIT_FAULT_STOP = 3
 # the controller's phase file in the run folder (hil.core.reports.RunStatus)
@@ -105,6 +108,22 @@ def _tail(path: Path, lines: int = 5) -> str:
 Procs = dict[str, "subprocess.Popen[bytes]"]
 
 
+def _warm_plant(cfg: hcfg.RunConfig) -> None:
+    """Compile the compiled plant into the disk cache before the drive emulator starts, so
+    a first run on a fresh machine does not spend the master's boot-up wait compiling."""
+    if cfg.plant_backend != "compiled":
+        return
+    from drive_emulator.plants.registry import warm_compiled
+
+    try:
+        spent = warm_compiled(cfg.robot)
+    except (ValueError, KeyError, OSError) as exc:  # the emulator reports it in its own words
+        log.warning("plant warm-up skipped for %s: %s", cfg.robot, exc)
+        return
+    if spent > 2.0:
+        log.info("compiled the plant kernel in %.1f s (cached for later runs)", spent)
+
+
 def launch(
     cfg: hcfg.RunConfig,
     run_dir: Path,
@@ -123,6 +142,7 @@ def launch(
     ``status.json`` (:class:`~hil.core.reports.RunStatus`) when its cyclic loop starts.
     """
     cfg = resolve_buses(cfg)
+    _warm_plant(cfg)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / STATUS_FILE).unlink(missing_ok=True)  # a retry reuses the folder
     recorder = None
