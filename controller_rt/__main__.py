@@ -53,7 +53,16 @@ def summarize(
 ) -> ControllerResult:
     lg = res.log
     n = lg.cycles
-    m = tracking_metrics(lg.q_d[:n], lg.q[:n], lg.torque[:n], lg.qdot[:n], k_alpha, cfg.period)
+    m = tracking_metrics(
+        lg.q_d[:n],
+        lg.q[:n],
+        lg.torque[:n],
+        lg.qdot[:n],
+        k_alpha,
+        cfg.period,
+        statusword=lg.statusword[:n],
+        stop=None if res.trip is None else res.trip.cycle,
+    )
     active = slice(1, n)  # cycle 0 has no SYNC of its own inside the run
     cyc = lg.wait_ns[active] + lg.compute_ns[active] + lg.send_ns[active]
 
@@ -99,6 +108,8 @@ def summarize(
         ),
         final_states={str(k): v for k, v in res.final_states.items()},
         emcy=[EmcyRecord.of(c, nd, code) for c, nd, code in res.emcy],
+        excluded_cycles=m.excluded,
+        first_valid_cycle=m.first,
     )
 
 

@@ -27,6 +27,7 @@ from typing import Any
 from hil.apps.run import _parse_sets, launch
 from hil.core import config as hcfg
 from hil.core.reports import ControllerResult, EmulatorReport
+from hil.core.validate import ValidationError, number
 
 log = logging.getLogger(__name__)
 
@@ -189,9 +190,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default="mistral", help="robot preset (default mistral)")
     p.add_argument(
         "--controllers",
+        "--controller",
         nargs="+",
-        default=["afbsmc", "ffmrac"],
-        help="controllers to compare (default afbsmc ffmrac)",
+        action="extend",
+        help="controllers to compare, space- or comma-separated, repeatable: "
+        f"{', '.join(hcfg.allowed_controllers('mistral'))} (default afbsmc ffmrac)",
     )
     p.add_argument(
         "--rt",
@@ -214,7 +217,12 @@ def cmd_rt(args: argparse.Namespace) -> int:
         }
         over.update(_parse_sets(args.set or []))
         base = hcfg.load(None, over)
-    except hcfg.ConfigError as exc:
+        number("hil bench rt", "--seconds", args.seconds, 0.0, open_lo=True)
+        names = [n for item in args.controllers or [] for n in item.split(",") if n]
+        args.controllers = list(dict.fromkeys(names)) or ["afbsmc", "ffmrac"]
+        for ctl in args.controllers:  # every run's names, before the first run starts
+            hcfg.preflight(hcfg.from_mapping({"controller": ctl}, base))
+    except ValidationError as exc:
         print(f"hil bench rt: {exc}", file=sys.stderr)
         return 2
     rts = {"both": (False, True), "on": (True,), "off": (False,)}[args.rt]

@@ -30,10 +30,14 @@ import math
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from hil.apps import lpe_study as ls
+from hil.core.validate import ValidationError, int_in, number
+
+if TYPE_CHECKING:  # imported where used: scipy and the machine-tool model load slowly
+    from hil.apps import lpe_study as ls
 
 logger = logging.getLogger(__name__)
 
@@ -44,6 +48,8 @@ def _fmt(v: np.ndarray | None, digits: int = 3) -> str:
 
 def report(results: dict[int, ls.WireTrajectory], mismatch: bool) -> str:
     """The table of the study (per trajectory: LPE, direct runs; axis 1 / axis 2)."""
+    from hil.apps import lpe_study as ls
+
     lines = [
         f"λ_l = {ls.LAM_L}, λ_Kt = {ls.LAM_KT}, direct λ_t = {math.sqrt(ls.LAM_L):.4f}; "
         "deviations from the full-size reference, axis 1 / axis 2 (%)",
@@ -73,6 +79,7 @@ def report(results: dict[int, ls.WireTrajectory], mismatch: bool) -> str:
 
 def root_lines() -> list[str]:
     """Largest closed-loop root moduli of the linearised axes (docs/design.md §7 discrete roots)."""
+    from hil.apps import lpe_study as ls
     from hil.core.similitude import (
         cascade_root_modulus,
         critical_period,
@@ -103,6 +110,8 @@ def root_lines() -> list[str]:
 def plot(results: dict[int, ls.WireTrajectory], out: Path) -> list[Path]:
     """One PNG per trajectory: joint errors per axis and the platform error (µm)."""
     import matplotlib
+
+    from hil.apps import lpe_study as ls
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -149,13 +158,30 @@ def plot(results: dict[int, ls.WireTrajectory], out: Path) -> list[Path]:
     return files
 
 
+def _lambda_set(text: str) -> tuple[float, ...]:
+    """``--lambda-t`` as time ratios: comma-separated positive numbers."""
+    allowed = "comma-separated positive time ratios, e.g. 0.531,0.632"
+    try:
+        values = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise ValidationError("hil lpe", "--lambda-t", text, allowed) from None
+    if not values or any(not 0.0 < v < math.inf for v in values):
+        raise ValidationError("hil lpe", "--lambda-t", text, allowed)
+    return values
+
+
 def cmd_lpe(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from hil.apps import lpe_study as ls
+
     trajectories = (1, 2) if args.trajectory == "both" else (int(args.trajectory),)
-    lam_set = tuple(float(v) for v in args.lambda_t.split(",")) if args.lambda_t else ls.LPE_SET
-    if args.periods <= 0:
-        print(f"hil lpe: --periods {args.periods}: expected > 0", file=sys.stderr)
+    try:
+        lam_set = _lambda_set(args.lambda_t) if args.lambda_t else ls.LPE_SET
+        number("hil lpe", "--periods", args.periods, 0.0, open_lo=True)
+        int_in("hil lpe", "--workers", args.workers, 1)
+    except ValidationError as exc:
+        print(f"hil lpe: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -31,8 +32,10 @@ from hil.core.reports import (
     load_drives,
     load_result,
 )
-from hil.core.robots.presets import preset_path
+from hil.core.robots.presets import DEFAULTS, known_robots, preset_kind, preset_path
+from hil.core.validate import ValidationError
 from protocols import busload
+from protocols.canopen import EmcyCode
 
 EXIT_FAULT_STOP = 3
 # the controller's phase file in the run folder (hil.core.reports.RunStatus)
@@ -100,6 +103,65 @@ def _tail(path: Path, lines: int = 5) -> str:
         return ""
     text = path.read_text(errors="replace").strip().splitlines()
     return "\n".join(text[-lines:])
+
+
+# a process's own last word in its log: its error line or the exception that ended it
+_ERROR_LINE = re.compile(r"^(ERROR |CRITICAL |\w+: (error|fault-stop)\b|[\w.]*(Error|Exception): )")
+# a neighbour's noise in the same log (the telemetry forwarder's end of a closed pipe)
+_NOISE = re.compile(r"BrokenPipeError|Exception ignored")
+
+
+def reason_of(path: Path, status: int | None) -> str:
+    """One line saying why the process whose log is ``path`` failed: its last error line
+    (a logged ERROR, its ``name: error`` line or the exception that ended it), else its
+    last line, else its exit status."""
+    if path.exists():
+        lines = [ln.strip() for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
+        own = [ln for ln in lines if not _NOISE.search(ln)]
+        errors = [ln for ln in own if _ERROR_LINE.match(ln)]
+        if errors or own:
+            return (errors or own)[-1][:300]
+    return f"exit status {status}"
+
+
+#: what a drive's EMCY code (docs/design.md §1.5, §5) says happened, in words
+EMCY_CAUSES: dict[int, str] = {
+    EmcyCode.SYNC_TIMEOUT: "SYNC timeout after {sync:g} periods: a SYNC reached the drive "
+    "late (the controller's cycle or the emulator's overran, or the bus stalled)",
+    EmcyCode.HEARTBEAT_LOSS: "master heartbeat lost for {hb} ms (0x1016): the controller "
+    "stopped or stalled",
+    EmcyCode.RPDO_TIMEOUT: "RPDO timeout: no command reached the drive for a cycle",
+    EmcyCode.PDO_LENGTH_SHORT: "an RPDO shorter than its mapping",
+    EmcyCode.PDO_LENGTH_LONG: "an RPDO longer than its mapping",
+    EmcyCode.FOLLOWING_ERROR: "following error beyond the drive's window",
+    EmcyCode.CURRENT: "over-current",
+    EmcyCode.VOLTAGE: "voltage out of range",
+    EmcyCode.TEMPERATURE: "over-temperature",
+    EmcyCode.EXTERNAL: "external fault",
+    EmcyCode.GENERIC: "generic drive fault",
+}
+
+
+def emcy_cause(code: int | str, cfg: hcfg.RunConfig) -> str:
+    """The sentence for EMCY ``code`` (an int or "0x8100")."""
+    c = int(code, 16) if isinstance(code, str) else int(code)
+    text = EMCY_CAUSES.get(c, "drive error (see the drive's object 0x603F)")
+    return text.format(sync=cfg.sync_timeout_periods, hb=cfg.heartbeat_consumer_ms)
+
+
+def fault_cause(out: RunOutcome) -> str:
+    """Why a fault-stopped run stopped, in words: the first drive error reported (from the
+    controller's EMCY log, else the drive report's error codes), else the trip itself."""
+    r, cfg = out.result, out.config
+    if r is not None and r.emcy:
+        e = r.emcy[0]
+        return f"node {e.node} EMCY {e.code} at cycle {e.cycle}: {emcy_cause(e.code, cfg)}"
+    if out.drives is not None:
+        for node, d in out.drives.drives.items():
+            code = d.emcy[0] if d.emcy else d.error_code
+            if int(code, 16):
+                return f"node {node} EMCY {code}: {emcy_cause(code, cfg)}"
+    return r.trip.message if r is not None and r.trip is not None else ""
 
 
 Procs = dict[str, "subprocess.Popen[bytes]"]
@@ -259,27 +321,31 @@ def launch(
     if drv.returncode not in (0, None) and (
         ctl.returncode is None or ctl.returncode == 0 or result is None
     ):
-        msg = _tail(run_dir / "drive_emulator.log") or f"exit status {drv.returncode}"
-        return RunOutcome(1, run_dir, cfg, result, drives, f"drive_emulator failed:\n{msg}")
+        msg = reason_of(run_dir / "drive_emulator.log", drv.returncode)
+        return RunOutcome(1, run_dir, cfg, result, drives, f"drive_emulator failed: {msg}")
     if ctl.returncode != 0:
-        msg = _tail(run_dir / "controller.log", 3) or f"exit status {ctl.returncode}"
+        msg = reason_of(run_dir / "controller.log", ctl.returncode)
         return RunOutcome(int(ctl.returncode or 1), run_dir, cfg, result, drives, msg)
     return RunOutcome(0, run_dir, cfg, result, drives, "")
 
 
 def format_report(out: RunOutcome) -> str:
     r = out.result
+    if r is None:  # the processes never reached their cyclic loop: nothing ran
+        return f"files: {out.run_dir}"
     lines = [
         f"run {out.config.run_id}: {out.config.robot} / {out.config.controller}, "
         f"{out.config.mode}, bus {', '.join(out.config.buses)}"
     ]
-    if r is None:
-        return "\n".join(lines)
     lines.append(f"{'axis':>6} {'node':>5} {'RMSE [µm]':>11} {'max |e| [µm]':>13}")
     nodes = out.config.node_ids
     for a, (rm, mx) in enumerate(zip(r.rmse_axis, r.max_abs_axis, strict=True)):
         lines.append(f"{a:>6} {nodes[a]:>5} {rm * 1e6:>11.2f} {mx * 1e6:>13.2f}")
     lines.append(f"RMSE_q {r.rmse_q * 1e6:.2f} µm, peak torque {r.peak_torque:.3f} N·m")
+    lines.append(
+        f"metrics over {r.cycles - r.excluded_cycles} valid cycles (from the first with every "
+        f"drive OPERATION ENABLED to the fault-stop or the end; {r.excluded_cycles} excluded)"
+    )
     tm = r.timing_us
     lines.append(
         f"cycles {r.cycles} ({r.emulated_s:.3f} s emulated), wall {r.wall_s:.2f} s, "
@@ -289,6 +355,9 @@ def format_report(out: RunOutcome) -> str:
     )
     if r.trip is not None:
         lines.append(f"FAULT-STOP: {r.trip.message}")
+        cause = fault_cause(out)
+        if cause and cause != r.trip.message:
+            lines.append(f"cause: {cause}")
     lines.append("drives: " + ", ".join(f"node {k} {v}" for k, v in r.final_states.items()))
     rec = r.recorder
     if rec is not None:
@@ -321,25 +390,54 @@ def config_from_args(args: argparse.Namespace) -> hcfg.RunConfig:
         if v is not None:
             overrides[name] = v
     if args.bus:
-        overrides["buses"] = args.bus
+        overrides["buses"] = [b for item in args.bus for b in item.split(",") if b]
     if getattr(args, "allow_bus_overload", None):
         overrides["allow_bus_overload"] = True
     overrides.update(_parse_sets(args.set or []))
     return hcfg.load(args.config, overrides)
 
 
+def choices_by_robot() -> dict[str, tuple[list[str], list[str]]]:
+    """robot -> (controllers, scenarios) it accepts, from the presets (machine tools'
+    scenario is their preset's start trajectory, named without loading the preset)."""
+    from hil.core.robots.kinds import KINDS, RobotKind
+
+    out = {}
+    for robot in known_robots():
+        kind = RobotKind(preset_kind(robot))
+        if kind == RobotKind.HEXAPOD:
+            out[robot] = (hcfg.allowed_controllers(robot), hcfg.allowed_scenarios(robot))
+        else:
+            rec = KINDS[kind]
+            out[robot] = ([rec.default_controller], [rec.default_scenario])
+    return out
+
+
 def add_run_options(p: argparse.ArgumentParser) -> None:
+    d = hcfg.RunConfig()  # the defaults live there only
+    table = choices_by_robot()
+    defaults = {r: DEFAULTS[preset_kind(r)] for r in table}
+    ctl_help = "; ".join(
+        f"{r}: {', '.join(c)} (default {defaults[r][0]})" for r, (c, _) in table.items()
+    )
+    sc_help = "; ".join(
+        f"{r}: {', '.join(s)} (default {defaults[r][1]})" for r, (_, s) in table.items()
+    )
     p.add_argument("--config", help="TOML file with run configuration fields")
-    p.add_argument("--robot", help="robot preset (default demo2: two ball-screw axes)")
-    p.add_argument("--controller", help="controller name (default pd for demo2)")
-    p.add_argument("--scenario", help="scenario name")
-    p.add_argument("--duration", type=float, help="seconds of emulated time (default 5)")
-    p.add_argument("--seed", type=int, help="seed of every random plant effect (default 0)")
-    p.add_argument("--mode", choices=hcfg.MODES, help="clock mode (default lockstep)")
+    p.add_argument("--robot", help=f"robot preset: {', '.join(table)} (default {d.robot})")
+    p.add_argument("--controller", help=f"controller, by robot: {ctl_help}")
+    p.add_argument("--scenario", help=f"scenario, by robot: {sc_help}")
+    p.add_argument(
+        "--duration", type=float, help=f"seconds of emulated time (default {d.duration:g})"
+    )
+    p.add_argument("--seed", type=int, help=f"seed of every random plant effect (default {d.seed})")
+    p.add_argument("--mode", choices=hcfg.MODES, help=f"clock mode (default {d.mode})")
     p.add_argument(
         "--bus",
-        help="bus spec(s), comma-separated: auto (default), socketcan:vcan0, "
-        "udp_multicast[:GROUP[:PORT]], virtual, or NAME:CHANNEL of any python-can interface",
+        action="append",
+        help=f"bus spec(s), comma-separated or repeated: auto (default {','.join(d.buses)}), "
+        "socketcan:vcan0, udp_multicast[:GROUP[:PORT]], virtual, or NAME:CHANNEL of any "
+        "python-can interface",
     )
     p.add_argument(
         "--allow-bus-overload",
@@ -365,10 +463,11 @@ def handle_signals() -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     handle_signals()
     try:
-        cfg = resolve_buses(config_from_args(args))
+        # every name and value the processes will need, before any is started
+        cfg = resolve_buses(hcfg.preflight(config_from_args(args)))
         preset_path(cfg.robot)
         check_bus_load(cfg)
-    except (hcfg.ConfigError, BusConfigError, ValueError) as exc:
+    except (ValidationError, BusConfigError, ValueError) as exc:
         print(f"hil run: {exc}", file=sys.stderr)
         return 2
     can_log = Path(args.can_log) if args.can_log else None

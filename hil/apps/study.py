@@ -26,12 +26,16 @@ from tqdm import tqdm
 
 from hil.apps.run import launch
 from hil.core import config as hcfg
-from hil.core.metrics import improvement, rmse_joint, rmse_rotation, rmse_translation
+from hil.core.metrics import (
+    improvement,
+    rmse_joint,
+    rmse_rotation,
+    rmse_translation,
+    valid_span,
+)
 from hil.core.reports import load_result
-from hil.core.robots.hexapod.dynamics import HexapodModel
-from hil.core.robots.hexapod.kinematics import SingularPoseError
-from hil.core.robots.hexapod.params import load_hexapod_preset
 from hil.core.scenarios import resolve_scenario, scenario_names
+from hil.core.validate import ValidationError, int_in, number
 
 PUBLISHED = {  # controllers of each robot's published table, proposed first
     "mistral": ("afbsmc", "ffsmc", "smc"),
@@ -64,15 +68,22 @@ def _case_row(
     r = load_result(run_dir / "result.json")
     if r is None:
         return CaseRow(robot, scenario, controller, status, 0, *(nan,) * 7, 0.0, msg[-200:])
+    # the hexapod model loads slowly: not for `hil study --help` or a refused argument
+    from hil.core.robots.hexapod.dynamics import HexapodModel
+    from hil.core.robots.hexapod.kinematics import SingularPoseError
+    from hil.core.robots.hexapod.params import load_hexapod_preset
+
     s = np.load(run_dir / "samples.npz")
-    q, q_d = s["q"], s["q_d"]
+    # only valid cycles (hil.core.metrics.valid_span), as in the run's own report
+    first, end = valid_span(s["statusword"], None if r.trip is None else r.trip.cycle)
+    q, q_d = s["q"][first:end], s["q_d"][first:end]
     rt = rr = trt = trr = nan
     note = "" if status == 0 else (msg.splitlines() or [f"exit {status}"])[-1][-200:]
     if r.trip is not None:
         note = "FAULT-STOP " + r.trip.message
     if "pose_d" in s and status == 0:
         model = HexapodModel(load_hexapod_preset(robot))
-        pose_d = s["pose_d"]
+        pose_d = s["pose_d"][first:end]
         try:
             pe = pose_d - model.fk_series(q, pose_d[0])
             rt, rr = rmse_translation(pe) * 1e6, math.degrees(rmse_rotation(pe)) * 1e3
@@ -81,7 +92,7 @@ def _case_row(
         truth = run_dir / "truth.npz"
         if truth.exists():
             t = np.load(truth)
-            e0 = r.enable_cycles
+            e0 = r.enable_cycles + first
             true_pose = t["pose"][e0 : e0 + q.shape[0]]
             te = pose_d[: true_pose.shape[0]] - true_pose
             trt, trr = rmse_translation(te) * 1e6, math.degrees(rmse_rotation(te)) * 1e3
@@ -183,28 +194,54 @@ def format_tables(rows: list[CaseRow]) -> str:
     return "\n".join(out)
 
 
+def _names(items: list[str] | None) -> list[str]:
+    """A repeatable option whose values may also be comma-separated, in order, once each."""
+    return list(
+        dict.fromkeys(n.strip() for item in items or [] for n in item.split(",") if n.strip())
+    )
+
+
+def plan(args: argparse.Namespace) -> list[tuple[str, list[str], list[str]]]:
+    """(robot, scenarios, controllers) per robot, every name checked before any run
+    starts (:func:`hil.core.config.preflight`); raises :class:`ValidationError`."""
+    number("hil study", "--duration", args.duration, 0.0)
+    int_in("hil study", "--workers", args.workers, 1)
+    out = []
+    for robot in _names(args.robot) or list(PUBLISHED):
+        if robot not in PUBLISHED:
+            raise ValidationError("hil study", "--robot", robot, f"one of {', '.join(PUBLISHED)}")
+        allowed_sc = hcfg.allowed_scenarios(robot)
+        scenarios = []
+        for sc in _names(args.scenario):
+            if sc.removeprefix(f"{robot}_") not in allowed_sc:
+                raise ValidationError(
+                    "hil study", "--scenario", sc, f"one of {', '.join(allowed_sc)} for {robot}"
+                )
+            scenarios.append(resolve_scenario(robot, sc).name)
+        controllers = _names(args.controller) or list(PUBLISHED[robot])
+        allowed_ctl = hcfg.allowed_controllers(robot)
+        for c in controllers:
+            if c not in allowed_ctl:
+                raise ValidationError(
+                    "hil study", "--controller", c, f"one of {', '.join(allowed_ctl)}"
+                )
+        hcfg.preflight(
+            hcfg.from_mapping({"robot": robot, "controller": controllers[0], "seed": args.seed})
+        )
+        out.append((robot, scenarios or scenario_names(robot), controllers))
+    return out
+
+
 def cmd_study(args: argparse.Namespace) -> int:
-    robots = args.robot or ["mistral", "foehn"]
+    try:
+        matrix = plan(args)
+    except ValidationError as exc:
+        print(f"hil study: {exc}", file=sys.stderr)
+        return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     all_rows: list[CaseRow] = []
-    for robot in robots:
-        if robot not in PUBLISHED:
-            print(
-                f"hil study: robot {robot!r} is not allowed: one of {', '.join(PUBLISHED)}",
-                file=sys.stderr,
-            )
-            return 2
-        try:
-            scenarios = (
-                [resolve_scenario(robot, s).name for s in args.scenario]
-                if args.scenario
-                else scenario_names(robot)
-            )
-        except ValueError as exc:
-            print(f"hil study: {exc}", file=sys.stderr)
-            return 2
-        controllers = args.controller or list(PUBLISHED[robot])
+    for robot, scenarios, controllers in matrix:
         all_rows += run_matrix(
             robot, scenarios, controllers, args.duration, out, args.workers, args.seed
         )
@@ -226,9 +263,25 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--robot", action="append", help="mistral and/or foehn (default both)")
-    p.add_argument("--scenario", action="append", help="scenario (default: all of the robot's)")
-    p.add_argument("--controller", action="append", help="controller (default: the published set)")
+    p.add_argument(
+        "--robot",
+        action="append",
+        help=f"robots, repeated or comma-separated: {', '.join(PUBLISHED)} (default all)",
+    )
+    p.add_argument(
+        "--scenario",
+        action="append",
+        help="scenarios, repeated or comma-separated (default: all of the robot's): "
+        + "; ".join(f"{r}: {', '.join(hcfg.allowed_scenarios(r))}" for r in PUBLISHED),
+    )
+    p.add_argument(
+        "--controller",
+        action="append",
+        help="controllers, repeated or comma-separated: "
+        f"{', '.join(hcfg.allowed_controllers('mistral'))} (default: the published set, "
+        + "; ".join(f"{r}: {', '.join(c)}" for r, c in PUBLISHED.items())
+        + ")",
+    )
     p.add_argument(
         "--duration", type=float, default=10.0, help="seconds per run (default 10; 0 = full)"
     )

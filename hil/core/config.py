@@ -284,6 +284,87 @@ def fault_schedule(cfg: RunConfig):  # type: ignore[no-untyped-def]
         raise ConfigError("faults", cfg.faults, f"a readable schedule file ({exc})") from None
 
 
+def allowed_controllers(robot: str) -> list[str]:
+    """The controller names a run of ``robot`` accepts, from the registries: the hexapod
+    presets of ``hil/presets/controllers.toml`` (docs/design.md §3), the kind's own
+    controller otherwise (``hil.core.robots.kinds``)."""
+    from hil.core.robots.kinds import KINDS, RobotKind
+    from hil.core.robots.presets import preset_kind
+
+    kind = RobotKind(preset_kind(robot))
+    if kind == RobotKind.HEXAPOD:
+        from hil.presets import PRESET_DIR
+
+        return list(tomllib.loads((PRESET_DIR / "controllers.toml").read_text()))
+    return [KINDS[kind].default_controller]
+
+
+def allowed_scenarios(robot: str) -> list[str]:
+    """The scenario names a run of ``robot`` accepts (a hexapod's without the robot prefix;
+    a machine tool's the trajectory its preset starts the plant on)."""
+    from hil.core.robots.kinds import KINDS, RobotKind
+    from hil.core.robots.presets import preset_kind
+
+    kind = RobotKind(preset_kind(robot))
+    if kind == RobotKind.HEXAPOD:
+        from hil.core.scenarios import scenario_names
+
+        return [n.removeprefix(f"{robot}_") for n in scenario_names(str(robot))]
+    if kind == RobotKind.MACHINE_TOOL:
+        return [f"trajectory{KINDS[kind].load(robot).trajectory}"]
+    return [KINDS[kind].default_scenario]
+
+
+def check_bus(text: str, fd: bool = True) -> None:
+    """Raise :class:`hil.core.bus.BusConfigError` unless bus ``text`` can be used here: the
+    spec parses, a SocketCAN channel exists, any other python-can interface opens."""
+    from hil.core.bus import BusConfigError, make_bus, parse_bus_spec, socketcan_available
+
+    spec = parse_bus_spec(text, fd=fd)
+    if spec.interface == "socketcan":
+        ok, why = socketcan_available(spec.channel)
+        if not ok:
+            raise BusConfigError(
+                f"bus {text!r}", "channel", spec.channel, f"an existing SocketCAN interface ({why})"
+            )
+    elif spec.interface not in ("udp_multicast", "virtual"):
+        make_bus(spec).shutdown()  # raises BusConfigError with the interface's own words
+
+
+def preflight(cfg: RunConfig) -> RunConfig:
+    """Everything a run will need, checked in the parent before any process starts: the
+    robot and its preset, the controller and scenario for that robot, every bus, the fault
+    schedule. Returns ``resolve(cfg)``; raises a :class:`ValidationError` (a
+    :class:`ConfigError` or :class:`hil.core.bus.BusConfigError`) naming the field, the
+    value and what is allowed."""
+    from hil.core.robots.kinds import kind_record
+    from hil.core.robots.presets import known_robots, preset_kind
+
+    try:
+        record = kind_record(preset_kind(cfg.robot), cfg.robot)
+    except ValueError:
+        raise ConfigError("robot", cfg.robot, f"one of {', '.join(known_robots())}") from None
+    out = resolve(cfg)
+    controllers = allowed_controllers(out.robot)
+    if out.controller not in controllers:
+        raise ConfigError(
+            "controller", out.controller, f"one of {', '.join(controllers)} for {out.robot}"
+        )
+    scenarios = allowed_scenarios(out.robot)
+    if out.scenario.removeprefix(f"{out.robot}_") not in scenarios:
+        raise ConfigError(
+            "scenario", out.scenario, f"one of {', '.join(scenarios)} for {out.robot}"
+        )
+    for b in dict.fromkeys(out.buses):
+        check_bus(b, out.fd)
+    fault_schedule(out)
+    try:  # the preset's fields, as each process will load them
+        record.load(out.robot)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ConfigError("robot", out.robot, f"a valid robot preset ({exc})") from None
+    return out
+
+
 def load_run_file(path: str | Path) -> RunConfig:
     """The resolved configuration a process is started with: the JSON ``hil run`` writes,
     or a TOML file of fields."""

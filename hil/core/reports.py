@@ -258,6 +258,9 @@ class ControllerResult:
     emcy: list[EmcyRecord] = field(default_factory=list)
     injections: list[InjectionRecord] = field(default_factory=list)
     recorder: RecorderSummary | None = None  # set by hil run when recorded
+    # cycles left out of the metrics (hil.core.metrics.valid_span), the first one counted
+    excluded_cycles: int = 0
+    first_valid_cycle: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

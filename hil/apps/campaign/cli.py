@@ -42,6 +42,7 @@ from hil.apps.campaign.runner import CAMPAIGN_DEFAULTS, run_campaign
 from hil.apps.run import _parse_sets
 from hil.core import config as hcfg
 from hil.core.faults.schedule import FaultScheduleError, default_campaign_path, load_schedule
+from hil.core.validate import ValidationError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -67,7 +68,9 @@ def base_config(args: argparse.Namespace) -> hcfg.RunConfig:
     if args.no_record:
         over["record"] = False
     over.update(_parse_sets(args.set or []))
-    return hcfg.load(None, over)
+    cfg = hcfg.load(None, over)
+    hcfg.preflight(cfg)  # every name and bus checked before the first run starts
+    return cfg
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -76,7 +79,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         sched = load_schedule(path)
         ref = "default" if not args.schedule else str(Path(args.schedule).resolve())
         base = base_config(args)
-    except (OSError, FaultScheduleError, hcfg.ConfigError) as exc:
+    except (OSError, ValidationError) as exc:
         print(f"hil faults run: {exc}", file=sys.stderr)
         return 2
     out_dir = Path(args.out) / f"campaign-{uuid.uuid4().hex[:8]}"

@@ -28,9 +28,18 @@ from hil.core.telemetry.zenoh_config import ZenohOptions
 log = logging.getLogger(__name__)
 
 
-def _say(line: str) -> None:
-    sys.stdout.write(line + "\n")
-    sys.stdout.flush()
+def _say(line: str) -> bool:
+    """Tell the parent ``line``; False when the parent has closed its end (it died early:
+    its own failure is what ``hil run`` reports, not this pipe's)."""
+    try:
+        sys.stdout.write(line + "\n")
+        sys.stdout.flush()
+    except BrokenPipeError:
+        log.info("parent's pipe is closed; %r not delivered", line)
+        # later writes (and the interpreter's flush at exit) go nowhere instead of raising
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return False
+    return True
 
 
 def forward(ring: ShmRing, pub: BatchPublisher, poll_s: float, parent: int) -> dict[str, object]:
