@@ -105,29 +105,33 @@ def _tail(path: Path, lines: int = 5) -> str:
     return "\n".join(text[-lines:])
 
 
-# a process's own last word in its log: its error line or the exception that ended it
-_ERROR_LINE = re.compile(r"^(ERROR |CRITICAL |\w+: (error|fault-stop)\b|[\w.]*(Error|Exception): )")
-# a neighbour's noise in the same log (the telemetry forwarder's end of a closed pipe)
-_NOISE = re.compile(r"BrokenPipeError|Exception ignored")
+# the exception line that ends a traceback
+_EXCEPTION_LINE = re.compile(r"^[\w.]*(Error|Exception): ")
+# a neighbour's noise in the same log: the telemetry forwarder (logger __main__) noticing
+# that its parent died, or the end of a closed pipe
+_NOISE = re.compile(r"BrokenPipeError|Exception ignored|^\w+ __main__: |parent process \d+ is gone")
 
 
 def reason_of(path: Path, status: int | None) -> str:
-    """One line saying why the process whose log is ``path`` failed: its last error line
-    (a logged ERROR, its ``name: error`` line or the exception that ended it), else its
-    last line, else its exit status."""
+    """One line saying why the process whose log is ``path`` failed (``drive_emulator.log``:
+    the process ``drive_emulator``): its own last error line (``name: ...`` or a logged
+    ERROR of its logger), else the exception that ended it, else its last line, else its
+    exit status. Neighbours' lines in the same log (the telemetry forwarder) never count."""
+    name = path.stem.replace("controller", "controller_rt")
     if path.exists():
         lines = [ln.strip() for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
-        own = [ln for ln in lines if not _NOISE.search(ln)]
-        errors = [ln for ln in own if _ERROR_LINE.match(ln)]
-        if errors or own:
-            return (errors or own)[-1][:300]
+        lines = [ln for ln in lines if not _NOISE.search(ln)]
+        own = re.compile(rf"^{name}(: | ERROR| CRITICAL)")
+        for pick in (own.match, _EXCEPTION_LINE.match, bool):
+            found = [ln for ln in lines if pick(ln)]
+            if found:
+                return found[-1][:300]
     return f"exit status {status}"
 
 
 #: what a drive's EMCY code (docs/design.md §1.5, §5) says happened, in words
 EMCY_CAUSES: dict[int, str] = {
-    EmcyCode.SYNC_TIMEOUT: "SYNC timeout after {sync:g} periods: a SYNC reached the drive "
-    "late (the controller's cycle or the emulator's overran, or the bus stalled)",
+    EmcyCode.SYNC_TIMEOUT: "SYNC timeout after {sync:g} periods: a SYNC reached the drive late",
     EmcyCode.HEARTBEAT_LOSS: "master heartbeat lost for {hb} ms (0x1016): the controller "
     "stopped or stalled",
     EmcyCode.RPDO_TIMEOUT: "RPDO timeout: no command reached the drive for a cycle",
@@ -149,19 +153,47 @@ def emcy_cause(code: int | str, cfg: hcfg.RunConfig) -> str:
     return text.format(sync=cfg.sync_timeout_periods, hb=cfg.heartbeat_consumer_ms)
 
 
+_SYNC_GAP = re.compile(r"no SYNC for ([0-9.]+) s")
+
+
+def _sync_timeout_detail(out: RunOutcome) -> str:
+    """Which side made a SYNC late, from the drives' log (the first gap they saw) and the
+    controller's cycle times (docs/design.md §1.5)."""
+    period_us = out.config.period * 1e6
+    log = out.run_dir / "drive_emulator.log"
+    m = _SYNC_GAP.search(log.read_text(errors="replace")) if log.exists() else None
+    gap = f" (no SYNC for {float(m.group(1)) * 1e3:.1f} ms)" if m else ""
+    r = out.result
+    slow = r is not None and r.timing_us.cycle_p99 > out.config.sync_timeout_periods * period_us
+    if slow:
+        return (
+            f"{gap}: the controller's cycle overran (p99 {r.timing_us.cycle_p99:.0f} µs "  # type: ignore[union-attr]
+            f"against a {period_us:.0f} µs period)"
+        )
+    return f"{gap}: the emulator's cycle overran or the bus stalled"
+
+
 def fault_cause(out: RunOutcome) -> str:
     """Why a fault-stopped run stopped, in words: the first drive error reported (from the
     controller's EMCY log, else the drive report's error codes), else the trip itself."""
     r, cfg = out.result, out.config
+    first: tuple[str, str, str] | None = None
     if r is not None and r.emcy:
         e = r.emcy[0]
-        return f"node {e.node} EMCY {e.code} at cycle {e.cycle}: {emcy_cause(e.code, cfg)}"
-    if out.drives is not None:
+        first = (str(e.node), e.code, f" at cycle {e.cycle}")
+    elif out.drives is not None:
         for node, d in out.drives.drives.items():
             code = d.emcy[0] if d.emcy else d.error_code
             if int(code, 16):
-                return f"node {node} EMCY {code}: {emcy_cause(code, cfg)}"
-    return r.trip.message if r is not None and r.trip is not None else ""
+                first = (node, code, "")
+                break
+    if first is None:
+        return r.trip.message if r is not None and r.trip is not None else ""
+    node, code, when = first
+    text = f"node {node} EMCY {code}{when}: {emcy_cause(code, cfg)}"
+    if int(code, 16) == EmcyCode.SYNC_TIMEOUT:
+        text += _sync_timeout_detail(out)
+    return text
 
 
 Procs = dict[str, "subprocess.Popen[bytes]"]
@@ -304,6 +336,9 @@ def launch(
             if any(p.returncode is not None and p.returncode < 0 for p in procs):
                 # a process killed by a signal never sends its end of stream
                 raise TimeoutError("a publisher was killed")
+            if not (run_dir / "result.json").exists() and ctl.returncode != 0:
+                # the controller failed before its loop: no end of stream is coming
+                raise TimeoutError("the controller failed before its cyclic loop")
             rec_report = recorder.wait_report(60.0)
         except (TimeoutError, RuntimeError, subprocess.TimeoutExpired):
             rec_report = recorder.stop(20.0) if recorder.proc.poll() is None else None
