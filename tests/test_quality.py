@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
@@ -32,7 +33,11 @@ def test_mypy_is_clean() -> None:
 
 
 def test_layer_contracts_hold() -> None:
-    exe = shutil.which("lint-imports")
+    # beside this interpreter first: a virtual environment need not be on PATH
+    exe = shutil.which(
+        "lint-imports",
+        path=os.pathsep.join([os.path.dirname(sys.executable), os.environ.get("PATH", "")]),
+    )
     if exe is None:
         pytest.fail("lint-imports (import-linter) is not installed: pip install -e '.[dev]'")
     r = _run(exe)
