@@ -1,0 +1,158 @@
+"""A newcomer's first hour: metrics over valid cycles only, one-line child reasons, fault
+causes in words, help defaults taken from RunConfig, quiet logging, the forwarder's
+closed pipe handled."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil.apps import cli
+from hil.apps.run import RunOutcome, fault_cause, format_report, reason_of
+from hil.core import config as hcfg
+from hil.core.metrics import tracking_metrics, valid_span
+from hil.core.reports import ControllerResult, EmcyRecord, TripKind, TripRecord
+
+OE, FAULT, SOD = 0x0237, 0x0218, 0x0250  # statuswords: OPERATION ENABLED, FAULT, SW ON DISABLED
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_valid_span_from_operation_enabled_to_the_first_fault() -> None:
+    sw = np.array([[SOD, SOD], [OE, SOD], [OE, OE], [OE, OE], [OE, OE], [FAULT, OE], [0, 0]])
+    assert valid_span(sw) == (2, 5)
+    assert valid_span(sw, stop=3) == (2, 4)  # the fault-stop cycle is the last one counted
+    assert valid_span(np.full((4, 2), SOD)) == (0, 0)
+
+
+def test_faulted_run_metric_excludes_invalid_cycles() -> None:
+    # 100 good cycles with 10 µm error, then the drive faults: q = 0, statusword 0,
+    # torque 0 (the case that reported RMSE_q 2288746 µm)
+    n = 103
+    q_d = np.full((n, 2), 0.5)
+    q = q_d - 10e-6
+    q[100:] = 0.0
+    sw = np.full((n, 2), OE)
+    sw[100:] = 0
+    tq = np.ones((n, 2))
+    tq[100:] = 0.0
+    m = tracking_metrics(q_d, q, tq, np.zeros((n, 2)), 1.0, 5e-4, statusword=sw)
+    assert m.samples == 100 and m.excluded == 3 and m.first == 0
+    assert m.rmse_q == pytest.approx(np.sqrt(2) * 10e-6)
+    assert max(m.max_abs_axis) == pytest.approx(10e-6)
+    every = tracking_metrics(q_d, q, tq, np.zeros((n, 2)), 1.0, 5e-4)  # without statuswords
+    assert every.rmse_q > 0.08  # the nonsense the valid span removes
+    stopped = tracking_metrics(q_d, q, tq, np.zeros((n, 2)), 1.0, 5e-4, statusword=sw, stop=49)
+    assert stopped.samples == 50 and stopped.excluded == 53
+
+
+def _result(**kw: object) -> ControllerResult:
+    base: dict[str, object] = dict(
+        run_id="r1", robot="demo2", controller="pd", cycles=100, enable_cycles=4,
+        stop_cycles=3, emulated_s=0.05, wall_s=0.1, realtime_factor=0.5, rmse_q=1e-5,
+        rmse_axis=[7e-6, 7e-6], max_abs_axis=[1e-5, 1e-5], peak_torque=0.5, energy=0.1,
+        final_states={"1": "FAULT", "2": "FAULT"}, excluded_cycles=3,
+    )  # fmt: skip
+    base.update(kw)
+    return ControllerResult(**base)  # type: ignore[arg-type]
+
+
+def test_report_shows_excluded_cycles_and_the_fault_cause(tmp_path: Path) -> None:
+    cfg = hcfg.resolve(hcfg.RunConfig(robot="demo2", mode="realtime", record=False))
+    trip = TripRecord(2, 0.001, TripKind.DRIVE_FAULT, 0, 1, 0.0, 0.0, "axis 0: drive reports FAULT")
+    r = _result(trip=trip, emcy=[EmcyRecord(3, 1, "0x8100")])
+    (tmp_path / "drive_emulator.log").write_text(
+        "drive_emulator WARNING: bus 0: no SYNC for 0.008 s: SYNC timeout\n"
+    )
+    text = format_report(RunOutcome(3, tmp_path, cfg, r, None, ""))
+    assert "97 valid cycles" in text and "3 excluded" in text
+    cause = fault_cause(RunOutcome(3, tmp_path, cfg, r, None, ""))
+    assert cause.startswith("node 1 EMCY 0x8100 at cycle 3: SYNC timeout after 1.5 periods")
+    assert "no SYNC for 8.0 ms" in cause
+    assert "emulator's cycle overran" in cause  # the controller's cycle p99 was 0 µs here
+    assert f"cause: {cause}" in text
+
+
+def test_no_run_header_when_nothing_ran(tmp_path: Path) -> None:
+    cfg = hcfg.resolve(hcfg.RunConfig(robot="demo2"))
+    text = format_report(RunOutcome(1, tmp_path, cfg, None, None, "drive_emulator failed"))
+    assert f"run {cfg.run_id}" not in text
+
+
+def test_reason_is_the_process_own_line_not_a_neighbours_traceback(tmp_path: Path) -> None:
+    log = tmp_path / "drive_emulator.log"
+    log.write_text(
+        "drive_emulator: cannot open bus 'socketcan:vcan0' [Errno 97]\n"
+        "Traceback (most recent call last):\n"
+        '  File "forwarder.py", line 33, in _say\n'
+        "BrokenPipeError: [Errno 32] Broken pipe\n"
+        "ERROR __main__: parent process 123 is gone; flushing and exiting\n"
+    )
+    assert reason_of(log, 2) == "drive_emulator: cannot open bus 'socketcan:vcan0' [Errno 97]"
+    assert reason_of(tmp_path / "controller.log", 1) == "exit status 1"
+
+
+def _run_parser() -> argparse.ArgumentParser:
+    sub = next(a for a in cli.build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices["run"]
+
+
+def test_run_help_defaults_are_runconfig_defaults() -> None:
+    d = hcfg.RunConfig()
+    helps = {a.dest: a.help or "" for a in _run_parser()._actions}
+    assert f"(default {d.robot})" in helps["robot"]
+    assert f"(default {d.duration:g})" in helps["duration"]
+    assert f"(default {d.mode})" in helps["mode"]
+    c, s = hcfg.resolve(d).controller, hcfg.resolve(d).scenario
+    assert f"{d.robot}: " in helps["controller"] and f"(default {c})" in helps["controller"]
+    assert f"(default {s})" in helps["scenario"]
+    for name in hcfg.allowed_controllers("mistral") + hcfg.allowed_scenarios("foehn"):
+        assert name in helps["controller"] + helps["scenario"]
+
+
+def test_no_help_cites_a_private_spec() -> None:
+    def texts(p: argparse.ArgumentParser):  # type: ignore[no-untyped-def]
+        yield p.format_help()
+        for a in p._actions:
+            if isinstance(a, argparse._SubParsersAction):
+                for sp in a.choices.values():
+                    yield from texts(sp)
+
+    for t in texts(cli.build_parser()):
+        assert not re.search(r"\bSPEC\b\s*(§|\.md|section)|\bthe SPEC\b", t), t
+
+
+def test_quiet_by_default() -> None:
+    assert cli.log_level(0) == logging.WARNING
+    assert cli.log_level(1) == logging.INFO
+    assert cli.log_level(2) == cli.log_level(5) == logging.DEBUG
+
+
+def test_forwarder_survives_a_closed_pipe() -> None:
+    code = (
+        "import sys; from hil.core.telemetry.forwarder import _say; sys.stdin.readline(); "
+        "ok = _say('matched'); _say('done {}'); sys.exit(0 if not ok else 9)"
+    )
+    p = subprocess.Popen(
+        [sys.executable, "-c", code], cwd=ROOT, stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    assert p.stdout is not None and p.stdin is not None
+    p.stdout.close()  # the parent died: nobody reads
+    p.stdin.write(b"go\n")
+    p.stdin.close()
+    assert p.wait(60) == 0
+    assert p.stderr is not None
+    assert b"Traceback" not in p.stderr.read()
+
+
+def test_preflight_accepts_every_preset_default() -> None:
+    for robot in ("mistral", "foehn", "demo2", "demo6", "machine_tool_full"):
+        cfg = hcfg.preflight(hcfg.RunConfig(robot=robot, buses=("virtual",)))
+        assert cfg.controller in hcfg.allowed_controllers(robot)
