@@ -98,13 +98,6 @@ def _stop(procs: list[subprocess.Popen[bytes]], grace: float = 3.0) -> None:
             p.wait()
 
 
-def _tail(path: Path, lines: int = 5) -> str:
-    if not path.exists():
-        return ""
-    text = path.read_text(errors="replace").strip().splitlines()
-    return "\n".join(text[-lines:])
-
-
 # the exception line that ends a traceback
 _EXCEPTION_LINE = re.compile(r"^[\w.]*(Error|Exception): ")
 # a neighbour's noise in the same log: the telemetry forwarder (logger __main__) noticing
