@@ -48,6 +48,8 @@ RESULT_KEYS = [
     "final_states",
     "emcy",
     "injections",
+    "excluded_cycles",  # added: the metrics' valid span (hil.core.metrics.valid_span)
+    "first_valid_cycle",
 ]
 
 
