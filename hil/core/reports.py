@@ -257,10 +257,10 @@ class ControllerResult:
     final_states: dict[str, str] = field(default_factory=dict)  # node id -> State name
     emcy: list[EmcyRecord] = field(default_factory=list)
     injections: list[InjectionRecord] = field(default_factory=list)
-    recorder: RecorderSummary | None = None  # set by hil run when recorded
     # cycles left out of the metrics (hil.core.metrics.valid_span), the first one counted
     excluded_cycles: int = 0
     first_valid_cycle: int = 0
+    recorder: RecorderSummary | None = None  # set by hil run when recorded
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
