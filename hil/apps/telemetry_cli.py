@@ -13,7 +13,25 @@ def _record(args: argparse.Namespace) -> int:
     return run_from_args(args)
 
 
+def _check_inputs(cmd: str, paths: list[str]) -> bool:
+    """Whether every input is a readable MCAP file; says why not on stderr. Checked
+    before anything is written, so a wrong argument leaves nothing behind."""
+    from hil.apps.analysis.reader import NotMcapError, check_mcap
+
+    for path in paths:
+        if not os.path.isfile(path):
+            print(f"hil {cmd}: {path}: no such file", file=sys.stderr)
+            return False
+        try:
+            check_mcap(path)
+        except (OSError, NotMcapError) as exc:
+            print(f"hil {cmd}: {exc}", file=sys.stderr)
+            return False
+    return True
+
+
 def _analyze(args: argparse.Namespace) -> int:
+    from hil.apps.analysis.compare_plot import write_compare_plot
     from hil.apps.analysis.layout import write_layout
     from hil.apps.analysis.plots import write_plots
     from hil.apps.analysis.reader import read_recording
@@ -24,12 +42,13 @@ def _analyze(args: argparse.Namespace) -> int:
         to_json,
     )
 
+    if not _check_inputs("analyze", args.files):
+        return 2
     analyses = []
+    recordings = []
     for path in args.files:
-        if not os.path.isfile(path):
-            print(f"hil analyze: {path}: no such file", file=sys.stderr)
-            return 2
         rec = read_recording(path)
+        recordings.append(rec)
         a = analyze_recording(rec, args.k_alpha)
         analyses.append(a)
         print(format_analysis(a))
@@ -51,12 +70,22 @@ def _analyze(args: argparse.Namespace) -> int:
             print("  wrote " + ", ".join(files))
     if len(analyses) == 2:
         print(format_comparison(analyses[0], analyses[1]))
+        if not args.no_plots:
+            out = args.out or os.path.splitext(args.files[0])[0] + "_analysis"
+            png = write_compare_plot(recordings[0], recordings[1], out)
+            if png:
+                print(f"  wrote {png} (joint errors of A and B overlaid)")
     return 0
 
 
 def _recover(args: argparse.Namespace) -> int:
     from hil.apps.analysis.reader import recover
 
+    if not _check_inputs("recover", [args.input]):
+        return 2
+    if os.path.abspath(args.input) == os.path.abspath(args.output):
+        print(f"hil recover: output {args.output} is the input; give another path", file=sys.stderr)
+        return 2
     r = recover(args.input, args.output)
     state = f"stopped at: {r.truncated}" if r.truncated else "input was complete"
     print(f"recovered {r.messages} messages on {r.channels} channels into {args.output} ({state})")

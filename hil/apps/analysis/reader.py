@@ -33,6 +33,27 @@ except ImportError:  # pragma: no cover - mcap requires it for zstd files
 
 # What a file cut short raises from inside StreamReader.
 _TRUNCATION_ERRORS = (McapError, struct.error, EOFError, ValueError, _ZstdError)
+# Every MCAP file starts with these 8 bytes (the recorder writes them when it opens the
+# file), so a file without them was never a recording, cut short or not.
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+class NotMcapError(ValueError):
+    """A file that is not an MCAP recording (names the file and what it starts with)."""
+
+
+def check_mcap(path: str) -> None:
+    """Raise :class:`NotMcapError` unless ``path`` starts with the MCAP magic; an
+    ``OSError`` if it cannot be read. A recording cut short keeps its magic, so this
+    tells a foreign file from a truncated one before anything is read or written."""
+    with open(path, "rb") as f:
+        head = f.read(len(MCAP_MAGIC))
+    if head != MCAP_MAGIC:
+        what = "an empty file" if not head else f"a file starting with {head!r}"
+        raise NotMcapError(
+            f"{path}: not an MCAP recording ({what}; an MCAP file starts with "
+            f"{MCAP_MAGIC!r}): give a run.mcap written by `hil run` or `hil record`"
+        )
 
 
 @dataclass
@@ -79,7 +100,9 @@ def iter_records(path: str) -> Iterator[Any]:
 
 
 def read_records(path: str) -> tuple[list[Any], str | None]:
-    """All readable records of ``path`` and the reason reading stopped early, if any."""
+    """All readable records of ``path`` and the reason reading stopped early, if any;
+    :class:`NotMcapError` if ``path`` is no MCAP file at all (:func:`check_mcap`)."""
+    check_mcap(path)
     out: list[Any] = []
     reason: str | None = None
     try:
@@ -137,7 +160,8 @@ class RecoverResult:
 
 
 def recover(src: str, dst: str) -> RecoverResult:
-    """Rewrite the readable part of ``src`` (e.g. after a SIGKILL) as a valid MCAP file."""
+    """Rewrite the readable part of ``src`` (e.g. after a SIGKILL) as a valid MCAP file.
+    A ``src`` that is no MCAP file raises :class:`NotMcapError` before ``dst`` is opened."""
     records, reason = read_records(src)
     n_msg = n_ch = n_meta = 0
     with open(dst, "wb") as f:

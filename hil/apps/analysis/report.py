@@ -19,6 +19,12 @@ from hil.core.metrics import TrackingMetrics, improvement, tracking_metrics
 from hil.core.timing import TimingStats, timing_stats
 
 TIMING_FIELDS = ("wake_latency_ns", "compute_ns", "end_to_end_ns", "slack_ns")
+# events printed by format_analysis (all of them are in the JSON)
+EVENTS_SHOWN = 20
+# printed beside RMSE_q, which readers take for a mean over the axes (docs/design.md §6)
+RMSE_Q_DEFINITION = (
+    "root of the sum over the axes of the per-axis mean squares, so larger than any per-axis RMSE"
+)
 
 
 @dataclass
@@ -216,6 +222,12 @@ def _us(v: float) -> str:
     return f"{v / 1e3:.1f}"
 
 
+def timing_label(field_name: str) -> str:
+    """The printed name of a ``/timing`` field: without its ``_ns`` suffix, since the
+    tables print microseconds (``compute_ns`` -> ``compute``)."""
+    return field_name[:-3] if field_name.endswith("_ns") else field_name
+
+
 def format_analysis(a: RunAnalysis) -> str:
     """Human-readable report of one run."""
     lines = [f"recording {a.path}"]
@@ -232,9 +244,8 @@ def format_analysis(a: RunAnalysis) -> str:
     if t is not None:
         period = "?" if a.period is None else f"{a.period * 1e3:.3f}"
         lines.append(f"  tracking (period {period} ms, {t.samples} samples):")
-        lines.append(
-            f"    RMSE_q {_um(t.rmse_q)}   RMSE_t {_um(t.rmse_t)}   RMSE_r {_mdeg(t.rmse_r)}"
-        )
+        lines.append(f"    RMSE_q {_um(t.rmse_q)}  ({RMSE_Q_DEFINITION})")
+        lines.append(f"    RMSE_t {_um(t.rmse_t)}   RMSE_r {_mdeg(t.rmse_r)}")
         lines.append(
             "    RMSE per axis: " + " ".join(f"{v * 1e6:.2f}" for v in t.rmse_axis) + " µm"
         )
@@ -254,15 +265,18 @@ def format_analysis(a: RunAnalysis) -> str:
             f"  timing ({tm.cycles} cycles): misses {tm.misses}, "
             f"longest run {tm.longest_miss_run}, last miss at {last}"
         )
-        lines.append("    µs            min     mean      p50      p99    p99.9      max")
+        lines.append("    (µs)          min     mean      p50      p99    p99.9      max")
         for name, d in tm.quantities.items():
             lines.append(
-                f"    {name:<13}"
+                f"    {timing_label(name):<13}"
                 + "".join(f"{_us(v):>9}" for v in (d.min, d.mean, d.p50, d.p99, d.p999, d.max))
             )
     if a.events:
-        lines.append(f"  events ({len(a.events)}):")
-        for e in a.events[:20]:
+        n = len(a.events)
+        shown = min(n, EVENTS_SHOWN)
+        count = f"showing {shown} of {n}; all are in --json" if shown < n else f"{n}"
+        lines.append(f"  events ({count}):")
+        for e in a.events[:shown]:
             lines.append(
                 f"    {e['t_ns'] / 1e9:10.4f} s  {e['kind']:<14} node {e['node']} "
                 f"code 0x{e['code']:04X} {e['text']}"
@@ -270,17 +284,43 @@ def format_analysis(a: RunAnalysis) -> str:
     return "\n".join(lines)
 
 
+# The compare column, in words (printed under the table).
+COMPARE_LEGEND = (
+    "A vs B: how much lower or higher A's figure is than B's, in % of B's, "
+    "(B - A) / B (docs/design.md §6, the improvement of A over B). Lower is better for "
+    "every figure here, so 'A 82.1 % lower (A better)' means A's figure is 82.1 % "
+    "smaller than B's."
+)
+
+
+def compare_words(va: float, vb: float) -> str:
+    """The "A vs B" cell for figures where lower is better: the relative difference in
+    % of B, with its direction and the verdict in words (docs/design.md §6)."""
+    if va == vb:
+        return "same"
+    if vb == 0.0:
+        return "A higher (B is 0, B better)"
+    imp = improvement(va, vb)
+    if imp > 0:
+        return f"A {imp:.1f} % lower (A better)"
+    return f"A {-imp:.1f} % higher (B better)"
+
+
+def _count_words(va: int, vb: int, what: str) -> str:
+    if va == vb:
+        return "same"
+    d = abs(va - vb)
+    return f"A has {d} {'fewer' if va < vb else 'more'} {what} ({'A' if va < vb else 'B'} better)"
+
+
 def format_comparison(a: RunAnalysis, b: RunAnalysis) -> str:
-    """Side-by-side figures of A and B, with the improvement of A over B (%)."""
+    """Side-by-side figures of A and B, with the "A vs B" column explained under it
+    (:data:`COMPARE_LEGEND`)."""
     rows: list[tuple[str, str, str, str]] = []
 
-    def add(
-        name: str, va: float | None, vb: float | None, fmt: Any, better_low: bool = True
-    ) -> None:
-        imp = ""
-        if va is not None and vb is not None and better_low and vb != 0.0:
-            imp = f"{improvement(va, vb):+.1f} %"
-        rows.append((name, fmt(va), fmt(vb), imp))
+    def add(name: str, va: float | None, vb: float | None, fmt: Any) -> None:
+        cmp = "" if va is None or vb is None else compare_words(float(va), float(vb))
+        rows.append((name, fmt(va), fmt(vb), cmp))
 
     ta, tb = a.tracking, b.tracking
     if ta is not None and tb is not None:
@@ -293,15 +333,23 @@ def format_comparison(a: RunAnalysis, b: RunAnalysis) -> str:
         for q in ("compute_ns", "end_to_end_ns"):
             if q in a.timing.quantities and q in b.timing.quantities:
                 add(
-                    f"{q} p99",
+                    f"{timing_label(q)} p99",
                     a.timing.quantities[q].p99,
                     b.timing.quantities[q].p99,
                     lambda v: f"{v / 1e3:.1f} µs",
                 )
-        add("misses", a.timing.misses, b.timing.misses, lambda v: f"{v}", better_low=False)
+        ma, mb = a.timing.misses, b.timing.misses
+        rows.append(("misses", f"{ma}", f"{mb}", _count_words(ma, mb, "misses")))
     w = max([len(r[0]) for r in rows] + [10])
-    out = [f"A = {a.path}", f"B = {b.path}", f"{'':<{w}}  {'A':>16}  {'B':>16}  {'A over B':>10}"]
-    out += [f"{n:<{w}}  {x:>16}  {y:>16}  {z:>10}" for n, x, y, z in rows]
+    out = [
+        f"A = {a.path}",
+        f"B = {b.path}",
+        f"{'':<{w}}  {'A':>16}  {'B':>16}  A vs B",
+    ]
+    out += [f"{n:<{w}}  {x:>16}  {y:>16}  {z}" for n, x, y, z in rows]
+    if ta is not None and tb is not None:
+        out.append(f"RMSE_q: {RMSE_Q_DEFINITION}.")
+    out.append(COMPARE_LEGEND)
     return "\n".join(out)
 
 
