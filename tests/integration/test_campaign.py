@@ -103,10 +103,8 @@ def test_a_run_without_faults_never_trips_and_is_recorded_to_the_end(
 def test_the_default_campaign_detects_every_fault_class_it_expects_to(tmp_path: Path) -> None:
     sched = load_schedule(default_campaign_path())
     expected = [f.name for f in sched.faults if f.expect.detected]
-    # realtime-only entries: their delay is wall-clock, judged against lockstep's
-    # frame order it is a race (rpdo_late_past_next_sync is their lockstep form)
-    wall_clock = {"rpdo_delay_beyond_period", "rpdo_jitter"}
-    only = [n for n in expected if n not in wall_clock] + ["rpdo_duplicate", "rpdo_bit_flip"]
+    # every entry is scheduled in cycles: none is left out as wall-clock dependent
+    only = [*expected, "rpdo_duplicate", "rpdo_bit_flip"]
     cfg = base(duration=0.5, **CAMPAIGN_DEFAULTS)
     c = run_campaign(sched, "default", cfg, tmp_path, only, workers=2)
     table = format_table(c)
@@ -119,7 +117,10 @@ def test_the_default_campaign_detects_every_fault_class_it_expects_to(tmp_path: 
         assert r.detected == (name not in ("rpdo_duplicate", "rpdo_bit_flip")), name
     det, inj = c.coverage
     assert det == inj == len(only) - 2
-    assert table.splitlines()[-1] == f"coverage: {det}/{inj}"
+    assert table.splitlines()[-1] == (
+        f"coverage: {len(only)} of {len(only)} entries as expected; "
+        f"detected {det} of the {inj} injections expected to be detected"
+    )
     # latencies in SYNC cycles, deterministic in lockstep
     # the first sign of a lost RPDO is the drive's missed-RPDO count at the next SYNC;
     # the RPDO timeout (1 ms event timer) follows at SYNC_k+3

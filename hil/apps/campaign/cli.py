@@ -41,7 +41,12 @@ from hil.apps.campaign.report import format_table, write_tables
 from hil.apps.campaign.runner import CAMPAIGN_DEFAULTS, run_campaign
 from hil.apps.run import _parse_sets
 from hil.core import config as hcfg
-from hil.core.faults.schedule import FaultScheduleError, default_campaign_path, load_schedule
+from hil.core.faults.schedule import (
+    FaultScheduleError,
+    check_lockstep,
+    default_campaign_path,
+    load_schedule,
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -76,6 +81,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         sched = load_schedule(path)
         ref = "default" if not args.schedule else str(Path(args.schedule).resolve())
         base = base_config(args)
+        if base.mode == "lockstep":
+            # judged in emulated time only: refuse wall-clock fields before any run
+            faults = [f for f in sched.faults if not args.only or f.name in args.only]
+            check_lockstep(tuple(faults), base.period, sched.source)
     except (OSError, FaultScheduleError, hcfg.ConfigError) as exc:
         print(f"hil faults run: {exc}", file=sys.stderr)
         return 2

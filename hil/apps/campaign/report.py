@@ -68,13 +68,62 @@ def format_table(c: CampaignResult) -> str:
         for n in r.notes:
             lines.append(f"{'':<27}note: {n}")
         if r.status not in (0, 3) and r.message:
-            lines.append(f"{'':<27}run message: {r.message.splitlines()[-1]}")
+            lines.append(f"{'':<27}run: {r.message}")
         if r.problems:
             lines.append(f"{'':<27}NOT AS EXPECTED: {'; '.join(r.problems)}")
-    det, inj = c.coverage
     lines.append("(lat ms with 'w': wall-clock ms after a process kill)")
-    lines.append(f"coverage: {det}/{inj}")
+    lines += summary_lines(c)
     return "\n".join(lines)
+
+
+def summary_lines(c: CampaignResult) -> list[str]:
+    """The end of the table: every entry that failed and why, then the counts (passed
+    and failed entries, and detections among the entries that expect one)."""
+    out = []
+    failed = c.failed
+    n = len(c.rows)
+    if failed:
+        out.append(f"FAILED {len(failed)} of {n} entries:")
+        out += [f"  {r.name}: {'; '.join(r.problems) or 'not as expected'}" for r in failed]
+    det, inj = c.coverage
+    verdict = f"{n - len(failed)} of {n} entries as expected"
+    verdict += f", {len(failed)} failed" if failed else ""
+    out.append(
+        f"coverage: {verdict}; detected {det} of the {inj} injections expected to be detected"
+    )
+    return out
+
+
+# The columns of a row decided in emulated time: two lockstep campaigns with the same
+# seed give the same values (a kill's cycle and latency are wall-clock, left out).
+OUTCOME_COLUMNS = (
+    "name",
+    "injected",
+    "inject_cycle",
+    "detected",
+    "latency_cycles",
+    "detected_by",
+    "reaction",
+    "final_states",
+    "safe",
+    "safe_note",
+    "recording_ok",
+    "matches",
+    "problems",
+)
+
+
+def outcome_table(c: CampaignResult) -> list[dict[str, object]]:
+    """The campaign's outcomes, one dict per entry, without what the wall clock decides:
+    the kill entries' cycle and latency, run times, retry notes and directories."""
+    rows = []
+    for r in c.rows:
+        d = asdict(r)
+        row = {k: d[k] for k in OUTCOME_COLUMNS}
+        if r.latency_clock == "wall":
+            row["inject_cycle"] = row["latency_cycles"] = "wall clock"
+        rows.append(row)
+    return rows
 
 
 def write_tables(c: CampaignResult, out_dir: Path) -> tuple[Path, Path]:
@@ -85,7 +134,12 @@ def write_tables(c: CampaignResult, out_dir: Path) -> tuple[Path, Path]:
             {
                 "schedule": c.schedule,
                 "config": c.config,
-                "coverage": {"detected": det, "injected": inj},
+                "coverage": {
+                    "detected": det,
+                    "injected": inj,
+                    "passed": len(c.rows) - len(c.failed),
+                    "failed": [r.name for r in c.failed],
+                },
                 "all_match": c.all_match,
                 "rows": [asdict(r) for r in c.rows],
             },

@@ -204,9 +204,51 @@ def run_entry(
         if killer is not None:
             killer = Killer(killer.fault, run_dir)
     res.notes = notes
-    res.message = out.message.strip()
+    res.message = run_reason(out.message, killer)
     res.wall_s = time.monotonic() - t0
     return res
+
+
+_TRACEBACK_HEADS = (
+    "Traceback (most recent call last)",
+    "Exception in thread",
+    "During handling of the above exception",
+    "The above exception was the direct cause",
+)
+
+
+def one_line_reason(text: str) -> str:
+    """The last line of a process's message that is not part of a traceback: a child's
+    own one-line reason ("controller_rt: ..."), not a neighbour's ``BrokenPipeError``
+    from the pipe its killed partner left behind ("" if there is none)."""
+    keep: list[str] = []
+    in_tb = False
+    for line in text.strip().splitlines():
+        if line.startswith(_TRACEBACK_HEADS):
+            in_tb = line.startswith("Traceback")
+            continue
+        if in_tb:
+            if line[:1].isspace():
+                continue
+            in_tb = False  # the exception line that ends the traceback
+            continue
+        if line.strip():
+            keep.append(line.strip())
+    return keep[-1] if keep else ""
+
+
+def run_reason(message: str, killer: Killer | None) -> str:
+    """Why the run ended as it did, in one line: for a ``kill_process`` entry that the
+    campaign carried out, the kill itself (the victim's exit status is the SIGKILL, not
+    a failure), with the survivor's own reason if it gave one."""
+    own = one_line_reason(message)
+    if killer is None or killer.killed_at is None:
+        return own
+    what = (
+        f"{killer.which} SIGKILLed by the campaign {killer.at_s:g} s (wall) after the "
+        "cyclic loop started, as the entry asks"
+    )
+    return f"{what}; then {own}" if own else what
 
 
 @dataclass
@@ -230,6 +272,11 @@ class CampaignResult:
     @property
     def all_match(self) -> bool:
         return all(r.matches for r in self.rows)
+
+    @property
+    def failed(self) -> list[EntryResult]:
+        """The entries whose run did not go as expected, in schedule order."""
+        return [r for r in self.rows if not r.matches]
 
 
 def run_campaign(

@@ -40,6 +40,13 @@ so a dropped SYNC still ends a cycle: the first SYNC starts cycle 0, frames befo
 are in cycle -1 (start-up and configuration are never hit by a cycle window). A SYNC
 received is counted only if this wrapper never sent one (the master hears its own SYNC
 back on udp_multicast). Times (``start_s``/``end_s``) are seconds since the first SYNC.
+
+Holds in cycles (``delay_cycles``, ``jitter_cycles``) count the same SYNCs: a frame held
+in cycle c for n cycles goes out right after the SYNC that starts cycle c + n (in its own
+direction; a frame held in the other direction at the wrapper's next call after it), so
+it lands on the same cycle whatever the wall clock does: the form a lockstep run needs
+(:func:`hil.core.faults.schedule.lockstep_problems`). A jitter that draws no delay
+leaves its frame alone and is not logged as an injection.
 """
 
 from __future__ import annotations
@@ -129,6 +136,7 @@ class _Held:
     frame: int
     held_at: int
     msg: can.Message
+    due_sync: int = 1 << 62  # release once this many SYNCs are counted (_NEVER: not by SYNC)
 
 
 _NEVER = 1 << 62
@@ -225,10 +233,15 @@ class FaultInjector:
         if not held:
             return []
         now = self.clock() if now_ns is None else now_ns
-        due = sorted((h for h in held if h.due_ns <= now), key=lambda h: (h.due_ns, h.seq))
+        syncs = self.syncs
+
+        def is_due(h: _Held) -> bool:
+            return h.due_ns <= now or h.due_sync <= syncs
+
+        due = sorted((h for h in held if is_due(h)), key=lambda h: (h.due_sync, h.due_ns, h.seq))
         if not due:
             return []
-        self._held[direction] = [h for h in held if h.due_ns > now]
+        self._held[direction] = [h for h in held if not is_due(h)]
         return [self._release(direction, h, now) for h in due]
 
     def flush(self, direction: str) -> list[can.Message]:
@@ -253,11 +266,13 @@ class FaultInjector:
         index = self.frames[direction]
         self.frames[direction] = index + 1
         cob = msg.arbitration_id
+        counted_sync = False
         if cob == SYNC_ID and not msg.is_extended_id:
             if direction == TX:
                 self._sent_sync = True
             if direction == TX or not self._sent_sync:
                 self.syncs += 1
+                counted_sync = True
                 if self.origin_ns is None:
                     self.origin_ns = now
         cycle = self.syncs - 1
@@ -273,6 +288,14 @@ class FaultInjector:
         else:
             out.append(msg)
         held = self._held[direction]
+        if held and counted_sync:
+            # frames held for whole cycles go out right after the SYNC that ends their hold
+            synced = [h for h in held if h.due_sync <= self.syncs]
+            if synced:
+                gone = {id(h) for h in synced}
+                held = self._held[direction] = [h for h in held if id(h) not in gone]
+                synced.sort(key=lambda h: (h.due_sync, h.seq))
+                out += [self._release(direction, h, now) for h in synced]
         if held:
             waiting = []
             for h in held:
@@ -352,6 +375,7 @@ class FaultInjector:
         copies = 0
         hold_ns = 0
         hold_frames = 0
+        hold_syncs = 0
         count_cob: int | None = None
         max_hold: float | None = None
         for r, m in fired:
@@ -381,19 +405,28 @@ class FaultInjector:
                 copies += f.copies
                 details = {"copies": f.copies}
             elif kind in ("delay", "jitter", "reorder"):
-                d_ns, d_frames = self._hold_of(r)
+                d_ns, d_frames, d_syncs = self._hold_of(r)
+                if not (d_ns or d_frames or d_syncs):
+                    continue  # a jitter of zero: the frame passes untouched, unlogged
                 hold_ns = max(hold_ns, d_ns)
                 hold_frames = max(hold_frames, d_frames)
+                hold_syncs = max(hold_syncs, d_syncs)
                 if f.after_cob_id is not None:
                     count_cob = f.after_cob_id
                 if f.max_hold_s is not None:
                     max_hold = f.max_hold_s if max_hold is None else min(max_hold, f.max_hold_s)
-                details = {"delay_ns": d_ns} if d_ns else {"delay_frames": d_frames}
+                if d_syncs:
+                    details = {"delay_cycles": d_syncs}
+                else:
+                    details = {"delay_ns": d_ns} if d_ns else {"delay_frames": d_frames}
             self._log(now, direction, index, m, cycle, cur, f, details)
         frames = [cur] + [_clone(cur) for _ in range(copies)]
-        if hold_ns == 0 and hold_frames == 0:
+        if hold_ns == 0 and hold_frames == 0 and hold_syncs == 0:
             return frames
-        if hold_frames:
+        due_sync = _NEVER
+        if hold_syncs:
+            frames_left, due_ns, due_sync = _NEVER, _NEVER, self.syncs + hold_syncs
+        elif hold_frames:
             frames_left = hold_frames
             due_ns = _NEVER if max_hold is None else now + round(max_hold * 1e9)
         else:
@@ -401,19 +434,23 @@ class FaultInjector:
         for fr in frames:
             self._seq += 1
             self._held[direction].append(
-                _Held(due_ns, frames_left, count_cob, self._seq, index, now, fr)
+                _Held(due_ns, frames_left, count_cob, self._seq, index, now, fr, due_sync)
             )
         return []
 
-    def _hold_of(self, r: _RuleState) -> tuple[int, int]:
+    def _hold_of(self, r: _RuleState) -> tuple[int, int, int]:
+        """(ns, frames, SYNCs) the rule holds this frame for; one of them non-zero, or
+        all zero for a jitter that drew no delay."""
         f = r.rule
         if f.kind == "reorder":
-            return 0, 1
+            return 0, 1, 0
         if f.kind == "delay":
-            return round(f.delay_s * 1e9), f.delay_frames
+            return round(f.delay_s * 1e9), f.delay_frames, f.delay_cycles
+        if f.jitter_cycles:
+            return 0, 0, r.rng.randint(0, f.jitter_cycles)
         if f.jitter_frames:
-            return 0, r.rng.randint(0, f.jitter_frames)
-        return round((f.delay_s + r.rng.uniform(0.0, f.jitter_s)) * 1e9), 0
+            return 0, r.rng.randint(0, f.jitter_frames), 0
+        return round((f.delay_s + r.rng.uniform(0.0, f.jitter_s)) * 1e9), 0, 0
 
     def _corrupt(self, r: _RuleState, msg: can.Message) -> tuple[can.Message, dict[str, Any]]:
         f = r.rule

@@ -35,12 +35,22 @@ with its parameters untouched, for the code that implements it::
 Kind-specific fields:
 
 - ``burst_loss``: ``burst`` (frames per burst; ``count`` counts bursts).
-- ``delay``: ``delay_s``, or ``delay_frames`` (held until that many later frames have
-  passed in the same direction; with ``after_cob_id`` only frames of that COB-ID
-  count, so ``delay_frames = 1, after_cob_id = 0x080`` releases the frame just after
-  the next SYNC, whatever the number of drives), optional ``max_hold_s``.
-- ``jitter``: ``jitter_s`` (extra delay uniform in [0, jitter_s] on top of an
-  optional ``delay_s``) or ``jitter_frames`` (uniform 0..n).
+- ``delay``: ``delay_cycles`` (held until that many SYNCs have passed: released just
+  after the n-th next SYNC, in emulated time in lockstep, the same in realtime),
+  ``delay_s`` (wall time: realtime only), or ``delay_frames`` (held until that many
+  later frames have passed in the same direction; with ``after_cob_id`` only frames of
+  that COB-ID count, so ``delay_frames = 1, after_cob_id = 0x080`` releases the frame
+  just after the next SYNC, whatever the number of drives), optional ``max_hold_s``.
+- ``jitter``: ``jitter_cycles`` (each frame held for a whole number of SYNCs, uniform
+  0..n, seeded; 0 leaves the frame alone and logs nothing), ``jitter_s`` (extra wall
+  delay uniform in [0, jitter_s] on top of an optional ``delay_s``: realtime only) or
+  ``jitter_frames`` (uniform 0..n).
+
+Lockstep runs have no wall-clock pace (a cycle takes whatever wall time the machine
+gives it), so their entries must be scheduled in cycles or frames:
+:func:`lockstep_problems` names every field a lockstep run cannot honour (``*_s``
+windows and delays, frame counts over every COB-ID, which include the wall-paced
+heartbeat) and what to write instead; the campaign refuses such entries in lockstep.
 - ``corrupt``: any of ``flip_bits`` (that many distinct random bits) or ``bits``
   (these bit numbers, bit i = byte i // 8, bit i % 8), and ``length`` (new data
   length: truncated, or zero-padded; a classic frame stops at 8).
@@ -129,8 +139,8 @@ _KIND_FIELDS: dict[str, tuple[str, ...]] = {
     "loss": (),
     "sync_loss": (),
     "burst_loss": ("burst",),
-    "delay": ("delay_s", "delay_frames", "after_cob_id", "max_hold_s"),
-    "jitter": ("jitter_s", "delay_s", "jitter_frames", "max_hold_s"),
+    "delay": ("delay_s", "delay_frames", "delay_cycles", "after_cob_id", "max_hold_s"),
+    "jitter": ("jitter_s", "delay_s", "jitter_frames", "jitter_cycles", "max_hold_s"),
     "corrupt": ("flip_bits", "bits", "length"),
     "duplicate": ("copies",),
     "stale": ("age",),
@@ -183,8 +193,10 @@ class WireFault:
     burst: int = 1
     delay_s: float = 0.0
     delay_frames: int = 0
+    delay_cycles: int = 0
     jitter_s: float = 0.0
     jitter_frames: int = 0
+    jitter_cycles: int = 0
     after_cob_id: int | None = None
     max_hold_s: float | None = None
     flip_bits: int = 0
@@ -391,27 +403,37 @@ def parse_fault(d: Mapping[str, Any], index: int = 0, source: str = "<schedule>"
     if kind in ("delay", "jitter", "reorder") and "max_hold_s" in d:
         kw["max_hold_s"] = _float(where, "max_hold_s", d["max_hold_s"], 0.0, open_lo=True)
     if kind == "delay":
-        has_s, has_f = "delay_s" in d, "delay_frames" in d
-        if has_s == has_f:
+        given = [k for k in ("delay_s", "delay_frames", "delay_cycles") if k in d]
+        if len(given) != 1:
+            key = given[0] if given else "delay_s"
             raise FaultScheduleError(
-                where, "delay_s", d.get("delay_s"), "exactly one of delay_s, delay_frames"
+                where, key, d.get(key), "exactly one of delay_s, delay_frames, delay_cycles"
             )
-        if has_s:
+        if given[0] == "delay_s":
             kw["delay_s"] = _float(where, "delay_s", d["delay_s"], 0.0, open_lo=True)
+        elif given[0] == "delay_cycles":
+            kw["delay_cycles"] = _int(where, "delay_cycles", d["delay_cycles"], 1)
         else:
             kw["delay_frames"] = _int(where, "delay_frames", d["delay_frames"], 1)
         for key in ("max_hold_s", "after_cob_id"):
-            if has_s and key in d:
+            if given[0] != "delay_frames" and key in d:
                 raise FaultScheduleError(where, key, d[key], f"no {key} (only with delay_frames)")
         if "after_cob_id" in d:
             kw["after_cob_id"] = _cob(where, "after_cob_id", d["after_cob_id"])
     if kind == "jitter":
-        has_s, has_f = "jitter_s" in d, "jitter_frames" in d
-        if has_s == has_f:
+        given = [k for k in ("jitter_s", "jitter_frames", "jitter_cycles") if k in d]
+        if len(given) != 1:
+            key = given[0] if given else "jitter_s"
             raise FaultScheduleError(
-                where, "jitter_s", d.get("jitter_s"), "exactly one of jitter_s, jitter_frames"
+                where, key, d.get(key), "exactly one of jitter_s, jitter_frames, jitter_cycles"
             )
-        if has_s:
+        has_s = given[0] == "jitter_s"
+        if given[0] == "jitter_cycles":
+            kw["jitter_cycles"] = _int(where, "jitter_cycles", d["jitter_cycles"], 1)
+            for key in ("delay_s", "max_hold_s"):
+                if key in d:
+                    raise FaultScheduleError(where, key, d[key], f"no {key} (only with jitter_s)")
+        elif has_s:
             kw["jitter_s"] = _float(where, "jitter_s", d["jitter_s"], 0.0, open_lo=True)
             if "delay_s" in d:
                 kw["delay_s"] = _float(where, "delay_s", d["delay_s"], 0.0)
@@ -457,6 +479,68 @@ def parse_fault(d: Mapping[str, Any], index: int = 0, source: str = "<schedule>"
                 raise FaultScheduleError(where, "cob_offset", off, "a non-zero integer")
             kw["cob_offset"] = off
     return WireFault(**kw)
+
+
+def lockstep_problems(f: Fault, period_s: float) -> list[tuple[str, object, str]]:
+    """What a lockstep run cannot honour in entry ``f``: (field, value, what to write
+    instead) per field (empty: the entry is judged in emulated time only). Lockstep
+    cycles take whatever wall time the machine gives them, so a wall-clock delay or
+    window lands on a different cycle from run to run, and so does a count over every
+    frame, which includes the master's heartbeat (paced by the wall clock). ``period_s``
+    turns seconds into periods for the message."""
+    if not isinstance(f, WireFault):
+        return []
+    out: list[tuple[str, object, str]] = []
+    wall = (
+        ("delay_s", f.delay_s, "delay_cycles (the SYNCs the frame is held past)"),
+        ("jitter_s", f.jitter_s, "jitter_cycles (held 0..n SYNCs, seeded)"),
+        ("start_s", f.start_s, "start_cycle"),
+        ("end_s", f.end_s, "end_cycle"),
+        ("max_hold_s", f.max_hold_s, "no max_hold_s"),
+    )
+    for key, v, instead in wall:
+        if v:
+            out.append(
+                (
+                    key,
+                    v,
+                    f"{instead}: {v:g} s ({v / period_s:g} periods) is wall time, which a "
+                    "lockstep cycle does not follow; or run in realtime mode",
+                )
+            )
+    heartbeat = "counts every frame, including the master's wall-paced heartbeat"
+    if f.jitter_frames:
+        out.append(("jitter_frames", f.jitter_frames, f"jitter_cycles: jitter_frames {heartbeat}"))
+    if f.delay_frames and f.after_cob_id is None:
+        out.append(
+            (
+                "delay_frames",
+                f.delay_frames,
+                f"after_cob_id (0x080: count SYNCs) or delay_cycles: delay_frames {heartbeat}",
+            )
+        )
+    every_cob = f.cob_ids is None and f.cob_range is None
+    if every_cob and (f.start_frame is not None or f.end_frame is not None or f.frames):
+        v = f.start_frame if f.start_frame is not None else f.end_frame
+        out.append(
+            (
+                "start_frame" if f.start_frame is not None else "end_frame",
+                v if v is not None else sorted(f.frames or ()),
+                f"cob_ids, or start_cycle/end_cycle: without a COB-ID filter the index {heartbeat}",
+            )
+        )
+    return out
+
+
+def check_lockstep(faults: tuple[Fault, ...], period_s: float, source: str) -> None:
+    """Refuse (:class:`FaultScheduleError`, naming entry, field, value and the cycle-based
+    field to give instead) the first entry of ``faults`` that a lockstep run cannot judge
+    in emulated time (:func:`lockstep_problems`)."""
+    for f in faults:
+        problems = lockstep_problems(f, period_s)
+        if problems:
+            key, value, instead = problems[0]
+            raise FaultScheduleError(f"{source} fault {f.name!r} (lockstep)", key, value, instead)
 
 
 def _check_unique(faults: tuple[Fault, ...], source: str) -> None:
@@ -578,6 +662,10 @@ def describe(f: Fault) -> str:
             when.append(f"frames {sorted(f.frames)}")
         if f.every > 1:
             when.append(f"every {f.every}")
+        if f.delay_cycles:
+            when.append(f"held {f.delay_cycles} SYNC(s)")
+        if f.jitter_cycles:
+            when.append(f"held 0..{f.jitter_cycles} SYNC(s)")
         if f.probability < 1.0:
             when.append(f"p={f.probability:g}")
         if f.count is not None:
