@@ -30,6 +30,21 @@ def _check_inputs(cmd: str, paths: list[str]) -> bool:
     return True
 
 
+def _plot_dir_names(paths: list[str]) -> list[str]:
+    """A distinct folder name under ``--out`` for each file: its stem, or, when stems
+    repeat (every run's file is ``run.mcap``), its folder and stem, or its position."""
+    stems = [os.path.splitext(os.path.basename(p))[0] for p in paths]
+    if len(set(stems)) == len(stems):
+        return stems
+    longer = [
+        f"{os.path.basename(os.path.dirname(os.path.abspath(p)))}_{s}"
+        for p, s in zip(paths, stems, strict=True)
+    ]
+    if len(set(longer)) == len(longer):
+        return longer
+    return [f"{i + 1}_{s}" for i, s in enumerate(stems)]
+
+
 def _analyze(args: argparse.Namespace) -> int:
     from hil.apps.analysis.compare_plot import write_compare_plot
     from hil.apps.analysis.layout import write_layout
@@ -46,7 +61,8 @@ def _analyze(args: argparse.Namespace) -> int:
         return 2
     analyses = []
     recordings = []
-    for path in args.files:
+    names = _plot_dir_names(args.files)
+    for path, name in zip(args.files, names, strict=True):
         rec = read_recording(path)
         recordings.append(rec)
         a = analyze_recording(rec, args.k_alpha)
@@ -57,7 +73,7 @@ def _analyze(args: argparse.Namespace) -> int:
         if not args.no_plots:
             out = args.out or os.path.splitext(path)[0] + "_analysis"
             if len(args.files) > 1 and args.out:
-                out = os.path.join(args.out, os.path.splitext(os.path.basename(path))[0])
+                out = os.path.join(args.out, name)
             files = write_plots(rec, out)
             n_axes = 6
             c = rec.messages("/controller")

@@ -153,3 +153,16 @@ def test_analyze_two_files_writes_the_overlay_plot(
     assert f"wrote {png}" in printed
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "A 80.0 % lower (A better)" in printed
+
+
+def test_two_run_mcap_files_get_their_own_plot_folders(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "jitter").mkdir()
+    (tmp_path / "loss").mkdir()
+    pa = write_run(tmp_path / "jitter" / "run.mcap", 1e-6)
+    pb = write_run(tmp_path / "loss" / "run.mcap", 5e-6)
+    out = tmp_path / "plots"
+    assert main(["analyze", str(pa), str(pb), "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert sorted(p.name for p in out.iterdir()) == ["compare_errors.png", "jitter_run", "loss_run"]

@@ -52,9 +52,9 @@ def write_compare_plot(a: Recording, b: Recording, out_dir: str) -> str | None:
         if j // cols == rows - 1:
             ax.set_xlabel("t (s)")
     handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="upper center", ncol=2, fontsize=8)
-    fig.suptitle("Joint tracking errors, A and B overlaid", y=0.99, fontsize=10)
-    fig.tight_layout(rect=(0, 0, 1, 0.9))
+    fig.suptitle("Joint tracking errors, A and B overlaid", y=0.995, fontsize=10)
+    fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.95), ncol=2, fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.86))
     os.makedirs(out_dir, exist_ok=True)
     path = os.path.join(out_dir, "compare_errors.png")
     fig.savefig(path, dpi=110)

@@ -319,7 +319,12 @@ def format_comparison(a: RunAnalysis, b: RunAnalysis) -> str:
     rows: list[tuple[str, str, str, str]] = []
 
     def add(name: str, va: float | None, vb: float | None, fmt: Any) -> None:
-        cmp = "" if va is None or vb is None else compare_words(float(va), float(vb))
+        if va is None or vb is None:
+            cmp = ""
+        elif va < 0 or vb < 0:
+            cmp = "not compared (a negative figure: energy returned to the drives)"
+        else:
+            cmp = compare_words(float(va), float(vb))
         rows.append((name, fmt(va), fmt(vb), cmp))
 
     ta, tb = a.tracking, b.tracking

@@ -20,6 +20,14 @@ are carried out here, by SIGKILLing the named process mid-run through the
   ``/controller`` sample is the last cycle before the trip or the end);
 - whether all of that matches the entry's expectation.
 
+In lockstep (the default) every entry is judged in emulated time: delays, jitter and
+windows must be given in cycles or frames (``delay_cycles``, ``jitter_cycles``,
+``start_cycle``, ...), and an entry with a wall-clock field (``delay_s``, ``jitter_s``,
+``start_s``, ...) is refused before any run starts, with the field to give instead
+(:func:`hil.core.faults.schedule.check_lockstep`), so two campaigns with the same seed
+give the same table. The table ends with every entry that failed and why, and the
+counts of entries as expected and failed.
+
 Detection cycles use one clock: the SYNC index (the first SYNC is cycle 0), which is how
 the fault wrapper counts cycles, how the master stamps EMCY and what the drives' time
 stamps divide to; a controller trip at loop cycle ``k`` is SYNC ``enable_cycles + k``.

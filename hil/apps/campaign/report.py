@@ -49,6 +49,8 @@ def format_table(c: CampaignResult) -> str:
     lines = [head, "-" * len(head)]
     for r in c.rows:
         lat = "-" if r.latency_cycles is None else str(r.latency_cycles)
+        if r.latency_cycles is not None and r.latency_clock == "wall":
+            lat += "w"
         ms = (
             "-"
             if r.latency_ms is None
@@ -71,7 +73,9 @@ def format_table(c: CampaignResult) -> str:
             lines.append(f"{'':<27}run: {r.message}")
         if r.problems:
             lines.append(f"{'':<27}NOT AS EXPECTED: {'; '.join(r.problems)}")
-    lines.append("(lat ms with 'w': wall-clock ms after a process kill)")
+    lines.append(
+        "(lat with 'w': wall clock after a process kill; else SYNC cycles of emulated time)"
+    )
     lines += summary_lines(c)
     return "\n".join(lines)
 
