@@ -58,10 +58,13 @@ def test_outcome_table_leaves_out_what_the_wall_clock_decides(tmp_path: Path) ->
     c = campaign(tmp_path)
     c.rows[0].wall_s, c.rows[0].notes = 12.5, ["start-up failed (x), run again"]
     c.rows[1].latency_clock = "wall"
+    c.rows[1].reaction = "fault-stop no_reply: no TPDO from node(s) [2] for SYNC of cycle 381"
     rows = outcome_table(c)
     assert [r["name"] for r in rows] == ["rpdo_burst_loss", "rpdo_jitter"]
     assert rows[0]["latency_cycles"] == 3 and "wall_s" not in rows[0] and "notes" not in rows[0]
     assert rows[1]["latency_cycles"] == rows[1]["inject_cycle"] == "wall clock"
+    assert rows[1]["reaction"] == "fault-stop no_reply"
+    assert rows[0]["reaction"].startswith("fault-stop drive_fault: axis 0 (node 1)")
 
 
 def test_the_reason_is_the_processs_own_line_not_a_neighbours_traceback() -> None:
@@ -69,6 +72,8 @@ def test_the_reason_is_the_processs_own_line_not_a_neighbours_traceback() -> Non
     text = BROKEN_PIPE + "\ncontroller_rt: fault-stop: no TPDO from node(s) [2]"
     assert one_line_reason(text) == "controller_rt: fault-stop: no TPDO from node(s) [2]"
     assert one_line_reason(BROKEN_PIPE.split("\n", 1)[1]) == ""
+    # a stderr tail cut inside the traceback: its frames and exception are still left out
+    assert one_line_reason(BROKEN_PIPE.split("\n", 3)[3]) == ""
 
 
 def test_a_kill_the_campaign_carried_out_is_named_as_such(tmp_path: Path) -> None:

@@ -119,13 +119,17 @@ OUTCOME_COLUMNS = (
 
 def outcome_table(c: CampaignResult) -> list[dict[str, object]]:
     """The campaign's outcomes, one dict per entry, without what the wall clock decides:
-    the kill entries' cycle and latency, run times, retry notes and directories."""
+    the kill entries' cycle, latency and trip message (their reaction is reduced to
+    what reacted, e.g. ``fault-stop no_reply``), run times, retry notes and directories."""
     rows = []
     for r in c.rows:
         d = asdict(r)
         row = {k: d[k] for k in OUTCOME_COLUMNS}
         if r.latency_clock == "wall":
+            # a SIGKILL lands at a wall-clock moment: the cycle it hit, the latency and
+            # the trip message's cycle and missing nodes vary; what reacted does not
             row["inject_cycle"] = row["latency_cycles"] = "wall clock"
+            row["reaction"] = "; ".join(p.split(":", 1)[0] for p in r.reaction.split("; "))
         rows.append(row)
     return rows
 

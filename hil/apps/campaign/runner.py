@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 import signal
 import threading
 import time
@@ -209,6 +210,7 @@ def run_entry(
     return res
 
 
+_EXCEPTION_LINE = re.compile(r"^[A-Za-z_][\w.]*(Error|Exception|Interrupt|Exit)(: |$)")
 _TRACEBACK_HEADS = (
     "Traceback (most recent call last)",
     "Exception in thread",
@@ -220,17 +222,20 @@ _TRACEBACK_HEADS = (
 def one_line_reason(text: str) -> str:
     """The last line of a process's message that is not part of a traceback: a child's
     own one-line reason ("controller_rt: ..."), not a neighbour's ``BrokenPipeError``
-    from the pipe its killed partner left behind ("" if there is none)."""
+    from the pipe its killed partner left behind ("" if there is none). The message may
+    be the tail of a stderr, cut inside a traceback: indented lines are frames, and an
+    exception line right after them ends the traceback."""
     keep: list[str] = []
-    in_tb = False
-    for line in text.strip().splitlines():
+    after_frames = False
+    for line in text.splitlines():
         if line.startswith(_TRACEBACK_HEADS):
-            in_tb = line.startswith("Traceback")
+            after_frames = False
             continue
-        if in_tb:
-            if line[:1].isspace():
-                continue
-            in_tb = False  # the exception line that ends the traceback
+        if line[:1].isspace():
+            after_frames = True
+            continue
+        if after_frames or _EXCEPTION_LINE.match(line):
+            after_frames = False
             continue
         if line.strip():
             keep.append(line.strip())
@@ -239,16 +244,14 @@ def one_line_reason(text: str) -> str:
 
 def run_reason(message: str, killer: Killer | None) -> str:
     """Why the run ended as it did, in one line: for a ``kill_process`` entry that the
-    campaign carried out, the kill itself (the victim's exit status is the SIGKILL, not
-    a failure), with the survivor's own reason if it gave one."""
-    own = one_line_reason(message)
+    campaign carried out, the kill itself (the victim's exit status and last words are
+    the SIGKILL's, not a failure of the run), else the run's own reason."""
     if killer is None or killer.killed_at is None:
-        return own
-    what = (
+        return one_line_reason(message)
+    return (
         f"{killer.which} SIGKILLed by the campaign {killer.at_s:g} s (wall) after the "
         "cyclic loop started, as the entry asks"
     )
-    return f"{what}; then {own}" if own else what
 
 
 @dataclass
