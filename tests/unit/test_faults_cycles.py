@@ -132,3 +132,19 @@ def test_jitter_cycles_excludes_the_wall_clock_forms() -> None:
         rule(kind="jitter", jitter_cycles=1, delay_s=0.001)
     with pytest.raises(FaultScheduleError, match="delay_s, delay_frames, delay_cycles"):
         rule(kind="delay", delay_cycles=1, delay_frames=1)
+
+
+def test_a_lockstep_campaign_refuses_a_wall_clock_entry_before_any_run(
+    tmp_path: Any, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from hil.apps.cli import main
+
+    sched = tmp_path / "s.toml"
+    sched.write_text(
+        '[[fault]]\nname = "j"\nkind = "jitter"\ncob_ids = [0x201]\njitter_s = 0.0006\n'
+    )
+    out = tmp_path / "runs"
+    assert main(["faults", "run", str(sched), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "fault 'j' (lockstep): jitter_s = 0.0006: expected jitter_cycles" in err
+    assert not out.exists()
