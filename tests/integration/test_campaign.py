@@ -43,7 +43,7 @@ def assert_safe(drives: EmulatorReport) -> None:
         # encoder jump of 10 mm > the 5 mm window for the 5 ms timeout
         ("encoder_jump", "following_error", 1, {"1": "SWITCH_ON_DISABLED"}),
         # the master waits reply_timeout for the lost TPDO, then fault-stops; the drives
-        # meanwhile lose the master heartbeat (1 s) and fault on their own
+        # meanwhile lose the master heartbeat (3 s in the campaign) and fault on their own
         ("tpdo_loss", "no_reply", 1, {}),
         # injected 1.5 ms of compute at cycle 300 > the hard limit of 2 periods
         ("controller_overrun", "deadline", None, {"1": "SWITCH_ON_DISABLED"}),

@@ -42,12 +42,20 @@ log = logging.getLogger(__name__)
 
 START_RETRIES = 1
 # Run settings the campaign changes from the run defaults (``--set`` overrides them).
-# lockstep_watchdog: in lockstep the drives' SYNC timeout is this wall-clock watchdog
-# (2 s by default). It must fire before the master's reply timeout (1 s) and the drives'
-# master-heartbeat timeout (1 s), as the 1.5-period SYNC timeout does in realtime;
-# otherwise a lost SYNC ends in a heartbeat loss (0x8130) or a no_reply trip instead of
-# the SYNC timeout (0x8100) the campaign expects, depending on which wall clock wins.
-CAMPAIGN_DEFAULTS: dict[str, Any] = {"lockstep_watchdog": 0.5}
+# In lockstep the drives' SYNC timeout is the wall-clock ``lockstep_watchdog`` and the
+# master's heartbeat consumer and reply timeout are wall clocks too: the only ones a
+# lockstep run keeps, since a lost SYNC or a dead process stops emulated time. They are
+# ordered as the realtime timeouts are (SYNC timeout 2 s < master heartbeat 3 s < reply
+# timeout 4 s), so a lost SYNC ends in the SYNC timeout (0x8100) the campaign expects,
+# then the heartbeat loss (0x8130), then the master's no_reply trip, each a second
+# apart whatever the machine's load; and no healthy lockstep cycle, however stalled by
+# a loaded machine (a 2-core machine at load 40 stalls cycles by more than 0.5 s), trips
+# one: shorter watchdogs made entries fail on some runs and not on others.
+CAMPAIGN_DEFAULTS: dict[str, Any] = {
+    "lockstep_watchdog": 2.0,
+    "heartbeat_consumer_ms": 3000,
+    "reply_timeout": 4.0,
+}
 # the drives' own comm-loss EMCY (docs/design.md §1.5): their reaction to a dead master
 DRIVE_SIDE_EMCY = frozenset({co.EmcyCode.SYNC_TIMEOUT, co.EmcyCode.HEARTBEAT_LOSS})
 
