@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 import signal
 import threading
 import time
@@ -41,12 +42,20 @@ log = logging.getLogger(__name__)
 
 START_RETRIES = 1
 # Run settings the campaign changes from the run defaults (``--set`` overrides them).
-# lockstep_watchdog: in lockstep the drives' SYNC timeout is this wall-clock watchdog
-# (2 s by default). It must fire before the master's reply timeout (1 s) and the drives'
-# master-heartbeat timeout (1 s), as the 1.5-period SYNC timeout does in realtime;
-# otherwise a lost SYNC ends in a heartbeat loss (0x8130) or a no_reply trip instead of
-# the SYNC timeout (0x8100) the campaign expects, depending on which wall clock wins.
-CAMPAIGN_DEFAULTS: dict[str, Any] = {"lockstep_watchdog": 0.5}
+# In lockstep the drives' SYNC timeout is the wall-clock ``lockstep_watchdog`` and the
+# master's heartbeat consumer and reply timeout are wall clocks too: the only ones a
+# lockstep run keeps, since a lost SYNC or a dead process stops emulated time. They are
+# ordered as the realtime timeouts are (SYNC timeout 2 s < master heartbeat 3 s < reply
+# timeout 4 s), so a lost SYNC ends in the SYNC timeout (0x8100) the campaign expects,
+# then the heartbeat loss (0x8130), then the master's no_reply trip, each a second
+# apart whatever the machine's load; and no healthy lockstep cycle, however stalled by
+# a loaded machine (a 2-core machine at load 40 stalls cycles by more than 0.5 s), trips
+# one: shorter watchdogs made entries fail on some runs and not on others.
+CAMPAIGN_DEFAULTS: dict[str, Any] = {
+    "lockstep_watchdog": 2.0,
+    "heartbeat_consumer_ms": 3000,
+    "reply_timeout": 4.0,
+}
 # the drives' own comm-loss EMCY (docs/design.md §1.5): their reaction to a dead master
 DRIVE_SIDE_EMCY = frozenset({co.EmcyCode.SYNC_TIMEOUT, co.EmcyCode.HEARTBEAT_LOSS})
 
@@ -204,9 +213,53 @@ def run_entry(
         if killer is not None:
             killer = Killer(killer.fault, run_dir)
     res.notes = notes
-    res.message = out.message.strip()
+    res.message = run_reason(out.message, killer)
     res.wall_s = time.monotonic() - t0
     return res
+
+
+_EXCEPTION_LINE = re.compile(r"^[A-Za-z_][\w.]*(Error|Exception|Interrupt|Exit)(: |$)")
+_TRACEBACK_HEADS = (
+    "Traceback (most recent call last)",
+    "Exception in thread",
+    "During handling of the above exception",
+    "The above exception was the direct cause",
+)
+
+
+def one_line_reason(text: str) -> str:
+    """The last line of a process's message that is not part of a traceback: a child's
+    own one-line reason ("controller_rt: ..."), not a neighbour's ``BrokenPipeError``
+    from the pipe its killed partner left behind ("" if there is none). The message may
+    be the tail of a stderr, cut inside a traceback: indented lines are frames, and an
+    exception line right after them ends the traceback."""
+    keep: list[str] = []
+    after_frames = False
+    for line in text.splitlines():
+        if line.startswith(_TRACEBACK_HEADS):
+            after_frames = False
+            continue
+        if line[:1].isspace():
+            after_frames = True
+            continue
+        if after_frames or _EXCEPTION_LINE.match(line):
+            after_frames = False
+            continue
+        if line.strip():
+            keep.append(line.strip())
+    return keep[-1] if keep else ""
+
+
+def run_reason(message: str, killer: Killer | None) -> str:
+    """Why the run ended as it did, in one line: for a ``kill_process`` entry that the
+    campaign carried out, the kill itself (the victim's exit status and last words are
+    the SIGKILL's, not a failure of the run), else the run's own reason."""
+    if killer is None or killer.killed_at is None:
+        return one_line_reason(message)
+    return (
+        f"{killer.which} SIGKILLed by the campaign {killer.at_s:g} s (wall) after the "
+        "cyclic loop started, as the entry asks"
+    )
 
 
 @dataclass
@@ -230,6 +283,11 @@ class CampaignResult:
     @property
     def all_match(self) -> bool:
         return all(r.matches for r in self.rows)
+
+    @property
+    def failed(self) -> list[EntryResult]:
+        """The entries whose run did not go as expected, in schedule order."""
+        return [r for r in self.rows if not r.matches]
 
 
 def run_campaign(
