@@ -361,7 +361,11 @@ def preflight(cfg: RunConfig) -> RunConfig:
         )
     for b in dict.fromkeys(out.buses):
         check_bus(b, out.fd)
-    fault_schedule(out)
+    schedule = fault_schedule(out)
+    if schedule is not None and out.mode == "lockstep":  # lockstep judges emulated time only
+        from hil.core.faults.schedule import check_lockstep
+
+        check_lockstep(schedule.faults, out.period, schedule.source)
     try:  # the preset's fields, as each process will load them
         record.load(out.robot)
     except (ValueError, KeyError, TypeError) as exc:
