@@ -4,6 +4,16 @@
 K_s(t) = Δ₂ ν + K₂, ν = diag(|σ|) and τ σ̇ = tanh(s/φ) − σ discretised exactly:
 σ_{k+1} = a σ_k + (1 − a) tanh(s_k/φ), a = e^{−T/τ}, so |σ| ≤ 1. The gains at cycle k
 use σ_k; σ is advanced after the torque is computed (causal).
+
+Two boundary layers (both ours, not published; docs/design.md §3): ``phi`` smooths the
+switching torque K_s tanh(s/φ) against chattering, ``phi_sigma`` (0 = the same φ) the
+sign(s) that drives σ. σ is low-passed by τ, so its layer does not feed chattering to
+the torque directly and can be thinner; with φ_σ = φ and s well inside φ, |σ| stays
+small and K(t), K_s(t) hardly leave K₁, K₂.
+
+Error unit: the σ law sees s only through tanh(s/φ_σ), which is dimensionless, and the
+torque law K(t) s is SI (with s in mm/s, K₁ s would be 10³ × the 18 N·m limit at 1 mm/s);
+``error_unit`` is accepted for symmetry with MRAC and must be ``"m"``.
 """
 
 from __future__ import annotations
@@ -15,6 +25,7 @@ from controller_rt.controllers.common import (
     NominalModel,
     ReferenceController,
     SigmaFilter,
+    error_unit_scale,
     smooth_sign,
 )
 
@@ -35,10 +46,21 @@ class AFbSMC(ReferenceController):
         delta2: float,
         tau: float,
         phi: float,
+        phi_sigma: float = 0.0,
+        error_unit: str = "m",
     ) -> None:
         super().__init__(nominal, period)
         if phi <= 0.0:
             raise ValueError(f"boundary layer phi must be positive, got {phi}")
+        if phi_sigma < 0.0:
+            raise ValueError(f"phi_sigma must be >= 0 (0 = phi), got {phi_sigma}")
+        if error_unit_scale(error_unit) != 1.0:
+            raise ValueError(
+                f"AFbSMC error_unit {error_unit!r} is not allowed: its laws are SI ('m'), "
+                "the σ law is dimensionless"
+            )
+        self.error_unit = error_unit
+        self.phi_sigma = float(phi_sigma) if phi_sigma > 0.0 else float(phi)
         self.lam = float(lam)
         self.k1 = float(k1)
         self.k2 = float(k2)
@@ -51,6 +73,7 @@ class AFbSMC(ReferenceController):
         self.gain_ks = np.full(self.n, self.k2)
         self._nu = np.zeros(self.n)
         self._th = np.zeros(self.n)
+        self._th_sigma = np.zeros(self.n)
         self._ff = np.zeros((1, self.n))
 
     def _prepare(self, ref: ReferenceTable) -> None:
@@ -82,8 +105,11 @@ class AFbSMC(ReferenceController):
         np.multiply(th, self.gain_ks, out=b)
         t += b
         t += self._ff[i]
-        # σ_{k+1} from the same tanh(s_k/φ) (computed once per cycle)
-        self.sigma.step_switched(th)
+        # σ_{k+1} from tanh(s_k/φ_σ) (the torque's own tanh when φ_σ = φ)
+        if self.phi_sigma == self.phi:
+            self.sigma.step_switched(th)
+        else:
+            self.sigma.step_switched(smooth_sign(s, self.phi_sigma, out=self._th_sigma))
         return t.copy()
 
     def diagnostics(self) -> dict[str, np.ndarray]:

@@ -38,6 +38,16 @@ def smooth_sign(s: np.ndarray, phi: float, out: np.ndarray | None = None) -> np.
     return np.tanh(out, out=out)
 
 
+ERROR_UNITS: dict[str, float] = {"m": 1.0, "mm": 1.0e3, "um": 1.0e6}
+
+
+def error_unit_scale(unit: str) -> float:
+    """Metres → ``unit`` factor of an adaptive law's error unit (docs/design.md §3)."""
+    if unit not in ERROR_UNITS:
+        raise ValueError(f"error_unit {unit!r} is not allowed; allowed: {', '.join(ERROR_UNITS)}")
+    return ERROR_UNITS[unit]
+
+
 def reference_error_matrix(n: int, omega0: float, xi: float) -> np.ndarray:
     """D of ë_m + 2ξω₀ ė_m + ω₀² e_m = 0 for ``n`` axes: [[0, I], [−ω₀² I, −2ξω₀ I]]."""
     eye = np.eye(n)

@@ -42,8 +42,9 @@ class FFMRAC(MRAC):
         kdb: float,
         beta: float,
         bound_per_axis: bool = True,
+        error_unit: str = "m",
     ) -> None:
-        super().__init__(nominal, period, kp0, kd0, q1, q2, pi1, pi2, xi, omega0)
+        super().__init__(nominal, period, kp0, kd0, q1, q2, pi1, pi2, xi, omega0, error_unit)
         if beta <= 0.0:
             raise ValueError(f"projection beta must be positive, got {beta}")
         scale = float(np.sqrt(self.n)) if bound_per_axis else 1.0

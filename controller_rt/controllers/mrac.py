@@ -5,6 +5,12 @@ P = [[P₁ P₂], [P₂ P₃]] solves P D + Dᵀ P + Q = 0 for the reference err
 ë_m + 2ξω₀ ė_m + ω₀² e_m = 0 and Q = diag(2Q₁ I, 2Q₂ I). The adaptive laws are
 integrated with the servo period T (explicit Euler): the torque of cycle k uses the
 gains K(t_k) and the gains then advance to K(t_{k+1}).
+
+Error unit of the adaptive law (docs/design.md §3): the torque law K_p e + K_d ė is SI
+(e in m), but the adaptation K̇ = Π Ω xᵀ is evaluated with e, ė expressed in
+``error_unit`` (``"m"``, ``"mm"`` or ``"um"``). Ω and x each scale with the unit u
+(1, 10³, 10⁶), so the step is T Π u² Ω_SI x_SIᵀ: a scale on the adaptation rate only,
+the law's shape and the torque units are unchanged.
 """
 
 from __future__ import annotations
@@ -12,7 +18,12 @@ from __future__ import annotations
 import numpy as np
 
 from controller_rt.controllers.base import ReferenceTable
-from controller_rt.controllers.common import NominalModel, ReferenceController, lyapunov_p
+from controller_rt.controllers.common import (
+    NominalModel,
+    ReferenceController,
+    error_unit_scale,
+    lyapunov_p,
+)
 
 
 class MRAC(ReferenceController):
@@ -33,9 +44,12 @@ class MRAC(ReferenceController):
         pi2: float,
         xi: float,
         omega0: float,
+        error_unit: str = "m",
     ) -> None:
         super().__init__(nominal, period)
         n = self.n
+        self.error_unit = error_unit
+        u = error_unit_scale(error_unit)
         self.kp0 = float(kp0)
         self.kd0 = float(kd0)
         self.pi1 = float(pi1)
@@ -49,8 +63,9 @@ class MRAC(ReferenceController):
         self._ff = np.zeros((1, n))
         self._dK = np.zeros((n, n))
         self._dK2 = np.zeros((n, n))
-        self._c1 = self.period * self.pi1
-        self._c2 = self.period * self.pi2
+        # Ω xᵀ in the law's error unit = u² × Ω_SI x_SIᵀ (see the module docstring)
+        self._c1 = self.period * self.pi1 * u * u
+        self._c2 = self.period * self.pi2 * u * u
 
     def _prepare(self, ref: ReferenceTable) -> None:
         if self.uses_feedforward:

@@ -6,6 +6,12 @@ The model terms are evaluated at the *measured* state, so every cycle needs the
 measured pose: forward kinematics by Newton warm-started from the previous cycle's
 pose, then the twist from J·twist = q̇. This is the expensive law (one FK and one
 dynamics evaluation per cycle); it is a baseline and is not held to the AFbSMC budget.
+
+Friction term (ours, docs/design.md §3.1): with ``friction_state = "desired"`` (preset)
+Γ_f is evaluated at q̇_d, as in the feedforward, instead of the measured q̇. The
+measured-velocity compensation k_f f_s tanh(q̇/φ_f) has the slope k_f f_s/φ_f ≈ 353 N·m·s/m
+inside its layer: a negative damping 17 × the law's own (M_ii (λ + K/φ)), which on its own
+drove the errors to ~0.9 mm on a plant with every unmodelled effect off.
 """
 
 from __future__ import annotations
@@ -22,11 +28,23 @@ class SMC(ReferenceController):
     name = "smc"
 
     def __init__(
-        self, nominal: NominalModel, period: float, lam: float, k: float, phi: float
+        self,
+        nominal: NominalModel,
+        period: float,
+        lam: float,
+        k: float,
+        phi: float,
+        friction_state: str = "measured",
     ) -> None:
         super().__init__(nominal, period)
         if phi <= 0.0:
             raise ValueError(f"boundary layer phi must be positive, got {phi}")
+        if friction_state not in ("measured", "desired"):
+            raise ValueError(
+                f"friction_state {friction_state!r} is not allowed; allowed: measured, desired"
+            )
+        self.friction_state = friction_state
+        self._fric_d = np.zeros((1, self.n))
         self.lam = float(lam)
         self.k = float(k)
         self.phi = float(phi)
@@ -37,6 +55,8 @@ class SMC(ReferenceController):
     def _prepare(self, ref: ReferenceTable) -> None:
         if ref.pose is not None:
             self._X0 = np.asarray(ref.pose[0], dtype=float).copy()
+        if self.friction_state == "desired":
+            self._fric_d = self.nominal.friction(self._qdd)
 
     def reset(self) -> None:
         self.e[:] = 0.0
@@ -64,7 +84,7 @@ class SMC(ReferenceController):
         np.dot(M, a, out=t)
         t += Cqd
         t += G
-        t += nm.friction(qdot)
+        t += self._fric_d[i] if self.friction_state == "desired" else nm.friction(qdot)
         return t.copy()
 
     def diagnostics(self) -> dict[str, np.ndarray]:

@@ -17,12 +17,14 @@ The drive's encoder quantization (2^20 counts/rev through k_α) can be added wit
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import math
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -99,14 +101,26 @@ class Case:
 
 
 def build_case(
-    scenario_name: str, duration: float | None = None, period: float = PERIOD, **plant_kw: object
+    scenario_name: str,
+    duration: float | None = None,
+    period: float = PERIOD,
+    preset: str | Path | None = None,
+    plant_overrides: Mapping[str, float] | None = None,
+    **plant_kw: object,
 ) -> Case:
-    """Plant, nominal model and reference of a scenario (optionally shortened)."""
+    """Plant, nominal model and reference of a scenario (optionally shortened).
+
+    ``preset`` replaces the scenario's robot preset (a name or a TOML path, e.g. a
+    calibrated preset); ``plant_overrides`` replaces fields of its ``[plant]`` table for the
+    true plant only (the controller's nominal model never sees them).
+    """
     sc = load_scenario(scenario_name)
     if duration is not None and duration < sc.duration:
         sc = sc.shortened(duration)
-    params = load_hexapod_preset(sc.robot)
+    params = load_hexapod_preset(sc.robot if preset is None else preset)
     model = HexapodModel(params)
+    if plant_overrides:
+        plant_kw.setdefault("effects", dataclasses.replace(params.plant, **plant_overrides))
     plant = HexapodPlant(params, [to_body(b) for b in sc.payloads_at(0.0)], **plant_kw)  # type: ignore[arg-type]
     ref = build_reference(sc.path, model, period, duration=sc.duration)
     return Case(sc, plant, model, ref)
