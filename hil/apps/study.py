@@ -7,7 +7,10 @@ samples; the Cartesian errors from the measured joints through forward kinematic
 (warm-started, as on the hardware), and beside them the true-pose error the emulator
 alone can give. Tables in the published form per scenario: RMSE_q (µm), RMSE_t (µm),
 RMSE_r (mdeg), the true-pose RMSE_t, peak torque, energy, and the improvement of each
-controller over each baseline, written as CSV and JSON too.
+controller over each baseline, then the ranking by RMSE_q with ✓/✗ against the
+published order of ``hil/presets/published_rankings.toml`` (orders, not numbers), written
+as CSV and JSON too. A calibrated robot (``--robot mistral_calibrated``, written by
+``hil calibrate``) runs its base robot's scenarios and published set.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import csv
 import json
 import math
 import sys
+import tomllib
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -31,12 +35,44 @@ from hil.core.reports import load_result
 from hil.core.robots.hexapod.dynamics import HexapodModel
 from hil.core.robots.hexapod.kinematics import SingularPoseError
 from hil.core.robots.hexapod.params import load_hexapod_preset
-from hil.core.scenarios import resolve_scenario, scenario_names
+from hil.core.scenarios import base_robot, resolve_scenario, scenario_names
+from hil.presets import PRESET_DIR
 
 PUBLISHED = {  # controllers of each robot's published table, proposed first
     "mistral": ("afbsmc", "ffsmc", "smc"),
     "foehn": ("ffmrac", "ffpd", "smc", "mrac"),
 }
+RANKINGS_FILE = PRESET_DIR / "published_rankings.toml"
+
+
+def published_ranking(robot: str, scenario: str) -> list[str]:
+    """The published order (best first) of ``scenario``, or the robot's default order."""
+    data = tomllib.loads(RANKINGS_FILE.read_text())
+    entry = data.get(base_robot(robot))
+    if entry is None:
+        raise ValueError(
+            f"{RANKINGS_FILE}: no ranking for robot {robot!r}; allowed: {', '.join(data)}"
+        )
+    return list(entry.get("scenarios", {}).get(scenario, entry["default"]))
+
+
+def ranking_check(rows: list[CaseRow], published: list[str]) -> tuple[list[str], bool | None]:
+    """(measured order of the published controllers by RMSE_q, whether it matches).
+
+    Only controllers of the published order that ran count; a failed or fault-stopped run
+    ranks last (it did not track). None when fewer than two published controllers ran.
+    """
+    ran = [r for r in rows if r.controller in published]
+    if len(ran) < 2:
+        return [r.controller for r in ran], None
+
+    def key(r: CaseRow) -> float:
+        ok = r.status == 0 and math.isfinite(r.rmse_q_um)
+        return r.rmse_q_um if ok else math.inf
+
+    measured = [r.controller for r in sorted(ran, key=key)]
+    expected = [c for c in published if c in measured]
+    return measured, measured == expected
 
 
 @dataclass
@@ -152,34 +188,56 @@ def run_matrix(
     return [rows[k] for k in cases]
 
 
+def _fmt(v: float, spec: str) -> str:
+    return (
+        format(v, spec)
+        if math.isfinite(v)
+        else format("—", ">" + spec.split(".")[0].lstrip(">+") + "s")
+    )
+
+
 def format_tables(rows: list[CaseRow]) -> str:
+    """Per scenario, the published layout: one row per controller, the improvements of the
+    first controller (the proposed law) over each other, and the ranking with ✓/✗."""
     out = []
-    scenarios = list(dict.fromkeys(r.scenario for r in rows))
-    for sc in scenarios:
-        rs = [r for r in rows if r.scenario == sc]
-        out.append(f"\n{sc} ({rs[0].cycles} cycles)")
+    scenarios = list(dict.fromkeys((r.robot, r.scenario) for r in rows))
+    for robot, sc in scenarios:
+        rs = [r for r in rows if r.scenario == sc and r.robot == robot]
+        out.append(f"\n{sc} on {robot} ({rs[0].cycles} cycles)")
         out.append(
             f"{'controller':<10} {'RMSE_q µm':>10} {'RMSE_t µm':>10} {'RMSE_r mdeg':>11} "
-            f"{'true RMSE_t':>11} {'peak N·m':>9} {'energy J':>9}  note"
+            f"{'peak Γ N·m':>10} {'true RMSE_t':>11} {'energy J':>9}  note"
         )
         for r in rs:
             out.append(
-                f"{r.controller:<10} {r.rmse_q_um:>10.2f} {r.rmse_t_um:>10.2f} "
-                f"{r.rmse_r_mdeg:>11.3f} {r.true_rmse_t_um:>11.2f} {r.peak_torque:>9.3f} "
-                f"{r.energy:>9.2f}  {r.note}"
+                f"{r.controller:<10} {_fmt(r.rmse_q_um, '>10.2f')} {_fmt(r.rmse_t_um, '>10.2f')} "
+                f"{_fmt(r.rmse_r_mdeg, '>11.3f')} {_fmt(r.peak_torque, '>10.3f')} "
+                f"{_fmt(r.true_rmse_t_um, '>11.2f')} {_fmt(r.energy, '>9.2f')}  {r.note}"
             )
         ok = [r for r in rs if r.status == 0 and math.isfinite(r.rmse_q_um)]
         if len(ok) > 1:
             best = ok[0]
+            out.append(f"  improvement of {best.controller} (%):")
             for base in ok[1:]:
+                vals = [
+                    improvement(a, b) if math.isfinite(a) and math.isfinite(b) and b else math.nan
+                    for a, b in (
+                        (best.rmse_q_um, base.rmse_q_um),
+                        (best.rmse_t_um, base.rmse_t_um),
+                        (best.rmse_r_mdeg, base.rmse_r_mdeg),
+                    )
+                ]
                 out.append(
-                    f"  improvement of {best.controller} over {base.controller}: "
-                    f"RMSE_q {improvement(best.rmse_q_um, base.rmse_q_um):+.1f} %, "
-                    f"RMSE_t {improvement(best.rmse_t_um, base.rmse_t_um):+.1f} %, "
-                    f"RMSE_r {improvement(best.rmse_r_mdeg, base.rmse_r_mdeg):+.1f} %"
+                    f"    over {base.controller:<7} RMSE_q {_fmt(vals[0], '>+6.1f')}  "
+                    f"RMSE_t {_fmt(vals[1], '>+6.1f')}  RMSE_r {_fmt(vals[2], '>+6.1f')}"
                 )
-        ranking = " < ".join(r.controller for r in sorted(ok, key=lambda r: r.rmse_q_um))
-        out.append(f"  ranking by RMSE_q: {ranking}")
+        published = published_ranking(robot, sc)
+        measured, match = ranking_check(rs, published)
+        mark = "" if match is None else (" ✓" if match else " ✗")
+        out.append(
+            f"  ranking by RMSE_q: {' < '.join(measured)}{mark}"
+            f"   (published: {' < '.join(published)})"
+        )
     return "\n".join(out)
 
 
@@ -189,7 +247,7 @@ def cmd_study(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     all_rows: list[CaseRow] = []
     for robot in robots:
-        if robot not in PUBLISHED:
+        if base_robot(robot) not in PUBLISHED:
             print(
                 f"hil study: robot {robot!r} is not allowed: one of {', '.join(PUBLISHED)}",
                 file=sys.stderr,
@@ -199,12 +257,12 @@ def cmd_study(args: argparse.Namespace) -> int:
             scenarios = (
                 [resolve_scenario(robot, s).name for s in args.scenario]
                 if args.scenario
-                else scenario_names(robot)
+                else scenario_names(base_robot(robot))
             )
         except ValueError as exc:
             print(f"hil study: {exc}", file=sys.stderr)
             return 2
-        controllers = args.controller or list(PUBLISHED[robot])
+        controllers = args.controller or list(PUBLISHED[base_robot(robot)])
         all_rows += run_matrix(
             robot, scenarios, controllers, args.duration, out, args.workers, args.seed
         )
@@ -226,7 +284,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--robot", action="append", help="mistral and/or foehn (default both)")
+    p.add_argument(
+        "--robot",
+        action="append",
+        help="mistral and/or foehn, or a calibrated variant such as mistral_calibrated (default both)",
+    )
     p.add_argument("--scenario", action="append", help="scenario (default: all of the robot's)")
     p.add_argument("--controller", action="append", help="controller (default: the published set)")
     p.add_argument(

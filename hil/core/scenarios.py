@@ -91,9 +91,15 @@ def to_body(p: PayloadBody) -> Body:
     return Body(p.mass, np.asarray(p.com, dtype=float), np.diag(np.asarray(p.inertia, dtype=float)))
 
 
+def base_robot(robot: str) -> str:
+    """The robot whose scenarios ``robot`` runs: ``mistral_calibrated`` runs MISTRAL's."""
+    return robot.removesuffix("_calibrated")
+
+
 def resolve_scenario(robot: str, name: str) -> Scenario:
     """``name`` as given (``mistral_payload_480``) or short for the robot (``payload_480``)."""
     scenarios = _all()
+    robot = base_robot(robot)
     for candidate in (name, f"{robot}_{name}"):
         if candidate in scenarios:
             sc = scenarios[candidate]

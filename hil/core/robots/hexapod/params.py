@@ -22,6 +22,7 @@ from hil.presets import PRESET_DIR
 logger = logging.getLogger(__name__)
 
 PRESET_NAMES = ("mistral", "foehn")
+CALIBRATED_SUFFIX = "_calibrated"  # hil/presets/<robot>_calibrated.toml written by hil calibrate
 
 
 class PresetError(ValueError):
@@ -326,7 +327,8 @@ def load_hexapod_preset(name_or_path: str | Path) -> HexapodParams:
     p = Path(name_or_path)
     if p.suffix != ".toml":
         name = str(name_or_path).lower()
-        if name not in PRESET_NAMES:
+        # a calibrated variant (hil calibrate) is selectable by name like its base robot
+        if name not in PRESET_NAMES and name.removesuffix(CALIBRATED_SUFFIX) not in PRESET_NAMES:
             raise PresetError(
                 f"unknown hexapod preset {name_or_path!r}: allowed names are "
                 f"{list(PRESET_NAMES)} or a path to a .toml file"
