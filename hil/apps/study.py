@@ -287,7 +287,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument(
         "--robot",
         action="append",
-        help="mistral and/or foehn, or a calibrated variant such as mistral_calibrated (default both)",
+        help="mistral and/or foehn, or a calibrated variant (mistral_calibrated); default both",
     )
     p.add_argument("--scenario", action="append", help="scenario (default: all of the robot's)")
     p.add_argument("--controller", action="append", help="controller (default: the published set)")
