@@ -23,6 +23,7 @@ FEATURES: tuple[str, ...] = (
     "hil.apps.lpe_cli",
     "hil.apps.bench_rt",
     "hil.apps.busload_cli",
+    "hil.apps.calibrate",
 )
 
 
