@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 
 import matplotlib
@@ -28,6 +29,66 @@ def _lines(ax: plt.Axes, t: np.ndarray, y: np.ndarray, label: str, scale: float 
     ax.legend(fontsize=7, ncol=min(6, y.shape[1]))
 
 
+GAIN_UNITS = {  # family → axis label (docs/design.md §3)
+    "Kp": "K_p (N·m/m)",
+    "Kd": "K_d (N·m·s/m)",
+    "Omega": "Ω (adaptation signal)",
+    "K": "K(t) (N·m·s/m)",
+    "K_s": "K_s(t) (N·m)",
+    "sigma": "σ (–)",
+    "s": "s (mm/s)",
+    "pose": "pose (m, rad)",
+}
+GAIN_SCALE = {"s": 1e3}  # s is recorded in m/s, shown in mm/s
+
+
+def gain_families(names: list[str]) -> dict[str, list[int]]:
+    """Column indices per gain family: ``Kp0..Kp35`` → ``Kp``, ``K_s0..`` → ``K_s``."""
+    fam: dict[str, list[int]] = {}
+    for j, name in enumerate(names):
+        fam.setdefault(name.rstrip("0123456789") or "g", []).append(j)
+    return fam
+
+
+def plot_gains(t: np.ndarray, gains: np.ndarray, names: list[str], path: str) -> str:
+    """One panel per gain family, so the adaptation is visible (docs/design.md §3).
+
+    A square family (the 6×6 K_p, K_d of MRAC/FF-MRAC) shows its six diagonal gains as
+    lines and the largest |off-diagonal| as a dashed line; a vector family one line per axis.
+    Each panel autoscales on its own data (no shared axis flattens a 0.5 % drift).
+    """
+    names = list(names) + [f"g{j}" for j in range(len(names), gains.shape[1])]
+    fam = gain_families(names[: gains.shape[1]])
+    fig, axes = plt.subplots(
+        len(fam), 1, figsize=(10, 2.2 * len(fam) + 0.6), sharex=True, squeeze=False
+    )
+    for ax, (key, cols) in zip(axes[:, 0], fam.items(), strict=True):
+        y = gains[:, cols] * GAIN_SCALE.get(key, 1.0)
+        n = math.isqrt(len(cols))
+        if len(cols) > 6 and n * n == len(cols):
+            mat = y.reshape(-1, n, n)
+            for i in range(n):
+                ax.plot(t, mat[:, i, i], lw=0.9, label=f"axis {i + 1}")
+            off = np.abs(mat - np.einsum("kii->ki", mat)[:, :, None] * np.eye(n)).max(axis=(1, 2))
+            ax2 = ax.twinx()
+            ax2.plot(t, off, "k--", lw=0.8, label="max |off-diag|")
+            ax2.set_ylabel("max |off-diag|", fontsize=7)
+            ax2.tick_params(labelsize=7)
+        else:
+            for i in range(y.shape[1]):
+                ax.plot(t, y[:, i], lw=0.9, label=f"axis {i + 1}")
+        ax.set_ylabel(GAIN_UNITS.get(key, key), fontsize=8)
+        ax.ticklabel_format(axis="y", useOffset=False, style="plain")
+        ax.tick_params(labelsize=7)
+        ax.grid(True, alpha=0.3)
+    axes[0, 0].legend(
+        fontsize=7, ncol=6, loc="lower left", bbox_to_anchor=(0.0, 1.02), frameon=False
+    )
+    axes[-1, 0].set_xlabel("t (s)")
+    fig.suptitle("Adaptive gains and internal states, one panel per family", fontsize=10)
+    return _save(fig, path)
+
+
 def write_plots(rec: Recording, out_dir: str) -> list[str]:
     """Write every plot the recording has data for; returns the file paths."""
     os.makedirs(out_dir, exist_ok=True)
@@ -52,14 +113,7 @@ def write_plots(rec: Recording, out_dir: str) -> list[str]:
         ax.set(xlabel="t (s)", ylabel="torque (N·m)", title="Commanded motor torques")
         out.append(_save(fig, os.path.join(out_dir, "torques.png")))
     if c is not None and c.gains.size:
-        fig, ax = plt.subplots(figsize=(10, 4))
-        for j in range(c.gains.shape[1]):
-            name = c.gain_names[j] if j < len(c.gain_names) else f"g{j}"
-            ax.plot(c.t, c.gains[:, j], lw=0.8, label=name)
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7, ncol=6)
-        ax.set(xlabel="t (s)", ylabel="value", title="Adaptive gains / σ")
-        out.append(_save(fig, os.path.join(out_dir, "gains.png")))
+        out.append(plot_gains(c.t, c.gains, c.gain_names, os.path.join(out_dir, "gains.png")))
     tm = rec.messages("/timing")
     if tm:
         fig, axes = plt.subplots(1, len(TIMING_FIELDS), figsize=(14, 3.5))
