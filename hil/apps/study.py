@@ -57,22 +57,19 @@ def published_ranking(robot: str, scenario: str) -> list[str]:
 
 
 def ranking_check(rows: list[CaseRow], published: list[str]) -> tuple[list[str], bool | None]:
-    """(measured order of the published controllers by RMSE_q, whether it matches).
-
-    Only controllers of the published order that ran count; a failed or fault-stopped run
-    ranks last (it did not track). None when fewer than two published controllers ran.
-    """
-    ran = [r for r in rows if r.controller in published]
-    if len(ran) < 2:
-        return [r.controller for r in ran], None
+    """(every controller that ran, ordered by RMSE_q; whether the published ones keep
+    the published order). A failed or fault-stopped run ranks last (it did not track).
+    None when fewer than two controllers of the published order ran."""
 
     def key(r: CaseRow) -> float:
         ok = r.status == 0 and math.isfinite(r.rmse_q_um)
         return r.rmse_q_um if ok else math.inf
 
-    measured = [r.controller for r in sorted(ran, key=key)]
-    expected = [c for c in published if c in measured]
-    return measured, measured == expected
+    measured = [r.controller for r in sorted(rows, key=key)]
+    sub = [c for c in measured if c in published]
+    if len(sub) < 2:
+        return measured, None
+    return measured, sub == [c for c in published if c in sub]
 
 
 @dataclass

@@ -35,6 +35,6 @@ def test_a_small_study_tabulates_every_case_with_cartesian_errors(tmp_path: Path
     # 480 kg the controllers do not know about: the feedback sliding mode holds it better
     assert afbsmc.rmse_q_um < ffpd.rmse_q_um
     table = format_tables(rows)
-    assert (
-        "improvement of afbsmc over ffpd" in table and "ranking by RMSE_q: afbsmc < ffpd" in table
-    )
+    assert "improvement of afbsmc (%):" in table and "over ffpd" in table
+    # ffpd is not in MISTRAL's published order: ranked, but no ✓/✗ from afbsmc alone
+    assert "ranking by RMSE_q: afbsmc < ffpd   (published: afbsmc < ffsmc < smc)" in table

@@ -139,7 +139,8 @@ def test_afbsmc_gains_follow_sigma_and_stay_bounded(mistral: HexapodModel, ref) 
         assert np.all(np.abs(d["sigma"]) <= 1.0)
     d = c.diagnostics()
     s = 180.0 * e
-    np.testing.assert_allclose(d["sigma"], np.tanh(s / 0.0375), rtol=1e-6, atol=1e-12)
+    # σ is driven by the σ law's own layer φ_σ = 1 mm/s (preset), not the torque's φ
+    np.testing.assert_allclose(d["sigma"], np.tanh(s / 1e-3), rtol=1e-6, atol=1e-12)
     np.testing.assert_allclose(d["K"], 136.0 + 22.8 * np.abs(d["sigma"]), rtol=1e-5)
     assert np.all(d["K"] <= 136.0 + 22.8) and np.all(d["K_s"] <= 5.1 + 1.14)
     assert d["K"][0] > 136.0 + 0.9 * 22.8  # saturated axis uses nearly all of Δ₁
@@ -155,8 +156,14 @@ def test_mrac_integrates_the_adaptive_law_with_the_period(mistral: HexapodModel,
     tq = c.update(10, ref.q[10] - e, ref.qdot[10] - ed)
     np.testing.assert_allclose(tq, 8550.0 * e + 56.5 * ed, rtol=1e-12)  # gains K(0)
     omega = c.P2 @ e + c.P3 @ ed
-    np.testing.assert_allclose(c.Kp, 8550.0 * np.eye(6) + T * 1e5 * np.outer(omega, e), rtol=1e-12)
-    np.testing.assert_allclose(c.Kd, 56.5 * np.eye(6) + T * 0.15 * np.outer(omega, ed), rtol=1e-12)
+    # the preset's error unit is mm: Ω and e each ×10³ inside the adaptive law only
+    u2 = 1e6
+    np.testing.assert_allclose(
+        c.Kp, 8550.0 * np.eye(6) + T * 1e5 * u2 * np.outer(omega, e), rtol=1e-12
+    )
+    np.testing.assert_allclose(
+        c.Kd, 56.5 * np.eye(6) + T * 0.15 * u2 * np.outer(omega, ed), rtol=1e-12
+    )
     assert np.count_nonzero(c.Kp - np.diag(np.diag(c.Kp))) > 0  # full 6×6 adaptation
     c.reset()
     np.testing.assert_array_equal(c.Kp, 8550.0 * np.eye(6))
