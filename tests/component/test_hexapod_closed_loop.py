@@ -85,9 +85,13 @@ def test_ffmrac_gains_adapt_towards_stiffer_under_payload() -> None:
 
     c = make_controller("ffmrac", NominalModel(case.model), PERIOD)
     assert isinstance(c, MRAC)
-    run_closed_loop(
+    lg = run_closed_loop(
         case.plant, c, case.ref, PERIOD, on_cycle=payload_switcher(case.scenario, PERIOD)
     )
-    # sustained sag under the unknown weight: Ω eᵀ has a positive trace, K_p grows
-    assert np.trace(c.Kp) > 6 * 8550.0
+    # sustained sag under the unknown weight (every leg, the heave mode): Ω eᵀ grows K_p
+    # along the sag direction u (with e in mm, docs/design.md §3); the projection then
+    # trades diagonal for that direction, so the trace alone need not grow
+    u = np.mean(lg.q_d[-400:] - lg.q[-400:], axis=0)
+    u /= np.linalg.norm(u)
+    assert u @ c.Kp @ u > 1.5 * 8550.0
     assert np.linalg.norm(c.Kp) <= 10920.0 * np.sqrt(6)
