@@ -34,6 +34,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import scipy.optimize
@@ -149,7 +150,8 @@ class NominalFit:
         self.history: list[Evaluation] = []
 
     def run(self, values: dict[str, float]) -> Evaluation:
-        effects = dataclasses.replace(self.params.plant, **values)
+        fields: dict[str, Any] = dict(values)
+        effects = dataclasses.replace(self.params.plant, **fields)
         payloads = [to_body(b) for b in self.case.scenario.payloads_at(0.0)]
         case = dataclasses.replace(
             self.case, plant=HexapodPlant(self.params, payloads, effects=effects)

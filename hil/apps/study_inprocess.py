@@ -25,6 +25,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -120,7 +121,8 @@ def build_case(
     params = load_hexapod_preset(sc.robot if preset is None else preset)
     model = HexapodModel(params)
     if plant_overrides:
-        plant_kw.setdefault("effects", dataclasses.replace(params.plant, **plant_overrides))
+        fields: dict[str, Any] = dict(plant_overrides)
+        plant_kw.setdefault("effects", dataclasses.replace(params.plant, **fields))
     plant = HexapodPlant(params, [to_body(b) for b in sc.payloads_at(0.0)], **plant_kw)  # type: ignore[arg-type]
     ref = build_reference(sc.path, model, period, duration=sc.duration)
     return Case(sc, plant, model, ref)
