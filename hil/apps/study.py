@@ -164,7 +164,11 @@ def run_matrix(
             }
         )
         run_dir = out / cfg.run_id
-        res = launch(cfg, run_dir)
+        try:
+            res = launch(cfg, run_dir)
+        except TimeoutError as exc:  # one case that hangs is a row of the table, not a crash
+            nan = math.nan
+            return CaseRow(robot, full.name, ctl, -1, 0, *(nan,) * 7, 0.0, f"TIMEOUT {exc}")
         return _case_row(robot, full.name, ctl, run_dir, res.status, res.message)
 
     with ThreadPoolExecutor(max_workers=workers) as pool:
