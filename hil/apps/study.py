@@ -67,9 +67,15 @@ def ranking_check(rows: list[CaseRow], published: list[str]) -> tuple[list[str],
 
     measured = [r.controller for r in sorted(rows, key=key)]
     sub = [c for c in measured if c in published]
-    if len(sub) < 2:
+    tracked = {r.controller for r in rows if math.isfinite(key(r)) and r.controller in published}
+    if len(tracked) < 2:
         return measured, None
-    return measured, sub == [c for c in published if c in sub]
+    expected = [c for c in published if c in sub]
+    failed = [c for c in expected if c not in tracked]
+    # failed runs tie at the bottom: the order holds only if at most one failed, the worst
+    if failed and failed != expected[-1:]:
+        return measured, False
+    return measured, sub == expected
 
 
 @dataclass

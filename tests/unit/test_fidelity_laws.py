@@ -110,3 +110,12 @@ def test_ranking_is_checked_against_the_published_order() -> None:
     table = format_tables(rows)
     assert "ranking by RMSE_q: ffmrac < ffpd < mrac < smc ✗" in table
     assert "over ffpd    RMSE_q  +20.0" in table
+
+
+def test_runs_that_did_not_track_cannot_make_a_ranking_hold() -> None:
+    pub = published_ranking("mistral", "mistral_nominal")
+    nan = math.nan
+    rows = [_row("afbsmc", nan), _row("ffsmc", nan), _row("smc", nan, status=3)]
+    assert ranking_check(rows, pub)[1] is None
+    rows = [_row("afbsmc", nan), _row("ffsmc", 20.0), _row("smc", 50.0)]
+    assert ranking_check(rows, pub)[1] is False
