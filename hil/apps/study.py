@@ -7,7 +7,10 @@ samples; the Cartesian errors from the measured joints through forward kinematic
 (warm-started, as on the hardware), and beside them the true-pose error the emulator
 alone can give. Tables in the published form per scenario: RMSE_q (µm), RMSE_t (µm),
 RMSE_r (mdeg), the true-pose RMSE_t, peak torque, energy, and the improvement of each
-controller over each baseline, written as CSV and JSON too.
+controller over each baseline, then the ranking by RMSE_q with ✓/✗ against the
+published order of ``hil/presets/published_rankings.toml`` (orders, not numbers), written
+as CSV and JSON too. A calibrated robot (``--robot mistral_calibrated``, written by
+``hil calibrate``) runs its base robot's scenarios and published set.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import csv
 import json
 import math
 import sys
+import tomllib
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -34,13 +38,51 @@ from hil.core.metrics import (
     valid_span,
 )
 from hil.core.reports import load_result
-from hil.core.scenarios import resolve_scenario, scenario_names
+from hil.core.robots.hexapod.dynamics import HexapodModel
+from hil.core.robots.hexapod.kinematics import SingularPoseError
+from hil.core.robots.hexapod.params import load_hexapod_preset
+from hil.core.scenarios import base_robot, resolve_scenario, scenario_names
 from hil.core.validate import ValidationError, int_in, number
+from hil.presets import PRESET_DIR
 
 PUBLISHED = {  # controllers of each robot's published table, proposed first
     "mistral": ("afbsmc", "ffsmc", "smc"),
     "foehn": ("ffmrac", "ffpd", "smc", "mrac"),
 }
+RANKINGS_FILE = PRESET_DIR / "published_rankings.toml"
+
+
+def published_ranking(robot: str, scenario: str) -> list[str]:
+    """The published order (best first) of ``scenario``, or the robot's default order."""
+    data = tomllib.loads(RANKINGS_FILE.read_text())
+    entry = data.get(base_robot(robot))
+    if entry is None:
+        raise ValueError(
+            f"{RANKINGS_FILE}: no ranking for robot {robot!r}; allowed: {', '.join(data)}"
+        )
+    return list(entry.get("scenarios", {}).get(scenario, entry["default"]))
+
+
+def ranking_check(rows: list[CaseRow], published: list[str]) -> tuple[list[str], bool | None]:
+    """(every controller that ran, ordered by RMSE_q; whether the published ones keep
+    the published order). A failed or fault-stopped run ranks last (it did not track).
+    None when fewer than two controllers of the published order ran."""
+
+    def key(r: CaseRow) -> float:
+        ok = r.status == 0 and math.isfinite(r.rmse_q_um)
+        return r.rmse_q_um if ok else math.inf
+
+    measured = [r.controller for r in sorted(rows, key=key)]
+    sub = [c for c in measured if c in published]
+    tracked = {r.controller for r in rows if math.isfinite(key(r)) and r.controller in published}
+    if len(tracked) < 2:
+        return measured, None
+    expected = [c for c in published if c in sub]
+    failed = [c for c in expected if c not in tracked]
+    # failed runs tie at the bottom: the order holds only if at most one failed, the worst
+    if failed and failed != expected[-1:]:
+        return measured, False
+    return measured, sub == expected
 
 
 @dataclass
@@ -69,9 +111,6 @@ def _case_row(
     if r is None:
         return CaseRow(robot, scenario, controller, status, 0, *(nan,) * 7, 0.0, msg[-200:])
     # the hexapod model loads slowly: not for `hil study --help` or a refused argument
-    from hil.core.robots.hexapod.dynamics import HexapodModel
-    from hil.core.robots.hexapod.kinematics import SingularPoseError
-    from hil.core.robots.hexapod.params import load_hexapod_preset
 
     s = np.load(run_dir / "samples.npz")
     # only valid cycles (hil.core.metrics.valid_span), as in the run's own report
@@ -142,7 +181,11 @@ def run_matrix(
             }
         )
         run_dir = out / cfg.run_id
-        res = launch(cfg, run_dir)
+        try:
+            res = launch(cfg, run_dir)
+        except TimeoutError as exc:  # one case that hangs is a row of the table, not a crash
+            nan = math.nan
+            return CaseRow(robot, full.name, ctl, -1, 0, *(nan,) * 7, 0.0, f"TIMEOUT {exc}")
         return _case_row(robot, full.name, ctl, run_dir, res.status, res.message)
 
     with ThreadPoolExecutor(max_workers=workers) as pool:
@@ -163,34 +206,56 @@ def run_matrix(
     return [rows[k] for k in cases]
 
 
+def _fmt(v: float, spec: str) -> str:
+    return (
+        format(v, spec)
+        if math.isfinite(v)
+        else format("—", ">" + spec.split(".")[0].lstrip(">+") + "s")
+    )
+
+
 def format_tables(rows: list[CaseRow]) -> str:
+    """Per scenario, the published layout: one row per controller, the improvements of the
+    first controller (the proposed law) over each other, and the ranking with ✓/✗."""
     out = []
-    scenarios = list(dict.fromkeys(r.scenario for r in rows))
-    for sc in scenarios:
-        rs = [r for r in rows if r.scenario == sc]
-        out.append(f"\n{sc} ({rs[0].cycles} cycles)")
+    scenarios = list(dict.fromkeys((r.robot, r.scenario) for r in rows))
+    for robot, sc in scenarios:
+        rs = [r for r in rows if r.scenario == sc and r.robot == robot]
+        out.append(f"\n{sc} on {robot} ({rs[0].cycles} cycles)")
         out.append(
             f"{'controller':<10} {'RMSE_q µm':>10} {'RMSE_t µm':>10} {'RMSE_r mdeg':>11} "
-            f"{'true RMSE_t':>11} {'peak N·m':>9} {'energy J':>9}  note"
+            f"{'peak Γ N·m':>10} {'true RMSE_t':>11} {'energy J':>9}  note"
         )
         for r in rs:
             out.append(
-                f"{r.controller:<10} {r.rmse_q_um:>10.2f} {r.rmse_t_um:>10.2f} "
-                f"{r.rmse_r_mdeg:>11.3f} {r.true_rmse_t_um:>11.2f} {r.peak_torque:>9.3f} "
-                f"{r.energy:>9.2f}  {r.note}"
+                f"{r.controller:<10} {_fmt(r.rmse_q_um, '>10.2f')} {_fmt(r.rmse_t_um, '>10.2f')} "
+                f"{_fmt(r.rmse_r_mdeg, '>11.3f')} {_fmt(r.peak_torque, '>10.3f')} "
+                f"{_fmt(r.true_rmse_t_um, '>11.2f')} {_fmt(r.energy, '>9.2f')}  {r.note}"
             )
         ok = [r for r in rs if r.status == 0 and math.isfinite(r.rmse_q_um)]
         if len(ok) > 1:
             best = ok[0]
+            out.append(f"  improvement of {best.controller} (%):")
             for base in ok[1:]:
+                vals = [
+                    improvement(a, b) if math.isfinite(a) and math.isfinite(b) and b else math.nan
+                    for a, b in (
+                        (best.rmse_q_um, base.rmse_q_um),
+                        (best.rmse_t_um, base.rmse_t_um),
+                        (best.rmse_r_mdeg, base.rmse_r_mdeg),
+                    )
+                ]
                 out.append(
-                    f"  improvement of {best.controller} over {base.controller}: "
-                    f"RMSE_q {improvement(best.rmse_q_um, base.rmse_q_um):+.1f} %, "
-                    f"RMSE_t {improvement(best.rmse_t_um, base.rmse_t_um):+.1f} %, "
-                    f"RMSE_r {improvement(best.rmse_r_mdeg, base.rmse_r_mdeg):+.1f} %"
+                    f"    over {base.controller:<7} RMSE_q {_fmt(vals[0], '>+6.1f')}  "
+                    f"RMSE_t {_fmt(vals[1], '>+6.1f')}  RMSE_r {_fmt(vals[2], '>+6.1f')}"
                 )
-        ranking = " < ".join(r.controller for r in sorted(ok, key=lambda r: r.rmse_q_um))
-        out.append(f"  ranking by RMSE_q: {ranking}")
+        published = published_ranking(robot, sc)
+        measured, match = ranking_check(rs, published)
+        mark = "" if match is None else (" ✓" if match else " ✗")
+        out.append(
+            f"  ranking by RMSE_q: {' < '.join(measured)}{mark}"
+            f"   (published: {' < '.join(published)})"
+        )
     return "\n".join(out)
 
 
@@ -208,7 +273,7 @@ def plan(args: argparse.Namespace) -> list[tuple[str, list[str], list[str]]]:
     int_in("hil study", "--workers", args.workers, 1)
     out = []
     for robot in _names(args.robot) or list(PUBLISHED):
-        if robot not in PUBLISHED:
+        if base_robot(robot) not in PUBLISHED:
             raise ValidationError("hil study", "--robot", robot, f"one of {', '.join(PUBLISHED)}")
         allowed_sc = hcfg.allowed_scenarios(robot)
         scenarios = []
@@ -218,7 +283,7 @@ def plan(args: argparse.Namespace) -> list[tuple[str, list[str], list[str]]]:
                     "hil study", "--scenario", sc, f"one of {', '.join(allowed_sc)} for {robot}"
                 )
             scenarios.append(resolve_scenario(robot, sc).name)
-        controllers = _names(args.controller) or list(PUBLISHED[robot])
+        controllers = _names(args.controller) or list(PUBLISHED[base_robot(robot)])
         allowed_ctl = hcfg.allowed_controllers(robot)
         for c in controllers:
             if c not in allowed_ctl:
@@ -228,7 +293,7 @@ def plan(args: argparse.Namespace) -> list[tuple[str, list[str], list[str]]]:
         hcfg.preflight(
             hcfg.from_mapping({"robot": robot, "controller": controllers[0], "seed": args.seed})
         )
-        out.append((robot, scenarios or scenario_names(robot), controllers))
+        out.append((robot, scenarios or scenario_names(base_robot(robot)), controllers))
     return out
 
 
@@ -266,7 +331,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument(
         "--robot",
         action="append",
-        help=f"robots, repeated or comma-separated: {', '.join(PUBLISHED)} (default all)",
+        help=f"robots, repeated or comma-separated: {', '.join(PUBLISHED)}, or a calibrated "
+        "variant such as mistral_calibrated (default all)",
     )
     p.add_argument(
         "--scenario",

@@ -311,9 +311,10 @@ def allowed_scenarios(robot: str) -> list[str]:
 
     kind = RobotKind(preset_kind(robot))
     if kind == RobotKind.HEXAPOD:
-        from hil.core.scenarios import scenario_names
+        from hil.core.scenarios import base_robot, scenario_names
 
-        return [n.removeprefix(f"{robot}_") for n in scenario_names(str(robot))]
+        base = base_robot(robot)
+        return [n.removeprefix(f"{base}_") for n in scenario_names(base)]
     if kind == RobotKind.MACHINE_TOOL:
         return [f"trajectory{KINDS[kind].load(robot).trajectory}"]
     return [KINDS[kind].default_scenario]
@@ -355,7 +356,9 @@ def preflight(cfg: RunConfig) -> RunConfig:
             "controller", out.controller, f"one of {', '.join(controllers)} for {out.robot}"
         )
     scenarios = allowed_scenarios(out.robot)
-    if out.scenario.removeprefix(f"{out.robot}_") not in scenarios:
+    from hil.core.scenarios import base_robot
+
+    if out.scenario.removeprefix(f"{base_robot(out.robot)}_") not in scenarios:
         raise ConfigError(
             "scenario", out.scenario, f"one of {', '.join(scenarios)} for {out.robot}"
         )
