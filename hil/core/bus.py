@@ -2,14 +2,18 @@
 
 A bus is named by a :class:`BusSpec` (interface, channel, options) that can be written
 as one string and passed to another process: ``socketcan:vcan0``,
-``udp_multicast:239.255.12.34:43210``, ``virtual:test``, or any other python-can
-interface as ``NAME:CHANNEL``. ``auto`` picks ``socketcan`` on ``vcan0`` where the
-kernel has SocketCAN and that interface exists, ``udp_multicast`` otherwise, and logs
-one line saying which and why.
+``hil_fast:239.255.12.34:43210``, ``udp_multicast:239.255.12.34:43210``,
+``virtual:test``, or any other python-can interface as ``NAME:CHANNEL``. ``auto`` picks
+``socketcan`` on ``vcan0`` where the kernel has SocketCAN and that interface exists,
+``hil_fast`` on loopback otherwise, and logs one line saying which and why
+(docs/design.md §10).
 
-``udp_multicast`` traffic is kept on the loopback interface (the group is joined and
-sent on 127.0.0.1 with TTL 0), so two processes on one machine talk without any frame
-leaving the host.
+``hil_fast`` (:mod:`hil.core.transport.fast_bus`) carries Cannelloni v2 datagrams, one
+per send or per burst; ``udp_multicast`` (python-can's msgpack format, one frame per
+datagram) stays selectable. Both are kept on the loopback interface (the group is
+joined and sent on 127.0.0.1 with TTL 0), so processes on one machine talk without any
+frame leaving the host. A ``hil_fast`` spec takes options after commas:
+``hil_fast:GROUP:PORT,iface=10.0.0.2,peers=10.0.0.5:20000/10.0.0.6:20000``.
 """
 
 from __future__ import annotations
@@ -28,12 +32,16 @@ from typing import Any
 import can
 import msgpack
 
+from hil.core.transport import fast_bus
+from hil.core.transport.frames import is_fd_frame
 from hil.core.validate import ValidationError, int_in
 
 log = logging.getLogger(__name__)
 
-KNOWN_INTERFACES = ("auto", "socketcan", "udp_multicast", "virtual")
+KNOWN_INTERFACES = ("auto", "hil_fast", "socketcan", "udp_multicast", "virtual")
 DEFAULT_UDP_PORT = 43113
+DEFAULT_FAST_PORT = fast_bus.DEFAULT_PORT
+FAST_OPTIONS = ("iface", "peers")  # hil_fast options (keyword arguments of FastUdpBus)
 LOOPBACK = "127.0.0.1"
 DEFAULT_GROUP_IPV4 = "239.74.163.2"  # python-can udp_multicast's default group
 
@@ -50,21 +58,70 @@ class BusSpec:
     interface: str
     channel: str
     fd: bool = True
-    port: int | None = None  # udp_multicast only
+    port: int | None = None  # udp_multicast and hil_fast only
     bitrate: int = 1_000_000
     data_bitrate: int = 5_000_000
     options: dict[str, Any] = field(default_factory=dict)
 
     def __str__(self) -> str:
         tail = f":{self.port}" if self.port is not None else ""
-        return f"{self.interface}:{self.channel}{tail}"
+        opts = "".join(f",{k}={v}" for k, v in self.options.items() if k in FAST_OPTIONS)
+        return f"{self.interface}:{self.channel}{tail}{opts}"
+
+
+def _multicast_spec(where: str, iface: str, parts: list[str], fd: bool) -> BusSpec:
+    """``udp_multicast`` / ``hil_fast`` ``[:GROUP[:PORT]]``."""
+    channel = parts[1] if len(parts) > 1 and parts[1] else fresh_multicast_group()
+    port = DEFAULT_UDP_PORT if iface == "udp_multicast" else DEFAULT_FAST_PORT
+    if len(parts) > 2:
+        try:
+            port = int(parts[2])
+        except ValueError:
+            raise BusConfigError(where, "port", parts[2], "an integer in 1024..65535") from None
+        int_in(where, "port", port, 1024, 65535, BusConfigError)
+    try:
+        if not socket.inet_aton(channel)[0] & 0xF0 == 0xE0:
+            raise OSError
+    except OSError:
+        raise BusConfigError(
+            where, "channel", channel, "an IPv4 multicast group (224.0.0.0/4)"
+        ) from None
+    return BusSpec(iface, channel, fd=fd, port=port)
+
+
+def _fast_options(where: str, items: list[str]) -> dict[str, Any]:
+    opts: dict[str, Any] = {}
+    for item in items:
+        key, eq, value = item.partition("=")
+        if key not in FAST_OPTIONS or not eq or not value:
+            raise BusConfigError(
+                where, "option", item, f"KEY=VALUE with KEY one of {', '.join(FAST_OPTIONS)}"
+            )
+        if key == "iface":
+            try:
+                socket.inet_aton(value)
+            except OSError:
+                raise BusConfigError(where, "iface", value, "an IPv4 interface address") from None
+        else:
+            for peer in value.split("/"):
+                host, _, port = peer.rpartition(":")
+                if not host or not port.isdigit() or not 0 < int(port) < 65536:
+                    raise BusConfigError(where, "peers", peer, "HOST:PORT[/HOST:PORT...]")
+        opts[key] = value
+    return opts
 
 
 def parse_bus_spec(text: str, fd: bool = True, fresh: bool = False) -> BusSpec:
-    """Parse ``INTERFACE[:CHANNEL[:PORT]]``; ``auto`` resolves to the machine's default."""
+    """Parse ``INTERFACE[:CHANNEL[:PORT]][,KEY=VALUE...]``; ``auto`` resolves to the
+    machine's default. Options are for ``hil_fast`` only (``iface``, ``peers``)."""
     where = f"bus {text!r}"
-    parts = text.strip().split(":")
+    head, *option_items = text.strip().split(",")
+    parts = head.split(":")
     iface = parts[0]
+    if option_items and iface != "hil_fast":
+        raise BusConfigError(
+            where, "options", ",".join(option_items), "none (only hil_fast takes options)"
+        )
     if not iface:
         raise BusConfigError(
             where, "interface", iface, f"one of {', '.join(KNOWN_INTERFACES)} (not empty)"
@@ -76,22 +133,10 @@ def parse_bus_spec(text: str, fd: bool = True, fresh: bool = False) -> BusSpec:
             )
         return default_bus_spec(fd=fd, fresh=fresh)
     if iface == "udp_multicast":
-        channel = parts[1] if len(parts) > 1 and parts[1] else fresh_multicast_group()
-        port = DEFAULT_UDP_PORT
-        if len(parts) > 2:
-            try:
-                port = int(parts[2])
-            except ValueError:
-                raise BusConfigError(where, "port", parts[2], "an integer in 1024..65535") from None
-            int_in(where, "port", port, 1024, 65535, BusConfigError)
-        try:
-            if not socket.inet_aton(channel)[0] & 0xF0 == 0xE0:
-                raise OSError
-        except OSError:
-            raise BusConfigError(
-                where, "channel", channel, "an IPv4 multicast group (224.0.0.0/4)"
-            ) from None
-        return BusSpec("udp_multicast", channel, fd=fd, port=port)
+        return _multicast_spec(where, iface, parts, fd)
+    if iface == "hil_fast":
+        spec = _multicast_spec(where, iface, parts, fd)
+        return replace(spec, options=_fast_options(where, option_items))
     if iface == "socketcan":
         return BusSpec("socketcan", parts[1] if len(parts) > 1 else "vcan0", fd=fd)
     if iface == "virtual":
@@ -130,16 +175,17 @@ def fresh_multicast_group(rng: random.Random | None = None) -> str:
 def default_bus_spec(fd: bool = True, channel: str = "vcan0", fresh: bool = False) -> BusSpec:
     """The machine's default bus, with one log line saying which and why.
 
+    SocketCAN on ``channel`` where the kernel has it, else ``hil_fast`` on loopback.
     ``fresh`` picks a random multicast group (``hil run`` does, so concurrent runs stay
-    apart); otherwise python-can's default group, so separately started processes meet.
+    apart); otherwise hil_fast's default group, so separately started processes meet.
     """
     ok, why = socketcan_available(channel)
     if ok:
         log.info("bus: socketcan on %s (%s)", channel, why)
         return BusSpec("socketcan", channel, fd=fd)
-    group = fresh_multicast_group() if fresh else DEFAULT_GROUP_IPV4
-    log.info("bus: udp_multicast on %s, loopback only (%s)", group, why)
-    return BusSpec("udp_multicast", group, fd=fd, port=DEFAULT_UDP_PORT)
+    group = fresh_multicast_group() if fresh else fast_bus.DEFAULT_GROUP
+    log.info("bus: hil_fast on %s:%d, loopback only (%s)", group, DEFAULT_FAST_PORT, why)
+    return BusSpec("hil_fast", group, fd=fd, port=DEFAULT_FAST_PORT)
 
 
 def derive_specs(first: BusSpec, count: int) -> list[BusSpec]:
@@ -150,7 +196,7 @@ def derive_specs(first: BusSpec, count: int) -> list[BusSpec]:
             stem = first.channel.rstrip("0123456789")
             n = int(first.channel[len(stem) :])
             specs.append(replace(first, channel=f"{stem}{n + i}"))
-        elif first.interface == "udp_multicast":
+        elif first.interface in ("udp_multicast", "hil_fast"):
             a, b, c, d = (int(x) for x in first.channel.split("."))
             specs.append(replace(first, channel=f"{a}.{b}.{c}.{(d + i) % 254 + 1}"))
         else:
@@ -325,12 +371,14 @@ def _loopback_socket(group: str, port: int) -> socket.socket:
 
 # The python-can interface each spec interface is opened with: the project's own
 # loopback multicast bus (registered as ``hil_udp`` through the ``can.interface`` entry
-# point in pyproject.toml) for udp_multicast specs, the interface of that name otherwise.
+# point in pyproject.toml) for udp_multicast specs, the interface of that name otherwise
+# (``hil_fast`` is registered the same way).
 _INTERFACE = {"udp_multicast": "hil_udp"}
+_BUILT_IN: dict[str, type[can.BusABC]] = {"hil_fast": fast_bus.FastUdpBus}
 
 
 def _bus_kwargs(spec: BusSpec) -> dict[str, Any]:
-    if spec.interface == "udp_multicast":
+    if spec.interface in ("udp_multicast", "hil_fast"):
         return {"port": spec.port or DEFAULT_UDP_PORT, "fd": spec.fd}
     if spec.interface == "socketcan":
         return {"fd": spec.fd, "receive_own_messages": False}
@@ -351,6 +399,9 @@ def make_bus(spec: BusSpec, can_filters: Sequence[dict[str, int]] | None = None)
             # metadata of an install older than the entry point (pip install -e . renews it)
             log.debug("bus: hil_udp is not a registered python-can interface; built directly")
             return LoopbackUdpMulticastBus(spec.channel, can_filters=filters, **kwargs)
+        if interface in _BUILT_IN and interface not in can.VALID_INTERFACES:
+            log.debug("bus: %s is not a registered python-can interface; built directly", interface)
+            return _BUILT_IN[interface](spec.channel, can_filters=filters, **kwargs)
         return can.Bus(
             interface=interface,
             channel=spec.channel,
@@ -364,14 +415,11 @@ def make_bus(spec: BusSpec, can_filters: Sequence[dict[str, int]] | None = None)
         ) from exc
 
 
-_FD_FUNCTIONS = (0x180, 0x200, 0x280, 0x300, 0x380, 0x400, 0x480, 0x500)
-
-
 def to_message(can_id: int, data: bytes, fd_bus: bool) -> can.Message:
     """A python-can frame for ``(can_id, data)``: on a CAN FD bus the PDOs (and anything
     longer than 8 bytes) go as FD frames with bit-rate switch, the services (NMT, SYNC,
     EMCY, SDO, heartbeat) as classic frames, as the bus-load model assumes."""
-    fd = fd_bus and (len(data) > 8 or (can_id & 0x780) in _FD_FUNCTIONS)
+    fd = is_fd_frame(can_id, data, fd_bus)
     return can.Message(
         arbitration_id=can_id, data=data, is_extended_id=False, is_fd=fd, bitrate_switch=fd
     )

@@ -1,0 +1,355 @@
+"""Frame ports: the I/O edge both processes do their bus I/O through (docs/design.md §10).
+
+A :class:`FramePort` is one bus seen as plain ``(can_id, data)`` tuples, never
+``can.Message`` on the hot path:
+
+- ``send(can_id, data)`` goes out at once, unless inside a burst;
+- ``begin_burst()`` ... ``flush()``: the frames sent in between leave together (one
+  datagram on ``hil_fast``; back to back elsewhere);
+- ``recv(timeout_s, spin_s=0.0)`` busy-polls (non-blocking reads) for up to ``spin_s``,
+  then blocks up to the rest of ``timeout_s``; it returns every frame available (the
+  first datagram plus everything already queued), ``[]`` on timeout;
+- ``drain()`` returns what is queued, without waiting.
+
+:func:`open_port` picks the fastest implementation for a bus: :class:`NativePort` for
+``hil_fast`` (Cannelloni datagrams straight off its sockets), :class:`SocketCanPort`
+for SocketCAN (``struct can_frame`` / ``struct canfd_frame`` read and written on
+python-can's raw ``AF_CAN`` socket) and :class:`GenericPort` (python-can Messages) for
+every other interface (virtual, udp_multicast, the fault-injecting bus ...). The FD/BRS
+choice per COB-ID is made here (:func:`hil.core.transport.frames.is_fd_frame`).
+
+Extended (29-bit) identifiers carry the ``CAN_EFF_FLAG`` (bit 31) in ``can_id``, as
+``<linux/can.h>`` and the Cannelloni format do; the project's own frames are 11-bit.
+"""
+
+from __future__ import annotations
+
+import logging
+import select
+import socket
+import struct
+import time
+from collections.abc import Sequence
+from typing import Protocol
+
+import can
+
+from hil.core.bus import to_message
+from hil.core.transport.fast_bus import FastUdpBus
+from hil.core.transport.frames import fd_padded_length, is_fd_frame
+from protocols import cannelloni as cn
+
+log = logging.getLogger(__name__)
+
+Frame = tuple[int, bytes]
+_monotonic = time.monotonic
+
+
+class FramePort(Protocol):
+    """One bus as ``(can_id, data)`` frames (see the module docstring)."""
+
+    bus: can.BusABC
+
+    def fileno(self) -> int: ...
+
+    def send(self, can_id: int, data: bytes) -> None: ...
+
+    def begin_burst(self) -> None: ...
+
+    def flush(self) -> None: ...
+
+    def recv(self, timeout_s: float, spin_s: float = 0.0) -> list[Frame]: ...
+
+    def drain(self) -> list[Frame]: ...
+
+
+def _spin_then_block(port: FramePort, timeout_s: float, spin_s: float) -> list[Frame]:
+    """The shared body of ``recv`` for ports with a file descriptor."""
+    out = port.drain()
+    if out:
+        return out
+    start = _monotonic()
+    if spin_s > 0:
+        until = start + min(spin_s, timeout_s)
+        drain = port.drain
+        while _monotonic() < until:
+            out = drain()
+            if out:
+                return out
+    fd = port.fileno()
+    while True:
+        left = start + timeout_s - _monotonic()
+        if left <= 0:
+            return port.drain()
+        ready, _, _ = select.select([fd], [], [], left)
+        if ready:
+            out = port.drain()
+            if out:
+                return out
+
+
+class NativePort:
+    """A ``hil_fast`` bus: Cannelloni datagrams encoded and decoded here, one datagram
+    per send or per burst, own datagrams dropped by the bus before decoding."""
+
+    def __init__(self, bus: FastUdpBus) -> None:
+        self.bus = bus
+        self._fd_bus = bus.fd
+        self._burst: list[bytes] | None = None
+        self.malformed = 0
+        # frames python-can's recv() had already decoded when the port was built
+        self._carry: list[Frame] = [
+            (m.arbitration_id | (cn.EFF_FLAG if m.is_extended_id else 0), bytes(m.data))
+            for m in bus.take_pending()
+        ]
+
+    def fileno(self) -> int:
+        return self.bus.fileno()
+
+    def send(self, can_id: int, data: bytes) -> None:
+        if self._fd_bus and (len(data) > 8 or (can_id & 0x780) in _FD_FUNCTIONS):
+            n = len(data)
+            size = n if n <= 8 else fd_padded_length(n)
+            frame = _ID.pack(can_id) + bytes((size | 0x80, cn.CANFD_BRS)) + data
+            if size != n:
+                frame += bytes(size - n)
+        else:
+            frame = cn.encode_frame(can_id, data, False)
+        if self._burst is not None:
+            self._burst.append(frame)
+        else:
+            self.bus.send_datagram(frame, 1)
+
+    def begin_burst(self) -> None:
+        if self._burst is None:
+            self._burst = []
+
+    def flush(self) -> None:
+        burst = self._burst
+        self._burst = None
+        if burst:
+            self.bus.send_datagram(b"".join(burst), len(burst))
+
+    @property
+    def bursting(self) -> bool:
+        return self._burst is not None
+
+    def drain(self) -> list[Frame]:
+        out = self._carry
+        if out:
+            self._carry = []
+        read = self.bus.read_datagram
+        data = read(False)
+        while data is not None:
+            try:
+                out += cn.decode_pairs(data)
+            except cn.CannelloniError as exc:
+                self.malformed += 1
+                log.debug("hil_fast: dropped a malformed datagram: %s", exc)
+            data = read(False)
+        return out
+
+    def recv(self, timeout_s: float, spin_s: float = 0.0) -> list[Frame]:
+        return _spin_then_block(self, timeout_s, spin_s)
+
+
+_ID = struct.Struct(">I")
+_FD_FUNCTIONS = frozenset((0x180, 0x200, 0x280, 0x300, 0x380, 0x400, 0x480, 0x500))
+_CAN_HDR = struct.Struct("=IB3x")  # struct can_frame: can_id, len, pad, res0, len8_dlc
+_CANFD_HDR = struct.Struct("=IBB2x")  # struct canfd_frame: can_id, len, flags, res0, res1
+_CAN_MTU = 16
+_CANFD_MTU = 72
+_CAN_ERR_FLAG = 0x20000000
+_CAN_RTR_FLAG = 0x40000000
+_CANFD_BRS = 0x01
+
+
+class SocketCanPort:
+    """A SocketCAN bus: ``struct can_frame`` / ``struct canfd_frame`` written to and read
+    from python-can's raw ``AF_CAN`` socket (its kernel filters and own-message setting
+    stay in force). CAN has no datagrams: a burst's frames go out back to back."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
+        self.sock: socket.socket = bus.socket  # type: ignore[attr-defined]
+        self._fd_bus = bus.protocol is can.CanProtocol.CAN_FD
+        self._burst: list[bytes] | None = None
+        self.error_frames = 0
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def _raw(self, can_id: int, data: bytes) -> bytes:
+        n = len(data)
+        if is_fd_frame(can_id, data, self._fd_bus):
+            size = fd_padded_length(n)
+            return _CANFD_HDR.pack(can_id, size, _CANFD_BRS) + data + bytes(64 - n)
+        if n > 8:
+            raise can.CanOperationError(
+                f"frame 0x{can_id:X}: {n} data bytes on a classic CAN bus (at most 8)"
+            )
+        return _CAN_HDR.pack(can_id, n) + data + bytes(8 - n)
+
+    def send(self, can_id: int, data: bytes) -> None:
+        raw = self._raw(can_id, data)
+        if self._burst is not None:
+            self._burst.append(raw)
+            return
+        try:
+            self.sock.send(raw)
+        except OSError as exc:
+            raise can.CanOperationError(f"socketcan: could not send 0x{can_id:X}: {exc}") from exc
+
+    def begin_burst(self) -> None:
+        if self._burst is None:
+            self._burst = []
+
+    def flush(self) -> None:
+        burst = self._burst
+        self._burst = None
+        if burst:
+            send = self.sock.send
+            try:
+                for raw in burst:
+                    send(raw)
+            except OSError as exc:
+                raise can.CanOperationError(f"socketcan: could not send a burst: {exc}") from exc
+
+    @property
+    def bursting(self) -> bool:
+        return self._burst is not None
+
+    def drain(self) -> list[Frame]:
+        out: list[Frame] = []
+        recv = self.sock.recv
+        unpack = _CAN_HDR.unpack_from
+        while True:
+            try:
+                raw = recv(_CANFD_MTU, socket.MSG_DONTWAIT)
+            except BlockingIOError:
+                return out
+            can_id, n = unpack(raw)
+            if can_id & (_CAN_ERR_FLAG | _CAN_RTR_FLAG):
+                self.error_frames += 1
+                continue
+            out.append((can_id, raw[8 : 8 + n]))
+
+    def recv(self, timeout_s: float, spin_s: float = 0.0) -> list[Frame]:
+        return _spin_then_block(self, timeout_s, spin_s)
+
+
+class GenericPort:
+    """Any python-can bus, through ``can.Message`` (virtual, udp_multicast, the
+    fault-injecting bus ...): correct everywhere, not fast."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
+        self._fd_bus = bus.protocol is can.CanProtocol.CAN_FD
+        self._burst: list[Frame] | None = None
+        try:
+            self._fileno = bus.fileno()
+        except NotImplementedError:
+            self._fileno = -1
+
+    def fileno(self) -> int:
+        return self._fileno
+
+    def send(self, can_id: int, data: bytes) -> None:
+        if self._burst is not None:
+            self._burst.append((can_id, data))
+        else:
+            self.bus.send(to_message(can_id, data, self._fd_bus))
+
+    def begin_burst(self) -> None:
+        if self._burst is None:
+            self._burst = []
+
+    def flush(self) -> None:
+        burst = self._burst
+        self._burst = None
+        if burst:
+            send, fd = self.bus.send, self._fd_bus
+            for can_id, data in burst:
+                send(to_message(can_id, data, fd))
+
+    @property
+    def bursting(self) -> bool:
+        return self._burst is not None
+
+    def drain(self) -> list[Frame]:
+        out: list[Frame] = []
+        recv = self.bus.recv
+        msg = recv(0.0)
+        while msg is not None:
+            out.append((_can_id(msg), bytes(msg.data)))
+            msg = recv(0.0)
+        return out
+
+    def recv(self, timeout_s: float, spin_s: float = 0.0) -> list[Frame]:
+        if spin_s > 0:
+            until = _monotonic() + min(spin_s, timeout_s)
+            while True:
+                out = self.drain()
+                if out or _monotonic() >= until:
+                    break
+            if out:
+                return out
+            timeout_s = max(0.0, timeout_s - spin_s)
+        msg = self.bus.recv(timeout_s)
+        if msg is None:
+            return []
+        return [(_can_id(msg), bytes(msg.data)), *self.drain()]
+
+
+def _can_id(msg: can.Message) -> int:
+    return msg.arbitration_id | (cn.EFF_FLAG if msg.is_extended_id else 0)
+
+
+def open_port(bus: can.BusABC) -> NativePort | SocketCanPort | GenericPort:
+    """The fastest :class:`FramePort` for ``bus`` (see the module docstring)."""
+    if isinstance(bus, FastUdpBus):
+        return NativePort(bus)
+    if type(bus).__name__ == "SocketcanBus" and isinstance(
+        getattr(bus, "socket", None), socket.socket
+    ):
+        return SocketCanPort(bus)
+    return GenericPort(bus)
+
+
+def wait_any(
+    ports: Sequence[FramePort], timeout_s: float, spin_s: float = 0.0
+) -> list[tuple[int, list[Frame]]]:
+    """Frames from any of ``ports`` as ``(port index, frames)``: what is queued now, else
+    busy-poll all for up to ``spin_s``, else block up to the rest of ``timeout_s`` on all
+    of them at once; ``[]`` on timeout. Ports without a file descriptor (virtual) are
+    polled in turn with short blocking reads instead."""
+    if len(ports) == 1:
+        got = ports[0].recv(timeout_s, spin_s)
+        return [(0, got)] if got else []
+    out = [(i, f) for i, p in enumerate(ports) if (f := p.drain())]
+    if out or timeout_s <= 0:
+        return out
+    start = _monotonic()
+    if spin_s > 0:
+        until = start + min(spin_s, timeout_s)
+        while _monotonic() < until:
+            out = [(i, f) for i, p in enumerate(ports) if (f := p.drain())]
+            if out:
+                return out
+    fds = [p.fileno() for p in ports]
+    if all(fd >= 0 for fd in fds):
+        while True:
+            left = start + timeout_s - _monotonic()
+            if left <= 0:
+                return [(i, f) for i, p in enumerate(ports) if (f := p.drain())]
+            ready, _, _ = select.select(fds, [], [], left)
+            out = [(fds.index(fd), f) for fd in ready if (f := ports[fds.index(fd)].drain())]
+            if out:
+                return out
+    while True:
+        for i, p in enumerate(ports):
+            got = p.recv(0.0005)
+            if got:
+                return [(i, got)]
+        if _monotonic() - start >= timeout_s:
+            return []
