@@ -148,6 +148,7 @@ def main(argv: list[str] | None = None) -> int:
         fd=cfg.fd,
         master_node=cfg.master_node,
         reply_timeout=cfg.reply_timeout,
+        reply_spin=cfg.reply_spin_us * 1e-6,
     )
     try:
         master.wait_bootup()

@@ -10,16 +10,20 @@ counts/rev), the mechanism's k_α and the rated torque read from each drive over
 (0x6076).
 
 :class:`Master` is the I/O edge around it, and the only code that touches the buses on
-the controller side: send and receive on python-can buses, ``select``, timeouts, and
-the wall-clock timer of the master's heartbeat. It is single-threaded: every wait is a
-receive with a deadline, never a sleep.
+the controller side: it sends and receives through one frame port per bus
+(:func:`hil.core.transport.port.open_port`, docs/design.md §10), sends the frames of one
+call (a bus's RPDOs, SYNC on every bus) as one burst per bus, polls for a reply that is
+due for a short window (``reply_spin``) before it sleeps, and keeps the wall-clock timer
+of the master's heartbeat. It is single-threaded: every wait is a receive with a
+deadline, never a sleep. Any wait first flushes a burst left open
+(:meth:`Master.begin_burst`), so nothing is held back while the master waits.
 """
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
-import select
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -28,7 +32,7 @@ from enum import Enum
 import can
 import numpy as np
 
-from hil.core.bus import to_message
+from hil.core.transport.port import open_port, wait_any
 from protocols import canopen as co
 from protocols import sdo
 from protocols.cia402 import State, state_from_statusword
@@ -275,7 +279,11 @@ class MasterCore:
 
 class Master:
     """CANopen master for the drives ``bus_nodes[b]`` on ``buses[b]``: the I/O edge around
-    a :class:`MasterCore` (``self.core``)."""
+    a :class:`MasterCore` (``self.core``).
+
+    ``reply_spin`` (s): how long a wait for a reply that is due (the TPDOs after SYNC)
+    busy-polls before it sleeps; a sleeping receiver wakes tens of µs late.
+    """
 
     def __init__(
         self,
@@ -286,19 +294,22 @@ class Master:
         master_node: int = 127,
         reply_timeout: float = 2.0,
         heartbeat_period: float = 0.1,
+        reply_spin: float = 150e-6,
     ) -> None:
         self.core = MasterCore(bus_nodes, k_alpha, fd, master_node)
         self.buses = list(buses)
         if len(self.buses) != len(self.core.bus_nodes):
             raise ValueError(f"{len(self.buses)} buses for {len(self.core.bus_nodes)} node groups")
+        if not 0.0 <= reply_spin < 1.0:
+            raise ValueError(f"reply_spin {reply_spin!r} s: allowed 0 <= reply_spin < 1")
         self.reply_timeout = reply_timeout
         self.heartbeat_period = heartbeat_period
+        self.reply_spin = reply_spin
         self._next_hb = 0.0
-        self._fd_bus = [b.protocol is can.CanProtocol.CAN_FD for b in self.buses]
-        try:
-            self._use_select = all(b.fileno() >= 0 for b in self.buses)
-        except NotImplementedError:
-            self._use_select = False
+        self.ports = [open_port(b) for b in self.buses]
+        self._burst = False
+        # received frames not yet taken into the core: (bus index, can_id, data, time)
+        self._rx: collections.deque[tuple[int, int, bytes, float]] = collections.deque()
 
     # -- the core's state, for the loop and the reports ------------------------------
     @property
@@ -341,41 +352,51 @@ class Master:
 
     # -- low level -------------------------------------------------------------------
     def send(self, bus_index: int, can_id: int, data: bytes) -> None:
-        self.buses[bus_index].send(to_message(can_id, data, self._fd_bus[bus_index]))
+        self.ports[bus_index].send(can_id, data)
 
     def send_frames(self, frames: Sequence[OutFrame]) -> None:
+        """Send ``frames``; those of one bus leave as one burst (one datagram on
+        ``hil_fast``), or join the burst :meth:`begin_burst` opened."""
+        ports = self.ports
+        if self._burst or len(frames) == 1:
+            for b, can_id, data in frames:
+                ports[b].send(can_id, data)
+            return
+        for p in ports:
+            p.begin_burst()
         for b, can_id, data in frames:
-            self.buses[b].send(to_message(can_id, data, self._fd_bus[b]))
+            ports[b].send(can_id, data)
+        for p in ports:
+            p.flush()
 
-    def _recv_any(self, timeout: float) -> tuple[int, can.Message] | None:
-        if len(self.buses) == 1:
-            msg = self.buses[0].recv(timeout)
-            return None if msg is None else (0, msg)
-        if self._use_select:
-            ready, _, _ = select.select(self.buses, [], [], timeout)
-            for bus in ready:
-                msg = bus.recv(0.0)
-                if msg is not None:
-                    return self.buses.index(bus), msg
-            return None
-        # interfaces without a file descriptor (virtual): poll the buses in turn with
-        # short blocking receives, so a busy bus cannot starve the others
-        deadline = time.monotonic() + timeout
-        while True:
-            for b, bus in enumerate(self.buses):
-                msg = bus.recv(0.0005)
-                if msg is not None:
-                    return b, msg
-            if time.monotonic() >= deadline:
+    def begin_burst(self) -> None:
+        """Hold every frame sent from now on until :meth:`flush` (or the next wait), so
+        that what the loop sends in between leaves as one datagram per bus."""
+        for p in self.ports:
+            p.begin_burst()
+        self._burst = True
+
+    def flush(self) -> None:
+        """Send what was held since :meth:`begin_burst`, one burst per bus."""
+        self._burst = False
+        for p in self.ports:
+            p.flush()
+
+    def _receive(self, timeout: float, spin: float = 0.0) -> Rx | None:
+        """Take one received frame into the core, waiting up to ``timeout`` s (busy-polling
+        the first ``spin`` s of it); None if none came."""
+        rx = self._rx
+        if not rx:
+            if self._burst:
+                self.flush()
+            got = wait_any(self.ports, timeout, spin)
+            if not got:
                 return None
-
-    def _receive(self, timeout: float) -> Rx | None:
-        """Receive one frame (waiting up to ``timeout`` s) into the core; None if none came."""
-        got = self._recv_any(timeout)
-        if got is None:
-            return None
-        b, msg = got
-        return self.core.receive(b, msg.arbitration_id, bytes(msg.data), msg.timestamp)
+            now = time.time()
+            for b, frames in got:
+                rx.extend((b, can_id, data, now) for can_id, data in frames)
+        b, can_id, data, stamp = rx.popleft()
+        return self.core.receive(b, can_id, data, stamp)
 
     def heartbeat(self) -> None:
         """Send the master's heartbeat if its period (wall clock) is due; the loop calls
@@ -449,13 +470,16 @@ class Master:
 
     def collect(self, deadline: float | None = None) -> bool:
         """Receive TPDO_k of every drive; False if ``deadline`` (monotonic) passed first."""
-        end = deadline if deadline is not None else time.monotonic() + self.reply_timeout
+        now = time.monotonic()
+        end = deadline if deadline is not None else now + self.reply_timeout
+        spin_until = now + self.reply_spin
         core = self.core
         while not core.complete:
             # past the deadline, still take what is already queued: a process that was
             # descheduled for a while must not call frames that did arrive missing
-            left = end - time.monotonic()
-            if self._receive(max(0.0, left)) is None and left <= 0:
+            now = time.monotonic()
+            left = end - now
+            if self._receive(max(0.0, left), max(0.0, spin_until - now)) is None and left <= 0:
                 return False
         return True
 

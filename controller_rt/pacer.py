@@ -5,7 +5,8 @@ This module owns the difference between the two modes, chosen once when the loop
 built; the loop's cycle (``controller_rt.loop.CyclicLoop``) is the same for both:
 
 - :class:`LockstepPacer`: SYNC_{k+1} right after RPDO_k, so emulated time advances by
-  exactly one period per cycle and a run is reproducible for a seed. Missing TPDOs after
+  exactly one period per cycle and a run is reproducible for a seed. RPDO_k and
+  SYNC_{k+1} leave as one burst (one datagram per bus on ``hil_fast``). Missing TPDOs after
   ``reply_timeout`` trip; an injected controller overrun is *modelled* (handed to the
   deadline monitor, never spent), and the monitor judges that modelled compute time only.
 - :class:`RealtimePacer`: SYNC_k at the absolute ``CLOCK_MONOTONIC`` deadline t0 + kT
@@ -114,6 +115,7 @@ class LockstepPacer:
     def open_cycle(self, k: int, m: Master) -> CycleTimes | Trip:
         a = clock()
         m.sync()
+        m.flush()  # RPDO_{k-1} and SYNC_k: one datagram per bus (the burst opened below)
         if not m.collect():
             nodes, rt = m.missing_nodes(), m.reply_timeout
             return _no_reply(
@@ -126,6 +128,7 @@ class LockstepPacer:
                 f"{rt:.1f} s at t = {k * self.period:.4f} s",
             )
         m.heartbeat()
+        m.begin_burst()  # the step's RPDO_k waits for SYNC_{k+1} (any wait flushes it)
         return CycleTimes(a, a, a, clock() - a)
 
     def spend(self, extra_ns: int) -> None:

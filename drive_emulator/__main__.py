@@ -143,7 +143,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     realtime = cfg.mode == "realtime"
     sync_timeout = cfg.sync_timeout_periods * cfg.period if realtime else cfg.lockstep_watchdog
-    loop = EmulatorLoop(group, buses, sync_timeout=sync_timeout)
+    sync_spin = cfg.sync_spin_us * 1e-6 if realtime else 0.0
+    loop = EmulatorLoop(group, buses, sync_timeout=sync_timeout, sync_spin=sync_spin)
     log.info(
         "%d drives %s on %s, plant %s, ready",
         len(group.drives),

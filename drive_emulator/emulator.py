@@ -4,8 +4,12 @@
 SYNC cycle (docs/design.md §1.4): on SYNC_k every drive applies its latched RPDO, samples the
 plant at t_k and answers its TPDO; when every bus has seen SYNC_k the plant evolves
 over [t_k, t_k + T] under the applied torques (zero-order hold).
-:class:`EmulatorLoop` is the I/O edge: it receives from the buses, runs the wall-clock
-supervision (SYNC watchdog, heartbeat production and consumption) and sends.
+:class:`EmulatorLoop` is the I/O edge: it receives from the buses through one frame port
+each (:func:`hil.core.transport.port.open_port`, docs/design.md §10), runs the wall-clock
+supervision (SYNC watchdog, heartbeat production and consumption) and sends the answers
+to what it received at once as one burst per bus (a bus's TPDOs of one SYNC leave as
+one datagram on ``hil_fast``). In realtime it busy-polls for SYNC from ``sync_spin``
+before it is due (the period is the drives' 0x1006) instead of sleeping through it.
 
 Each received frame is routed once: :class:`DriveGroup` builds at start-up a table keyed by
 (bus, COB-ID) (docs/design.md §1.2) that names what the frame is and which drive consumes
@@ -16,7 +20,6 @@ from __future__ import annotations
 
 import enum
 import logging
-import select
 import signal
 import time
 from collections.abc import Callable, Sequence
@@ -27,9 +30,9 @@ import numpy as np
 
 from drive_emulator.drive import AxisUnits, EmulatedDrive, Frame
 from drive_emulator.plants.base import Plant, PlantTruth
-from hil.core.bus import to_message
 from hil.core.reports import DriveReport, EmulatorReport, PlantEventRecord
 from hil.core.telemetry.loop_publish import DriveTelemetry
+from hil.core.transport.port import open_port, wait_any
 from protocols import canopen as co
 from protocols.cia402 import State
 
@@ -414,11 +417,16 @@ class EmulatorLoop:
         idle_timeout: float = 30.0,
         startup_timeout: float = 300.0,
         exit_on_stop: bool = True,
+        sync_spin: float = 0.0,  # s before a SYNC is due to busy-poll for it; 0 = sleep
     ) -> None:
         if len(buses) != len(group.bus_nodes):
             raise ValueError(f"{len(buses)} buses for {len(group.bus_nodes)} node groups")
+        if not 0.0 <= sync_spin < 1.0:
+            raise ValueError(f"sync_spin {sync_spin!r} s: allowed 0 <= sync_spin < 1")
         self.group = group
         self.buses = list(buses)
+        self.ports = [open_port(b) for b in self.buses]
+        self.sync_spin = sync_spin
         self.sync_timeout = sync_timeout
         self.hb_timeout = heartbeat_consumer_timeout
         self.idle_timeout = idle_timeout
@@ -434,10 +442,12 @@ class EmulatorLoop:
         self._stop = True
 
     def _send(self, bus_index: int, frames: Sequence[Frame]) -> None:
-        bus = self.buses[bus_index]
-        fd = bus.protocol is can.CanProtocol.CAN_FD
+        """``frames`` on one bus, as one burst."""
+        port = self.ports[bus_index]
+        port.begin_burst()
         for can_id, data in frames:
-            bus.send(to_message(can_id, data, fd))
+            port.send(can_id, data)
+        port.flush()
 
     def _heartbeats(self) -> None:
         for b, nodes in enumerate(self.group.bus_nodes):
@@ -456,11 +466,7 @@ class EmulatorLoop:
             )
         for d in g.drives.values():
             d.nmt = co.NmtState.PRE_OPERATIONAL
-        try:
-            filenos = [b.fileno() for b in self.buses]
-            use_select = all(f >= 0 for f in filenos)
-        except NotImplementedError:
-            use_select = False
+        ports = self.ports
         hb_period = max(g.drives[n].od.get(0x1017) for n in g.drives) * 1e-3
         now = time.monotonic()
         next_hb = now + hb_period if hb_period > 0 else float("inf")
@@ -470,28 +476,40 @@ class EmulatorLoop:
         hb_lost = [False] * len(self.buses)
         last_frame = now
         heard = False
+        spin = self.sync_spin
+        first_node = next(iter(g.drives))
+        sync_due = float("inf")  # when the next SYNC is due (spin only), monotonic s
         while not self._stop:
             now = time.monotonic()
             timeout = max(0.0, min(next_hb - now, 0.05))
-            ready: list[int] = list(range(len(self.buses)))
-            if use_select:
-                r, _, _ = select.select(self.buses, [], [], timeout)
-                ready = [self.buses.index(b) for b in r]
-            for b in ready:
-                wait = 0.0 if use_select else min(timeout, 0.0005)
-                msg = self.buses[b].recv(wait)
-                while msg is not None:
-                    last_frame = time.monotonic()
-                    heard = True
-                    route, frames = g.dispatch(b, msg.arbitration_id, bytes(msg.data))
+            spin_s = 0.0
+            if spin > 0 and sync_due < now + timeout + spin:
+                if now >= sync_due - spin:  # in the window around the due SYNC: poll
+                    spin_s = max(0.0, sync_due + spin - now)
+                    timeout = max(timeout, spin_s)
+                else:  # sleep until the window opens
+                    timeout = max(0.0, sync_due - spin - now)
+            for b, frames in wait_any(ports, timeout, spin_s):
+                last_frame = time.monotonic()
+                heard = True
+                port = ports[b]
+                port.begin_burst()
+                for can_id, data in frames:
+                    route, out = g.dispatch(b, can_id, data)
                     if route is Route.SYNC:
                         last_sync[b] = last_frame
                         sync_lost[b] = False
+                        if spin > 0:
+                            period = g.drives[first_node].od.get(0x1006) * 1e-6
+                            sync_due = last_frame + period if period > 0 else float("inf")
                     elif route is Route.MASTER_HEARTBEAT:
                         last_master_hb[b] = last_frame
                         hb_lost[b] = False
-                    self._send(b, frames)
-                    msg = self.buses[b].recv(0.0)
+                    for can_id_out, data_out in out:
+                        port.send(can_id_out, data_out)
+                port.flush()
+            if spin > 0 and time.monotonic() > sync_due + spin:
+                sync_due = float("inf")  # late: sleep until it comes (the watchdog judges)
             now = time.monotonic()
             if now >= next_hb:
                 self._heartbeats()

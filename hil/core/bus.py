@@ -401,7 +401,7 @@ def make_bus(spec: BusSpec, can_filters: Sequence[dict[str, int]] | None = None)
             return LoopbackUdpMulticastBus(spec.channel, can_filters=filters, **kwargs)
         if interface in _BUILT_IN and interface not in can.VALID_INTERFACES:
             log.debug("bus: %s is not a registered python-can interface; built directly", interface)
-            return _BUILT_IN[interface](spec.channel, can_filters=filters, **kwargs)
+            return _BUILT_IN[interface](spec.channel, can_filters=filters, **kwargs)  # type: ignore[arg-type]
         return can.Bus(
             interface=interface,
             channel=spec.channel,

@@ -69,6 +69,8 @@ class RunConfig:
     busy_tail_us: int = 50  # realtime: busy-wait this long before each deadline
     stale_feedback_limit: int = 3  # realtime: cycles in a row without TPDO before no_reply
     sync_timeout_periods: float = 1.5  # realtime: drives' SYNC timeout (docs/design.md §1.5)
+    reply_spin_us: int = 150  # master: busy-poll this long for the TPDOs after SYNC, then sleep
+    sync_spin_us: int = 100  # realtime: the emulator busy-polls from this long before SYNC is due
     inject_overrun: str = ""  # fault injection "CYCLE:COUNT:EXTRA_US": compute made late
     faults: str = ""  # fault schedule: a TOML file, or "default" for the default campaign
     fault: str = ""  # the one entry of the schedule to inject ("" = every entry)
@@ -174,6 +176,9 @@ def validate(cfg: RunConfig) -> RunConfig:
         raise ConfigError("sync_timeout_periods", cfg.sync_timeout_periods, "> 1 period")
     if not 0 <= cfg.busy_tail_us < 1e6 / cfg.rate_hz:
         raise ConfigError("busy_tail_us", cfg.busy_tail_us, "0 .. one period in µs")
+    for name in ("reply_spin_us", "sync_spin_us"):
+        if not 0 <= getattr(cfg, name) < 1e6 / cfg.rate_hz:
+            raise ConfigError(name, getattr(cfg, name), "0 (sleep at once) .. one period in µs")
     if cfg.inject_overrun:
         overrun_spec(cfg)
     if cfg.brake_delay < 0:

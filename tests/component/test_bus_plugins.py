@@ -25,6 +25,7 @@ import pytest
 
 from hil.core.bus import BusSpec, LoopbackUdpMulticastBus, make_bus
 from hil.core.faults.bus import FaultyBus
+from hil.core.transport.fast_bus import FastUdpBus
 
 ROOT = Path(__file__).resolve().parents[2]
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
@@ -61,16 +62,20 @@ def hil_udp(udp_spec: BusSpec) -> Iterator[can.BusABC]:
         bus.shutdown()
 
 
-def test_pyproject_declares_both_interfaces_as_busabc_classes() -> None:
+def test_pyproject_declares_the_interfaces_as_busabc_classes() -> None:
     meta = tomllib.loads((ROOT / "pyproject.toml").read_text())
     points = meta["project"]["entry-points"]["can.interface"]
-    assert set(points) == {"hil_udp", "hil_faulty"}
+    assert set(points) == {"hil_udp", "hil_faulty", "hil_fast"}
     classes = {}
     for name, target in points.items():
         module, _, attr = target.partition(":")
         classes[name] = getattr(import_module(module), attr)
         assert issubclass(classes[name], can.BusABC)
-    assert classes == {"hil_udp": LoopbackUdpMulticastBus, "hil_faulty": FaultyBus}
+    assert classes == {
+        "hil_udp": LoopbackUdpMulticastBus,
+        "hil_faulty": FaultyBus,
+        "hil_fast": FastUdpBus,
+    }
 
 
 @registered

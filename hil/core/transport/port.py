@@ -48,8 +48,6 @@ _monotonic = time.monotonic
 class FramePort(Protocol):
     """One bus as ``(can_id, data)`` frames (see the module docstring)."""
 
-    bus: can.BusABC
-
     def fileno(self) -> int: ...
 
     def send(self, can_id: int, data: bytes) -> None: ...
@@ -136,8 +134,7 @@ class NativePort:
 
     def drain(self) -> list[Frame]:
         out = self._carry
-        if out:
-            self._carry = []
+        self._carry = []
         read = self.bus.read_datagram
         data = read(False)
         while data is not None:
@@ -305,7 +302,7 @@ def _can_id(msg: can.Message) -> int:
     return msg.arbitration_id | (cn.EFF_FLAG if msg.is_extended_id else 0)
 
 
-def open_port(bus: can.BusABC) -> NativePort | SocketCanPort | GenericPort:
+def open_port(bus: can.BusABC) -> FramePort:
     """The fastest :class:`FramePort` for ``bus`` (see the module docstring)."""
     if isinstance(bus, FastUdpBus):
         return NativePort(bus)
