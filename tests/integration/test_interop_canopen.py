@@ -20,9 +20,11 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import can
 import canopen
 import pytest
 from canopen.sdo.exceptions import SdoAbortedError
@@ -40,19 +42,26 @@ WATCHDOG_S = 30.0 if VM else 2.0  # the slow guest must not trip the drives' SYN
 
 @contextlib.contextmanager
 def canopen_and_drives(
-    spec: BusSpec, tmp_path: Path, watchdog: float = WATCHDOG_S
+    spec: BusSpec, tmp_path: Path, watchdog: float = WATCHDOG_S, by_name: bool = False
 ) -> Iterator[dict[str, Any]]:
     """A canopen network on ``spec``, with ``python -m drive_emulator`` serving demo2
     (nodes 1 and 2) on it; the EDS of node 1 exported from the same object dictionary
-    the emulator builds. (Also used by tests/vcan with ``socketcan:vcan0``.)"""
+    the emulator builds. (Also used by tests/vcan with ``socketcan:vcan0``.)
+
+    ``by_name``: canopen opens the bus itself, ``Network().connect(interface=...,
+    channel=...)``, through python-can's interface registry (``hil_fast`` specs)."""
     cfg = resolve(
         RunConfig(robot="demo2", buses=(str(spec),), record=False, lockstep_watchdog=watchdog)
     )
     (tmp_path / "run.json").write_text(cfg.to_json())
     eds = tmp_path / "drive1.eds"
     eds.write_text(build_group(cfg).drives[NODE].od.to_eds())
-    network = canopen.Network(make_bus(spec))
-    network.connect()  # with a bus given: only starts canopen's notifier on it
+    if by_name:
+        network = canopen.Network()
+        network.connect(interface=spec.interface, channel=f"{spec.channel}:{spec.port}", fd=True)
+    else:
+        network = canopen.Network(make_bus(spec))
+        network.connect()  # with a bus given: only starts canopen's notifier on it
     node = canopen.BaseNode402(NODE, str(eds))
     network.add_node(node)
     if VM:  # canopen's timeouts (0.2-0.8 s) are tight for the emulated guest
@@ -84,9 +93,19 @@ def canopen_and_drives(
             network.disconnect()
 
 
-@pytest.fixture
-def drive_process(udp_spec: BusSpec, tmp_path: Path) -> Iterator[dict[str, Any]]:
-    with canopen_and_drives(udp_spec, tmp_path) as ctx:
+@pytest.fixture(params=["udp_multicast", "hil_fast", "hil_fast by name"])
+def drive_process(
+    request: pytest.FixtureRequest, udp_spec: BusSpec, tmp_path: Path
+) -> Iterator[dict[str, Any]]:
+    """The drive emulator and a canopen master on python-can's msgpack multicast, on
+    hil_fast built by make_bus, and on hil_fast opened by canopen through python-can's
+    registry (needs the installed metadata: pip install -e . renews it)."""
+    kind: str = request.param
+    by_name = kind.endswith("by name")
+    if by_name and "hil_fast" not in can.VALID_INTERFACES:
+        pytest.skip("hil_fast not in the installed metadata (pip install -e . renews it)")
+    spec = replace(udp_spec, interface=kind.split()[0])
+    with canopen_and_drives(spec, tmp_path, by_name=by_name) as ctx:
         yield ctx
 
 
