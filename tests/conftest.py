@@ -1,4 +1,5 @@
-"""Shared fixtures: a fresh loopback multicast bus spec per test, so tests never cross-talk."""
+"""Shared fixtures: a fresh loopback multicast bus spec per test (python-can's msgpack
+``udp_multicast`` and the default ``hil_fast``), so tests never cross-talk."""
 
 from __future__ import annotations
 
@@ -13,3 +14,9 @@ from hil.core.bus import BusSpec, fresh_multicast_group
 def udp_spec() -> BusSpec:
     rng = random.Random()
     return BusSpec("udp_multicast", fresh_multicast_group(rng), port=rng.randrange(40000, 60000))
+
+
+@pytest.fixture
+def fast_spec() -> BusSpec:
+    rng = random.Random()
+    return BusSpec("hil_fast", fresh_multicast_group(rng), port=rng.randrange(40000, 60000))

@@ -8,7 +8,6 @@ documented bytes and are heard; the master sends a bus's RPDOs and SYNC as one d
 from __future__ import annotations
 
 import logging
-import random
 import socket
 import time
 from collections.abc import Callable, Iterator
@@ -19,7 +18,7 @@ import pytest
 
 from controller_rt.master import Master
 from hil.core import bus as hbus
-from hil.core.bus import BusSpec, derive_specs, fresh_multicast_group, make_bus, parse_bus_spec
+from hil.core.bus import BusSpec, derive_specs, make_bus, parse_bus_spec
 from hil.core.faults.bus import FaultyBus
 from hil.core.transport.fast_bus import FastUdpBus
 from hil.core.transport.frames import FD_LENGTHS
@@ -27,12 +26,6 @@ from hil.core.transport.port import GenericPort, NativePort, open_port, wait_any
 from protocols import cannelloni as cn
 
 WAIT = 5.0  # s: a wait that succeeds returns at once
-
-
-@pytest.fixture
-def fast_spec() -> BusSpec:
-    rng = random.Random()
-    return BusSpec("hil_fast", fresh_multicast_group(rng), port=rng.randrange(40000, 60000))
 
 
 @pytest.fixture

@@ -1,4 +1,5 @@
-"""The drive emulator and the controller as two real processes over udp_multicast."""
+"""The drive emulator and the controller as two real processes over hil_fast, the default
+bus without SocketCAN (and the full run once over python-can's udp_multicast too)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from hil.apps.run import launch
 from hil.core.bus import BusSpec
@@ -18,8 +20,12 @@ def cfg_for(spec: BusSpec, **kw: object) -> RunConfig:
     return RunConfig(robot="demo2", buses=(str(spec),), **kw)  # type: ignore[arg-type]
 
 
-def test_2000_cycles_reach_operation_enabled_and_track(udp_spec: BusSpec, tmp_path: Path) -> None:
-    out = launch(cfg_for(udp_spec, duration=1.0), tmp_path)
+@pytest.mark.parametrize("interface", ["hil_fast", "udp_multicast"])
+def test_2000_cycles_reach_operation_enabled_and_track(
+    interface: str, fast_spec: BusSpec, udp_spec: BusSpec, tmp_path: Path
+) -> None:
+    spec = fast_spec if interface == "hil_fast" else udp_spec
+    out = launch(cfg_for(spec, duration=1.0), tmp_path)
     assert out.status == 0, out.message
     r, d = out.result, out.drives
     assert r is not None and d is not None
@@ -37,9 +43,9 @@ def test_2000_cycles_reach_operation_enabled_and_track(udp_spec: BusSpec, tmp_pa
     assert max(r.max_abs_axis) < 30e-6
 
 
-def test_load_step_past_the_motor_limit_fault_stops(udp_spec: BusSpec, tmp_path: Path) -> None:
+def test_load_step_past_the_motor_limit_fault_stops(fast_spec: BusSpec, tmp_path: Path) -> None:
     # 5 kN down on the vertical axis: more than the 6 N·m motor can hold (3.8 kN)
-    cfg = cfg_for(udp_spec, duration=2.0, load_step=LoadStep(0.5, 1, -5000.0))
+    cfg = cfg_for(fast_spec, duration=2.0, load_step=LoadStep(0.5, 1, -5000.0))
     out = launch(cfg, tmp_path)
     assert out.status == 3
     r, d = out.result, out.drives
@@ -56,11 +62,11 @@ def test_load_step_past_the_motor_limit_fault_stops(udp_spec: BusSpec, tmp_path:
 
 
 def test_two_lockstep_runs_with_the_same_seed_are_identical(
-    udp_spec: BusSpec, tmp_path: Path
+    fast_spec: BusSpec, tmp_path: Path
 ) -> None:
     runs = []
     for i in range(2):
-        out = launch(cfg_for(udp_spec, duration=0.5, seed=7, run_id=f"det{i}"), tmp_path / str(i))
+        out = launch(cfg_for(fast_spec, duration=0.5, seed=7, run_id=f"det{i}"), tmp_path / str(i))
         assert out.status == 0, out.message
         runs.append(np.load(tmp_path / str(i) / "samples.npz"))
     for key in ("q", "qdot", "torque", "statusword", "q_d"):
