@@ -106,5 +106,31 @@ def decode(buf: bytes) -> list[WireFrame]:
 
 
 def decode_pairs(buf: bytes) -> list[tuple[int, bytes]]:
-    """The frames of one datagram as ``(can_id, data)`` only (the hot path's shape)."""
-    return [(c, d) for c, d, _, _ in decode(buf)]
+    """The frames of one datagram as ``(can_id, data)`` only (the hot path's shape);
+    raises :class:`CannelloniError` as :func:`decode` does."""
+    size = len(buf)
+    if size < HEADER_SIZE or buf[0] != VERSION or buf[1] != OP_DATA:
+        decode(buf)  # raises, naming what is wrong
+    count = (buf[3] << 8) | buf[4]
+    out: list[tuple[int, bytes]] = []
+    pos = HEADER_SIZE
+    unpack_id = _ID.unpack_from
+    try:
+        for _ in range(count):
+            ln = buf[pos + 4]
+            start = pos + 5
+            if ln & FD_BIT:
+                ln &= 0x7F
+                start += 1
+            end = start + ln
+            if end > size:
+                break
+            out.append((unpack_id(buf, pos)[0], buf[start:end]))
+            pos = end
+        else:
+            if pos == size:
+                return out
+    except (IndexError, struct.error):
+        pass
+    decode(buf)  # raises, naming what is wrong
+    raise CannelloniError("malformed datagram")  # not reached: decode raised

@@ -57,9 +57,10 @@ def test_sequence_number_wraps_at_256() -> None:
         (b"\x02\x00\x00\x00\x00\xff", "1 bytes after the 0 frames"),
     ],
 )
-def test_malformed_datagrams_are_refused_with_the_reason(buf: bytes, what: str) -> None:
+@pytest.mark.parametrize("decode", [cn.decode, cn.decode_pairs])
+def test_malformed_datagrams_are_refused_with_the_reason(buf: bytes, what: str, decode) -> None:
     with pytest.raises(cn.CannelloniError, match=what):
-        cn.decode(buf)
+        decode(buf)
 
 
 def test_too_long_frames_are_refused() -> None:
