@@ -32,7 +32,7 @@ from enum import Enum
 import can
 import numpy as np
 
-from hil.core.transport.port import open_port, wait_any
+from hil.core.transport.port import SpinGate, open_port, wait_any
 from protocols import canopen as co
 from protocols import sdo
 from protocols.cia402 import State, state_from_statusword
@@ -282,7 +282,8 @@ class Master:
     a :class:`MasterCore` (``self.core``).
 
     ``reply_spin`` (s): how long a wait for a reply that is due (the TPDOs after SYNC)
-    busy-polls before it sleeps; a sleeping receiver wakes tens of µs late.
+    busy-polls before it sleeps; a sleeping receiver wakes tens of µs late. No spin while
+    the machine is oversubscribed (:class:`hil.core.transport.port.SpinGate`).
     """
 
     def __init__(
@@ -305,6 +306,7 @@ class Master:
         self.reply_timeout = reply_timeout
         self.heartbeat_period = heartbeat_period
         self.reply_spin = reply_spin
+        self._spin_gate = SpinGate()
         self._next_hb = 0.0
         self.ports = [open_port(b) for b in self.buses]
         self._burst = False
@@ -472,7 +474,8 @@ class Master:
         """Receive TPDO_k of every drive; False if ``deadline`` (monotonic) passed first."""
         now = time.monotonic()
         end = deadline if deadline is not None else now + self.reply_timeout
-        spin_until = now + self.reply_spin
+        spin = self.reply_spin if self.reply_spin > 0 and self._spin_gate.open() else 0.0
+        spin_until = now + spin
         core = self.core
         while not core.complete:
             # past the deadline, still take what is already queued: a process that was

@@ -9,7 +9,8 @@ each (:func:`hil.core.transport.port.open_port`, docs/design.md §10), runs the 
 supervision (SYNC watchdog, heartbeat production and consumption) and sends the answers
 to what it received at once as one burst per bus (a bus's TPDOs of one SYNC leave as
 one datagram on ``hil_fast``). In realtime it busy-polls for SYNC from ``sync_spin``
-before it is due (the period is the drives' 0x1006) instead of sleeping through it.
+before it is due (the period is the drives' 0x1006) instead of sleeping through it, unless
+the machine is oversubscribed (:class:`hil.core.transport.port.SpinGate`).
 
 Each received frame is routed once: :class:`DriveGroup` builds at start-up a table keyed by
 (bus, COB-ID) (docs/design.md §1.2) that names what the frame is and which drive consumes
@@ -32,7 +33,7 @@ from drive_emulator.drive import AxisUnits, EmulatedDrive, Frame
 from drive_emulator.plants.base import Plant, PlantTruth
 from hil.core.reports import DriveReport, EmulatorReport, PlantEventRecord
 from hil.core.telemetry.loop_publish import DriveTelemetry
-from hil.core.transport.port import open_port, wait_any
+from hil.core.transport.port import SpinGate, open_port, wait_any
 from protocols import canopen as co
 from protocols.cia402 import State
 
@@ -477,13 +478,14 @@ class EmulatorLoop:
         last_frame = now
         heard = False
         spin = self.sync_spin
+        gate = SpinGate()
         first_node = next(iter(g.drives))
         sync_due = float("inf")  # when the next SYNC is due (spin only), monotonic s
         while not self._stop:
             now = time.monotonic()
             timeout = max(0.0, min(next_hb - now, 0.05))
             spin_s = 0.0
-            if spin > 0 and sync_due < now + timeout + spin:
+            if spin > 0 and sync_due < now + timeout + spin and gate.open():
                 if now >= sync_due - spin:  # in the window around the due SYNC: poll
                     spin_s = max(0.0, sync_due + spin - now)
                     timeout = max(timeout, spin_s)

@@ -25,6 +25,7 @@ Extended (29-bit) identifiers carry the ``CAN_EFF_FLAG`` (bit 31) in ``can_id``,
 from __future__ import annotations
 
 import logging
+import os
 import select
 import socket
 import struct
@@ -43,6 +44,9 @@ log = logging.getLogger(__name__)
 
 Frame = tuple[int, bytes]
 _monotonic = time.monotonic
+# a busy-poll gives the CPU to any other runnable task between two polls: on a core of
+# its own it costs one syscall per poll, on a shared one it does not starve the peer
+_yield = getattr(os, "sched_yield", lambda: None)
 
 
 class FramePort(Protocol):
@@ -61,6 +65,35 @@ class FramePort(Protocol):
     def drain(self) -> list[Frame]: ...
 
 
+class SpinGate:
+    """Whether busy-polling pays on this machine now: not when the runnable tasks
+    outnumber the CPUs this process may use (1-minute load average, read at most once a
+    second). On an oversubscribed machine a spinning receiver takes the CPU its peer needs
+    to answer, and a sleeper is woken sooner than a spinner gets its turn back."""
+
+    def __init__(self, period_s: float = 1.0) -> None:
+        self.period_s = period_s
+        self._next = 0.0
+        self._open = True
+        try:
+            self.cpus = len(os.sched_getaffinity(0))
+        except (AttributeError, OSError):
+            self.cpus = os.cpu_count() or 1
+
+    def open(self) -> bool:
+        now = _monotonic()
+        if now >= self._next:
+            self._next = now + self.period_s
+            try:
+                was, self._open = self._open, os.getloadavg()[0] < self.cpus
+            except OSError:
+                return self._open
+            if was != self._open:
+                log.debug("busy-polling %s (load %.1f on %d CPUs)",
+                          "on" if self._open else "off", os.getloadavg()[0], self.cpus)  # fmt: skip
+        return self._open
+
+
 def _spin_then_block(port: FramePort, timeout_s: float, spin_s: float) -> list[Frame]:
     """The shared body of ``recv`` for ports with a file descriptor."""
     out = port.drain()
@@ -74,6 +107,7 @@ def _spin_then_block(port: FramePort, timeout_s: float, spin_s: float) -> list[F
             out = drain()
             if out:
                 return out
+            _yield()
     fd = port.fileno()
     while True:
         left = start + timeout_s - _monotonic()
@@ -333,6 +367,7 @@ def wait_any(
             out = [(i, f) for i, p in enumerate(ports) if (f := p.drain())]
             if out:
                 return out
+            _yield()
     fds = [p.fileno() for p in ports]
     if all(fd >= 0 for fd in fds):
         while True:
