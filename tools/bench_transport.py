@@ -172,26 +172,32 @@ def socketcan_per_frame(channel: str, n: int) -> None:
         tx_bus, rx_bus = make_bus(s), make_bus(s)
         try:
             sender = send(tx_bus)
-            t0 = time.process_time()
-            for _ in range(n):
-                sender()
-            t_send = time.process_time() - t0
+            port = open_port(rx_bus) if raw_rx else None
+            t_send = t_recv = 0.0
             got = 0
-            t0 = time.process_time()
-            if raw_rx:
-                port = open_port(rx_bus)
-                while got < n:
-                    frames = port.recv(1.0)
-                    if not frames:
+            chunk = 50  # a vcan receive queue holds a few hundred frames: never overflow it
+            for _ in range(n // chunk):
+                t0 = time.process_time()
+                for _ in range(chunk):
+                    sender()
+                t1 = time.process_time()
+                want = got + chunk
+                while got < want:
+                    if port is not None:
+                        frames = port.recv(1.0)
+                        if not frames:
+                            break
+                        got += len(frames)
+                    elif rx_bus.recv(1.0) is not None:
+                        got += 1
+                    else:
                         break
-                    got += len(frames)
-            else:
-                while got < n and rx_bus.recv(1.0) is not None:
-                    got += 1
-            t_recv = time.process_time() - t0
+                t_send += t1 - t0
+                t_recv += time.process_time() - t1
+            sent = n - n % chunk
             print(
-                f"  {label:<28} send {t_send / n * 1e6:6.2f} us/frame   "
-                f"recv {t_recv / max(got, 1) * 1e6:6.2f} us/frame   ({got}/{n} received)"
+                f"  {label:<28} send {t_send / sent * 1e6:6.2f} us/frame   "
+                f"recv {t_recv / max(got, 1) * 1e6:6.2f} us/frame   ({got}/{sent} received)"
             )
         finally:
             tx_bus.shutdown()
