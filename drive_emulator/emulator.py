@@ -3,7 +3,11 @@
 :class:`DriveGroup` is the pure core: frames in, frames out, the plant stepped once per
 SYNC cycle (docs/design.md §1.4): on SYNC_k every drive applies its latched RPDO, samples the
 plant at t_k and answers its TPDO; when every bus has seen SYNC_k the plant evolves
-over [t_k, t_k + T] under the applied torques (zero-order hold).
+over [t_k, t_k + T] under the applied torques (zero-order hold). That step is left due
+(:attr:`DriveGroup.step_due`) until the I/O edge has sent every bus's TPDOs and calls
+:meth:`DriveGroup.step_pending`, so the plant runs while the controller computes; any
+frame or reaction handled before then runs it first, so nothing can change the drives
+between the last SYNC_k and the step.
 :class:`EmulatorLoop` is the I/O edge: it receives from the buses through one frame port
 each (:func:`hil.core.transport.port.open_port`, docs/design.md §10), runs the wall-clock
 supervision (SYNC watchdog, heartbeat production and consumption) and sends the answers
@@ -31,6 +35,7 @@ import numpy as np
 
 from drive_emulator.drive import AxisUnits, EmulatedDrive, Frame
 from drive_emulator.plants.base import Plant, PlantTruth
+from drive_emulator.truth_log import TruthLog
 from hil.core.reports import DriveReport, EmulatorReport, PlantEventRecord
 from hil.core.telemetry.loop_publish import DriveTelemetry
 from hil.core.transport.port import SpinGate, open_port, wait_any
@@ -90,6 +95,7 @@ class DriveGroup:
         telemetry: DriveTelemetry | None = None,
         sensor_faults: Sequence[SensorFault] = (),
         seed: int = 0,
+        truth_spill: str | None = None,
     ) -> None:
         nodes = [n for group in bus_nodes for n in group]
         if len(nodes) != plant.n_axes:
@@ -120,7 +126,8 @@ class DriveGroup:
         self.counters = GroupCounters()
         self.cycle = 0
         self._synced = [False] * len(self.bus_nodes)
-        self._sample: tuple[np.ndarray, np.ndarray] | None = None
+        self.step_due = False  # every bus has seen SYNC_k; the plant step waits for the send
+        self._sample: tuple[list[float], list[float]] | None = None
         self._truth: PlantTruth | None = None
         self._events = sorted(events, key=lambda e: e[0])
         self.telemetry = telemetry
@@ -132,10 +139,16 @@ class DriveGroup:
         self._seen_emcy = dict.fromkeys(nodes, 0)
         self.events_fired: list[tuple[float, str]] = []
         self.ever_operational = False
-        # ground truth per cycle (time, true q, and the pose where the plant has one)
-        self.truth_t: list[float] = []
-        self.truth_q: list[np.ndarray] = []
-        self.truth_pose: list[np.ndarray] = []
+        # ground truth per cycle (time, true q, and the pose where the plant has one),
+        # bounded in memory (spilled to ``truth_spill`` block by block)
+        self.truth_log = TruthLog(
+            plant.n_axes, plant.truth().pose is not None, spill_path=truth_spill
+        )
+        # the hot path's tables: (drive, axis) per bus and for the whole plant
+        self._bus_drives = [[(self.drives[n], self.axis_of[n]) for n in g] for g in self.bus_nodes]
+        self._all_drives = [(d, self.axis_of[n]) for n, d in self.drives.items()]
+        self._torques = np.zeros(plant.n_axes)
+        self._brake = np.zeros(plant.n_axes, dtype=bool)
         self._routes = self._dispatch_table(nodes)
         # NMT target (0 = all) -> the drives of each bus it addresses, in bus order
         self._nmt_targets: list[dict[int, list[EmulatedDrive]]] = [
@@ -184,14 +197,19 @@ class DriveGroup:
         return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(ids)]
 
     def handle(self, bus_index: int, can_id: int, data: bytes) -> list[Frame]:
-        """Frames to send on ``bus_index`` in answer to one received frame."""
-        return self.dispatch(bus_index, can_id, data)[1]
+        """Frames to send on ``bus_index`` in answer to one received frame, the cycle's
+        plant step included (for callers that are their own I/O edge, e.g. tests)."""
+        frames = self.dispatch(bus_index, can_id, data)[1]
+        self.step_pending()
+        return frames
 
     def dispatch(
         self, bus_index: int, can_id: int, data: bytes
     ) -> tuple[Route | None, list[Frame]]:
         """Route one received frame with one lookup: (what it was, None if unknown; the
         frames to send on ``bus_index`` in answer)."""
+        if self.step_due:  # the edge did not step after the send: step before anything else
+            self.step_pending()
         route, drive = self._routes.get((bus_index, can_id), (None, None))
         if route is Route.SYNC:
             return route, self._on_sync(bus_index)
@@ -239,8 +257,9 @@ class DriveGroup:
            (encoder with the injected sensor faults, and the ground truth);
         3. each drive of this bus applies its latched RPDO, samples its axis and
            answers its TPDO(s);
-        4. once every bus has seen SYNC_k: publish the cycle, then the plant evolves
-           over [t_k, t_k + T] under the applied torques (zero-order hold).
+        4. once every bus has seen SYNC_k the cycle is due (:attr:`step_due`): once the
+           TPDOs are out, :meth:`step_pending` publishes it and the plant evolves over
+           [t_k, t_k + T] under the applied torques (zero-order hold).
         """
         if self._synced[bus_index]:  # 0.
             self._step_plant()
@@ -254,36 +273,39 @@ class DriveGroup:
             log.info("plant event at t=%.4f s: %s", t, what)
         if self._sample is None:  # 2.
             s = self.plant.measure()
-            self._sample = (self._faulty(t, s.q), s.qdot)
+            self._sample = (self._faulty(t, s.q).tolist(), s.qdot.tolist())
             truth = self._truth = self.plant.truth()
-            self.truth_t.append(t)
-            self.truth_q.append(truth.q)
-            if truth.pose is not None:
-                self.truth_pose.append(truth.pose)
+            self.truth_log.append(t, truth.q, truth.pose)
         q, qdot = self._sample
         out: list[Frame] = []
-        for n in self.bus_nodes[bus_index]:  # 3.
-            a = self.axis_of[n]
-            out += self.drives[n].on_sync(t, float(q[a]), float(qdot[a]))
+        for d, a in self._bus_drives[bus_index]:  # 3.
+            out += d.on_sync(t, q[a], qdot[a])
         self._synced[bus_index] = True
         if all(self._synced):  # 4.
-            self._step_plant()
+            self.step_due = True
         return out
+
+    def step_pending(self) -> None:
+        """Step 4 of :meth:`_on_sync` if it is due (call after sending the TPDOs)."""
+        if self.step_due:
+            self.step_due = False
+            self._step_plant()
 
     def _step_plant(self) -> None:
         """Step 4 of :meth:`_on_sync`: publish cycle k, step the plant to t_{k+1}."""
+        self.step_due = False
         if self.telemetry is not None:
             self._publish()
-        torques = np.zeros(self.plant.n_axes)
-        brake = np.zeros(self.plant.n_axes, dtype=bool)
-        for n, d in self.drives.items():
-            a = self.axis_of[n]
+        torques, brake = self._torques, self._brake
+        for d, a in self._all_drives:
             torques[a] = d.torque
             brake[a] = d.brake_engaged
         self.plant.step(torques, self.period, brake)
         self.cycle += 1
         self.counters.cycles += 1
-        self._synced = [False] * len(self._synced)
+        synced = self._synced
+        for b in range(len(synced)):
+            synced[b] = False
         self._sample = None
         self._truth = None
 
@@ -304,10 +326,8 @@ class DriveGroup:
         return q
 
     def truth_arrays(self) -> dict[str, np.ndarray]:
-        out = {"t": np.array(self.truth_t), "q": np.array(self.truth_q)}
-        if self.truth_pose:
-            out["pose"] = np.array(self.truth_pose)
-        return out
+        """The ground truth of every cycle so far: t (N,), q (N, axes), pose (N, 6)."""
+        return self.truth_log.arrays()
 
     def _publish(self) -> None:
         """Every drive's state and the plant's truth at t_k, and what changed (events)."""
@@ -350,6 +370,7 @@ class DriveGroup:
 
     def comm_loss(self, code: int, bus_index: int | None = None) -> list[tuple[int, Frame]]:
         """Apply a communication-loss reaction to every drive (of one bus)."""
+        self.step_pending()
         out = []
         for b, nodes in enumerate(self.bus_nodes):
             if bus_index is not None and b != bus_index:
@@ -376,6 +397,7 @@ class DriveGroup:
 
     def report(self) -> EmulatorReport:
         """The end-of-run report (``drives.json``); the process adds its loop's figures."""
+        self.step_pending()
         truth = self.plant.truth()
         return EmulatorReport(
             cycles=self.cycle,
@@ -510,6 +532,7 @@ class EmulatorLoop:
                     for can_id_out, data_out in out:
                         port.send(can_id_out, data_out)
                 port.flush()
+            g.step_pending()  # every TPDO of this wake-up is out: the plant overlaps the master
             if spin > 0 and time.monotonic() > sync_due + spin:
                 sync_due = float("inf")  # late: sleep until it comes (the watchdog judges)
             now = time.monotonic()
