@@ -133,6 +133,12 @@ class HexapodKinematics:
         self._A_l = self.A.tolist()
         self._B_l = self.B.tolist()
         self.cond_limit = params.cond_limit
+        # the compiled FK's preallocated inputs and scratch (see _fk_kernel_py)
+        self.compiled_fk = _fk_kernel is not None
+        self._A6 = np.ascontiguousarray(self.A, dtype=float)
+        self._B6 = np.ascontiguousarray(self.B, dtype=float)
+        self._fk_q = np.zeros(6)
+        self._fk_work = (np.zeros((6, 14)), np.zeros(6, dtype=np.int64))
 
     # -- kinematics ----------------------------------------------------------------------
     def home_pose(self) -> np.ndarray:
@@ -309,10 +315,31 @@ class HexapodKinematics:
         (simplified Newton) and refactoring otherwise. Stops when max|q(X) − q| < ``tol``
         (m); from the previous servo sample that takes 2 iterations.
 
+        With numba importable this runs as one compiled kernel on preallocated scratch
+        (``_fk_kernel_py``: the same steps, agreeing with :meth:`_fk_python` to well
+        below 1e-12 m, a few µs instead of ~60); any iterate it cannot finish on (no
+        convergence, the singularity guard) is redone by the Python path, which raises.
+        The scratch is per instance: one thread at a time per kinematics object.
+
         Raises:
             SingularPoseError: cond(J) exceeds ``params.cond_limit`` at an iterate, or
                 no convergence within ``iterations``.
         """
+        kernel = _fk_kernel if self.compiled_fk else None
+        if kernel is not None:
+            X = np.array(X0, dtype=float)
+            qa = self._fk_q
+            qa[:] = q
+            if (
+                kernel(qa, X, self._A6, self._B6, iterations, tol, self.cond_limit, *self._fk_work)
+                == FK_OK
+            ):
+                return X
+            # not converged or near-singular: the Python path decides (and names the error)
+        return self._fk_python(q, X0, iterations, tol)
+
+    def _fk_python(self, q: np.ndarray, X0: np.ndarray, iterations: int, tol: float) -> np.ndarray:
+        """:meth:`fk` in Python with LAPACK (the reference the compiled kernel matches)."""
         X = np.array(X0, dtype=float)
         qm = [float(v) for v in q]
         err = prev_err = math.inf
@@ -387,3 +414,186 @@ class HexapodKinematics:
         """cond(J(X)) (2-norm)."""
         s = np.linalg.svd(self.jacobian(X), compute_uv=False)
         return float(s[0] / s[-1]) if s[-1] > 0 else math.inf
+
+
+# -- compiled forward kinematics ------------------------------------------------------------
+# The servo-cycle FK (docs/design.md §2.1, §3) as one numba kernel over preallocated arrays:
+# the same simplified Newton as HexapodKinematics.fk, step for step (the same iteration
+# rule, residual order of operations and tolerance), with a 6×6 LU by partial pivoting in
+# place of LAPACK's. Its singularity guard is the *exact* 1-norm condition number
+# ‖A‖₁‖A⁻¹‖₁, which bounds LAPACK's estimate from above; whenever the kernel does not
+# return a converged pose (no convergence, a zero pivot, the guard) the Python path runs
+# from X0 again and decides, so errors and their messages are the Python path's. numba is
+# optional: without it every call takes the Python path.
+
+FK_OK, FK_NO_CONVERGENCE, FK_GUARD = 0, 1, 2
+
+
+def _fk_kernel_py(
+    q: np.ndarray,
+    X: np.ndarray,
+    A: np.ndarray,
+    B: np.ndarray,
+    iterations: int,
+    tol: float,
+    cond_limit: float,
+    work: np.ndarray,
+    piv: np.ndarray,
+) -> int:
+    """Newton FK in place on ``X`` (6,) for leg lengths ``q``; returns an FK_* status.
+
+    ``work`` is (6, 14) scratch: the LU of ∂q/∂X (cols 0-5), the Jacobian rows
+    [S_i, b_i × S_i] (6-11), the residual (12) and a solve's right-hand side (13);
+    ``piv`` (6,) int64 holds the LU's row swaps. Nothing is allocated.
+    """
+    lu = work[:, 0:6]
+    inv = work[:, 6:12]
+    r = work[:, 12]
+    prev_err = np.inf
+    have_lu = False
+    for it in range(iterations + 1):
+        cf, sf = math.cos(X[3]), math.sin(X[3])
+        ct, st = math.cos(X[4]), math.sin(X[4])
+        cp, sp = math.cos(X[5]), math.sin(X[5])
+        r00, r01 = cp * ct, cp * st * sf - sp * cf
+        r10, r11 = sp * ct, sp * st * sf + cp * cf
+        r20, r21 = -st, ct * sf
+        px, py, pz = X[0], X[1], X[2]
+        need_rows = not have_lu
+        err = 0.0
+        for i in range(6):
+            ax, ay, bx0, by0 = A[i, 0], A[i, 1], B[i, 0], B[i, 1]
+            if need_rows:  # leg_state's order of operations (HexapodKinematics._kin)
+                bx = r00 * bx0 + r01 * by0
+                by = r10 * bx0 + r11 * by0
+                bz = r20 * bx0 + r21 * by0
+                lx, ly, lz = px + bx - ax, py + by - ay, pz + bz
+                qi = math.sqrt(lx * lx + ly * ly + lz * lz)
+                iq = 1.0 / qi
+                sx, sy, sz = lx * iq, ly * iq, lz * iq
+                inv[i, 0], inv[i, 1], inv[i, 2] = sx, sy, sz
+                inv[i, 3] = by * sz - bz * sy
+                inv[i, 4] = bz * sx - bx * sz
+                inv[i, 5] = bx * sy - by * sx
+            else:  # HexapodKinematics._ik_list's order of operations
+                lx = px + r00 * bx0 + r01 * by0 - ax
+                ly = py + r10 * bx0 + r11 * by0 - ay
+                lz = pz + r20 * bx0 + r21 * by0
+                qi = math.sqrt(lx * lx + ly * ly + lz * lz)
+            d = q[i] - qi
+            r[i] = d
+            if abs(d) > err:
+                err = abs(d)
+        if err < tol:
+            return FK_OK
+        if it == iterations:
+            break
+        if have_lu and err > 1e-3 * prev_err:
+            have_lu = False  # far from the solution: refresh the Jacobian, full Newton
+            for i in range(6):
+                ax, ay, bx0, by0 = A[i, 0], A[i, 1], B[i, 0], B[i, 1]
+                bx = r00 * bx0 + r01 * by0
+                by = r10 * bx0 + r11 * by0
+                bz = r20 * bx0 + r21 * by0
+                lx, ly, lz = px + bx - ax, py + by - ay, pz + bz
+                iq = 1.0 / math.sqrt(lx * lx + ly * ly + lz * lz)
+                sx, sy, sz = lx * iq, ly * iq, lz * iq
+                inv[i, 0], inv[i, 1], inv[i, 2] = sx, sy, sz
+                inv[i, 3] = by * sz - bz * sy
+                inv[i, 4] = bz * sx - bx * sz
+                inv[i, 5] = bx * sy - by * sx
+        if not have_lu:
+            # ∂q/∂X = J·blkdiag(I, E(η)) (HexapodKinematics._fk_factor), rows in `inv`
+            e00, e01 = cp * ct, -sp
+            e10, e11 = sp * ct, cp
+            e20 = -st
+            anorm = 0.0
+            for i in range(6):
+                j3, j4, j5 = inv[i, 3], inv[i, 4], inv[i, 5]
+                lu[i, 0], lu[i, 1], lu[i, 2] = inv[i, 0], inv[i, 1], inv[i, 2]
+                lu[i, 3] = j3 * e00 + j4 * e10 + j5 * e20
+                lu[i, 4] = j3 * e01 + j4 * e11 + j5 * 0.0
+                lu[i, 5] = j5 + j3 * 0.0 + j4 * 0.0
+            for j in range(6):
+                s = 0.0
+                for i in range(6):
+                    s += abs(lu[i, j])
+                if s > anorm:
+                    anorm = s
+            # LU with partial pivoting, rows swapped in place
+            for c in range(6):
+                p = c
+                big = abs(lu[c, c])
+                for i in range(c + 1, 6):
+                    if abs(lu[i, c]) > big:
+                        big = abs(lu[i, c])
+                        p = i
+                piv[c] = p
+                if big == 0.0:
+                    return FK_GUARD
+                if p != c:
+                    for j in range(6):
+                        t = lu[c, j]
+                        lu[c, j] = lu[p, j]
+                        lu[p, j] = t
+                d = 1.0 / lu[c, c]
+                for i in range(c + 1, 6):
+                    lu[i, c] *= d
+                    f = lu[i, c]
+                    for j in range(c + 1, 6):
+                        lu[i, j] -= f * lu[c, j]
+            # the guard: exact ‖A⁻¹‖₁ from the LU, column by column
+            ainv = 0.0
+            for col in range(6):
+                w = work[:, 13]
+                for i in range(6):
+                    w[i] = 0.0
+                w[col] = 1.0
+                _lu_solve(lu, piv, w)
+                s = 0.0
+                for i in range(6):
+                    s += abs(w[i])
+                if s > ainv:
+                    ainv = s
+            if anorm * ainv > cond_limit:
+                return FK_GUARD
+            have_lu = True
+        prev_err = err
+        w = work[:, 13]
+        for i in range(6):
+            w[i] = r[i]
+        _lu_solve(lu, piv, w)
+        for i in range(6):
+            X[i] += w[i]
+    return FK_NO_CONVERGENCE
+
+
+def _lu_solve_py(lu: np.ndarray, piv: np.ndarray, b: np.ndarray) -> None:
+    """Solve in place with the LU of :func:`_fk_kernel_py` (row swaps ``piv``)."""
+    for c in range(6):
+        p = piv[c]
+        if p != c:
+            t = b[c]
+            b[c] = b[p]
+            b[p] = t
+    for i in range(6):
+        s = b[i]
+        for j in range(i):
+            s -= lu[i, j] * b[j]
+        b[i] = s
+    for i in range(5, -1, -1):
+        s = b[i]
+        for j in range(i + 1, 6):
+            s -= lu[i, j] * b[j]
+        b[i] = s / lu[i, i]
+
+
+_lu_solve = _lu_solve_py
+_fk_kernel = None
+try:
+    import numba
+except ImportError:  # pragma: no cover - numba is optional
+    logger.debug("numba not importable: forward kinematics runs in Python")
+else:
+    _lu_solve = numba.njit(cache=True)(_lu_solve_py)
+    _fk_kernel = numba.njit(cache=True)(_fk_kernel_py)

@@ -1,0 +1,81 @@
+"""The compiled forward kinematics agrees with the Python/LAPACK path (docs/design.md §2.1).
+
+The servo-cycle FK of SMC runs as one numba kernel when numba is importable; these tests
+hold it to the Python path it replaces: the same pose to 1e-12 m (and rad) along a
+warm-started servo series and from cold starts over the workspace, and the same errors
+(the Python path decides every case the kernel does not finish).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from hil.core.robots.hexapod import kinematics as kin
+from hil.core.robots.hexapod.dynamics import HexapodModel
+from hil.core.robots.hexapod.kinematics import SingularPoseError
+from hil.core.robots.hexapod.params import load_hexapod_preset
+
+pytestmark = pytest.mark.skipif(kin._fk_kernel is None, reason="numba is not importable")
+
+NAMES = ("mistral", "foehn")
+
+
+def _series(m: HexapodModel, n: int = 2000, period: float = 0.5e-3) -> np.ndarray:
+    """A smooth pose series (the servo samples of a 6-DOF motion around home)."""
+    h = m.params.home_height
+    t = np.arange(n)[:, None] * period
+    w = 2 * np.pi * np.array([0.7, 0.9, 1.1, 0.5, 0.6, 0.8])
+    amp = np.array([0.05 * h, 0.04 * h, 0.03 * h, 0.04, 0.05, 0.06])
+    return m.home_pose() + amp * np.sin(w * t + np.arange(6))
+
+
+def _python_fk(m: HexapodModel, q: np.ndarray, X0: np.ndarray) -> np.ndarray:
+    return m._fk_python(q, X0, 12, 1e-11)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_compiled_fk_matches_python_along_a_servo_series(name):
+    m = HexapodModel(load_hexapod_preset(name))
+    X = _series(m)
+    q = np.array([m.ik(x) for x in X]) + 3e-6 * np.sin(np.arange(X.shape[0]))[:, None]
+    Xc = Xp = X[0]
+    worst = 0.0
+    for k in range(X.shape[0]):
+        Xc = m.fk(q[k], Xc)
+        Xp = _python_fk(m, q[k], Xp)
+        worst = max(worst, float(np.abs(Xc - Xp).max()))
+    assert worst < 1e-12
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_compiled_fk_matches_python_from_cold_starts(name):
+    m = HexapodModel(load_hexapod_preset(name))
+    home = m.home_pose()
+    for X in _series(m, n=40, period=0.05):
+        Xc = m.fk(m.ik(X), home)
+        assert np.abs(Xc - _python_fk(m, m.ik(X), home)).max() < 1e-12
+        assert np.abs(Xc - X).max() < 1e-9
+
+
+def test_compiled_fk_leaves_the_errors_to_the_python_path():
+    p = load_hexapod_preset("mistral")
+    m = HexapodModel(p)
+    q = m.ik(m.home_pose() + np.array([0.1, 0.05, 0.1, 0.05, 0.05, 0.05]))
+    with pytest.raises(SingularPoseError, match="no convergence in 1 iterations"):
+        m.fk(q, m.home_pose(), iterations=1)
+    radial = HexapodModel(dataclasses.replace(p, platform_half_angle_deg=p.base_half_angle_deg))
+    home = radial.home_pose()
+    with pytest.raises(SingularPoseError, match=r"cond\(J\)"):
+        radial.fk(radial.ik(home), home + 1e-3)
+
+
+def test_compiled_fk_does_not_touch_its_inputs():
+    m = HexapodModel(load_hexapod_preset("mistral"))
+    X0 = m.home_pose() + 1e-4
+    q = m.ik(m.home_pose())
+    X0c, qc = X0.copy(), q.copy()
+    m.fk(q, X0)
+    assert np.array_equal(X0, X0c) and np.array_equal(q, qc)
