@@ -136,6 +136,8 @@ class CycleStep:
         self.overrun = overrun
         self.telemetry = telemetry
         self.words = [CW_ENABLE_OPERATION] * len(core.nodes)
+        self._e = np.zeros(len(core.nodes))  # q_d − q for the supervisor, in place
+        self._neg_limit = np.zeros(len(core.nodes))
         self.first_sync = 0  # SYNCs before cycle 0 (the enable phase): telemetry time
 
     def injected_ns(self, k: int) -> int:
@@ -151,9 +153,9 @@ class CycleStep:
         lg.q[k] = fb.q
         lg.qdot[k] = fb.qdot
         lg.statusword[k] = fb.statusword
-        q_d = self.ref.q[k]
         torque = self.controller.update(k, fb.q, fb.qdot)
-        trip = self.supervisor.check(k, q_d - fb.q, torque, core.states(), limit)
+        e = np.subtract(self.ref.q[k], fb.q, out=self._e)
+        trip = self.supervisor.check(k, e, torque, core.state_list, limit)
         injected = self.injected_ns(k)
         if injected:
             self.pacer.spend(injected)
@@ -163,7 +165,8 @@ class CycleStep:
         lg.cycles = k + 1
         if trip is not None:
             return trip
-        np.clip(torque, -limit, limit, out=torque)
+        neg = np.negative(limit, out=self._neg_limit)
+        np.clip(torque, neg, limit, out=torque)
         lg.torque[k] = torque
         self.send(core.rpdo_frames(self.words, torque))
         end = clock()

@@ -24,6 +24,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import Any
 
 import can
 import numpy as np
@@ -34,7 +35,6 @@ from protocols import sdo
 from protocols.cia402 import State, state_from_statusword
 from protocols.drive_od import default_maps
 from protocols.od import AbortCode, DataType, pack_value, unpack_value
-from protocols.pdo import PdoLengthError
 from protocols.units import COUNTS_PER_REV, permille_from_torque, torque_from_permille
 
 log = logging.getLogger(__name__)
@@ -133,15 +133,11 @@ class MasterCore:
         self.rated_torque = np.ones(len(self.nodes))  # N·m, read from 0x6076
         self.max_torque = np.full(len(self.nodes), np.inf)  # N·m, read from 0x6072
         self.rpdo_map, self.tpdo_maps = default_maps(fd)
-        self._tpdo_of: dict[int, tuple[int, int]] = {}  # cob -> (axis, tpdo index)
-        for n in self.nodes:
-            for i in range(len(self.tpdo_maps)):
-                self._tpdo_of[co.tpdo_id(i + 1, n)] = (self.axis_of[n], i)
+        self.fb = Feedback.zeros(len(self.nodes))
         self._own = {co.SYNC_ID, co.NMT_ID, co.heartbeat_id(master_node)}
         for n in self.nodes:
             self._own |= {co.rpdo_id(1, n), co.sdo_rx_id(n)}
-        self.fb = Feedback.zeros(len(self.nodes))
-        self._parts = np.zeros((len(self.nodes), len(self.tpdo_maps)), dtype=bool)
+        self._build_layouts()
         self.counters = MasterCounters()
         self.cycle = 0  # RPDO sets sent
         self.sync_counter = 0
@@ -151,12 +147,89 @@ class MasterCore:
         self._sdo_pending: tuple[int, int, int] | None = None  # (node, index, sub)
         self.sdo_reply: sdo.SdoFrame | None = None
 
+    def _build_layouts(self) -> None:
+        """Precompute what the cyclic frames need, so that decoding a TPDO or encoding
+        the RPDOs allocates nothing beyond the unpacked tuple and the frames themselves.
+
+        Per TPDO COB-ID: (axis, bit of this TPDO in the axis's mask, the map's
+        ``decode``, its size, and per unpacked value what it is: 0 statusword,
+        1 position, 2 velocity, 3 torque, -1 not used). The feedback arrays are written
+        through their memoryviews (a memoryview item store costs a fraction of a numpy
+        scalar store); which TPDOs of SYNC_k arrived is an int mask per axis and a count
+        of the ones outstanding.
+        """
+        kinds = {0x6041: 0, 0x6064: 1, 0x606C: 2, 0x6077: 3}
+        self._tpdo_of: dict[int, tuple[int, int, Any, int, tuple[tuple[int, int], ...]]] = {}
+        for n in self.nodes:
+            for i, tpdo in enumerate(self.tpdo_maps):
+                fields = tuple(
+                    (pos, kinds.get(idx, -1)) for pos, (idx, _) in enumerate(tpdo.objects)
+                )
+                used = tuple(f for f in fields if f[1] >= 0)
+                self._tpdo_of[co.tpdo_id(i + 1, n)] = (
+                    self.axis_of[n],
+                    1 << i,
+                    tpdo.decode,
+                    tpdo.size,
+                    used,
+                )
+        na = len(self.nodes)
+        self._full_mask = (1 << len(self.tpdo_maps)) - 1
+        self._mask = [0] * na
+        self._outstanding = 0  # TPDOs of the last SYNC not yet received
+        fb = self.fb
+        self._mv = (fb.statusword.data, fb.q.data, fb.qdot.data, fb.torque.data)
+        self._fresh_mv = fb.fresh.data
+        self._cpm = [float(c) for c in self.counts_per_m]
+        self._rated_mv = self.rated_torque.data
+        # RPDO_k: (bus, COB-ID, axis) per drive, and the per-mille buffer
+        self._rpdo_out = [(self.bus_of[n], co.rpdo_id(1, n), self.axis_of[n]) for n in self.nodes]
+        self._pm = np.zeros(na)
+        # the 240 SYNC payloads' frame lists, one per counter value
+        self._sync_out: dict[int, list[OutFrame]] = {}
+        # the 402 state of every axis, updated when its statusword changes
+        self._state_of: dict[int, State] = {}
+        self.state_list = [self._state(0)] * na
+        self._sw = [0] * na
+
+    def _state(self, word: int) -> State:
+        st = self._state_of.get(word)
+        if st is None:
+            st = self._state_of[word] = state_from_statusword(word)
+        return st
+
     # -- frames in -----------------------------------------------------------------
     def receive(self, bus_index: int, can_id: int, data: bytes, timestamp: float) -> Rx:
         """Take one received frame into the protocol state; returns what it was."""
         hit = self._tpdo_of.get(can_id)
         if hit is not None:
-            return self._tpdo(hit[0], hit[1], data)
+            axis, bit, decode, size, used = hit
+            if len(data) != size:  # what decode() would refuse, without the raise
+                self.counters.pdo_length_errors += 1
+                return Rx.BAD_LENGTH
+            values = decode(data)
+            sw_mv, q_mv, qd_mv, tq_mv = self._mv
+            for pos, kind in used:
+                v = values[pos]
+                if kind == 1:
+                    q_mv[axis] = v / self._cpm[axis]
+                elif kind == 2:
+                    qd_mv[axis] = v / self._cpm[axis]
+                elif kind == 0:
+                    sw_mv[axis] = v
+                    if v != self._sw[axis]:
+                        self._sw[axis] = v
+                        self.state_list[axis] = self._state(v)
+                else:
+                    tq_mv[axis] = torque_from_permille(v, self._rated_mv[axis])
+            mask = self._mask[axis]
+            if not mask & bit:
+                mask |= bit
+                self._mask[axis] = mask
+                self._outstanding -= 1
+                if mask == self._full_mask:
+                    self._fresh_mv[axis] = True
+            return Rx.TPDO
         fn, node = co.split_cob_id(can_id)
         if fn is co.Function.EMCY and node in self.axis_of:
             e = co.decode_emcy(data)
@@ -189,51 +262,45 @@ class MasterCore:
         self.counters.unexpected_frames += 1
         return Rx.UNEXPECTED
 
-    def _tpdo(self, axis: int, part: int, data: bytes) -> Rx:
-        tpdo = self.tpdo_maps[part]
-        try:
-            values = tpdo.decode(data)
-        except PdoLengthError:
-            self.counters.pdo_length_errors += 1
-            return Rx.BAD_LENGTH
-        fb = self.fb
-        for (idx, _), v in zip(tpdo.objects, values, strict=True):
-            if idx == 0x6041:
-                fb.statusword[axis] = v
-            elif idx == 0x6064:
-                fb.q[axis] = v / self.counts_per_m[axis]
-            elif idx == 0x606C:
-                fb.qdot[axis] = v / self.counts_per_m[axis]
-            elif idx == 0x6077:
-                fb.torque[axis] = torque_from_permille(v, self.rated_torque[axis])
-        parts = self._parts[axis]
-        parts[part] = True
-        if parts.all():
-            fb.fresh[axis] = True
-        return Rx.TPDO
-
     @property
     def complete(self) -> bool:
         """True once every TPDO answering the last SYNC has arrived."""
-        return bool(self._parts.all())
+        return self._outstanding <= 0
 
     def missing_nodes(self) -> list[int]:
         """Nodes with a TPDO still missing for the last SYNC."""
-        return [n for n in self.nodes if not self._parts[self.axis_of[n]].all()]
+        full, mask = self._full_mask, self._mask
+        return [n for n in self.nodes if mask[self.axis_of[n]] != full]
 
     def states(self) -> list[State]:
-        """The 402 state of every axis, from its last statusword."""
-        return [state_from_statusword(int(w)) for w in self.fb.statusword]
+        """The 402 state of every axis, from its last statusword (a new list; the live,
+        allocation-free one is :attr:`state_list`, updated as TPDOs arrive)."""
+        self._sync_states()
+        return list(self.state_list)
+
+    def _sync_states(self) -> None:
+        """Follow statuswords written into ``fb.statusword`` by hand (tests, tools)."""
+        for a, w in enumerate(self.fb.statusword.tolist()):
+            if w != self._sw[a]:
+                self._sw[a] = w
+                self.state_list[a] = self._state(w)
 
     # -- frames out ----------------------------------------------------------------
     def sync_frames(self) -> list[OutFrame]:
         """SYNC_k on every bus (with the 1..240 counter); the feedback turns stale until
         the TPDOs answering it arrive."""
-        self.sync_counter = co.next_sync_counter(self.sync_counter)
-        payload = co.encode_sync(self.sync_counter)
-        self._parts[:] = False
-        self.fb.fresh[:] = False
-        return [(b, co.SYNC_ID, payload) for b in range(len(self.bus_nodes))]
+        c = self.sync_counter = co.next_sync_counter(self.sync_counter)
+        frames = self._sync_out.get(c)
+        if frames is None:
+            payload = co.encode_sync(c)
+            frames = [(b, co.SYNC_ID, payload) for b in range(len(self.bus_nodes))]
+            self._sync_out[c] = frames
+        mask = self._mask
+        for a in range(len(mask)):
+            mask[a] = 0
+        self._outstanding = len(mask) * len(self.tpdo_maps)
+        self.fb.fresh.fill(False)
+        return frames
 
     def torque_permille(self, torques: np.ndarray) -> np.ndarray:
         return np.clip(
@@ -241,13 +308,16 @@ class MasterCore:
         ).astype(int)
 
     def rpdo_frames(self, controlwords: Sequence[int], torques: np.ndarray) -> list[OutFrame]:
-        """RPDO_k of every drive: controlword and target torque (N·m -> per mille)."""
-        pm = self.torque_permille(torques)
-        out = []
-        for n in self.nodes:
-            a = self.axis_of[n]
-            data = self.rpdo_map.encode(controlwords[a], int(pm[a]))
-            out.append((self.bus_of[n], co.rpdo_id(1, n), data))
+        """RPDO_k of every drive: controlword and target torque (N·m -> per mille,
+        rounded to nearest even and saturated to int16 as :meth:`torque_permille`)."""
+        pm = self._pm
+        np.divide(torques, self.rated_torque, out=pm)  # permille_from_torque, in place
+        pm *= 1e3
+        np.rint(pm, out=pm)
+        np.clip(pm, -32768, 32767, out=pm)
+        pml = pm.tolist()
+        enc = self.rpdo_map.encode
+        out = [(b, cob, enc(controlwords[a], int(pml[a]))) for b, cob, a in self._rpdo_out]
         self.cycle += 1
         return out
 

@@ -42,8 +42,13 @@ class Supervisor:
         self.timeout_cycles = max(1, round(timeout / period))
         self.saturation_cycles = max(1, round(saturation_timeout / period))
         self.period = period
-        self._over = np.zeros(len(nodes), dtype=int)
-        self._sat = np.zeros(len(nodes), dtype=int)
+        n = len(nodes)
+        self._over = np.zeros(n, dtype=int)
+        self._sat = np.zeros(n, dtype=int)
+        # scratch of check(): it allocates nothing on a cycle that does not trip
+        self._abs = np.zeros(n)
+        self._flag = np.zeros(n, dtype=bool)
+        self._faults = (State.FAULT, State.FAULT_REACTION_ACTIVE)
 
     def reset(self) -> None:
         self._over[:] = 0
@@ -58,10 +63,14 @@ class Supervisor:
         max_torque: np.ndarray | None = None,
     ) -> Trip | None:
         """The first trip this cycle, or None. ``max_torque`` enables the persistent
-        torque-saturation check (commands at the drive's limit for the timeout)."""
-        t = cycle * self.period
-        if not np.all(np.isfinite(torque)):
-            a = int(np.flatnonzero(~np.isfinite(torque))[0])
+        torque-saturation check (commands at the drive's limit for the timeout).
+
+        Real-time safe: on a cycle that does not trip it works in preallocated scratch
+        (in-place ufuncs, scalar reductions) and allocates nothing."""
+        flag, mag = self._flag, self._abs
+        if not np.isfinite(torque, out=flag).all():
+            t = cycle * self.period
+            a = int(np.flatnonzero(~flag)[0])
             return Trip(
                 cycle,
                 t,
@@ -72,8 +81,10 @@ class Supervisor:
                 0.0,
                 f"axis {a} (node {self.nodes[a]}): non-finite torque command {torque[a]}",
             )
+        faults = self._faults
         for a, st in enumerate(states):
-            if st in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+            if st in faults:
+                t = cycle * self.period
                 return Trip(
                     cycle,
                     t,
@@ -85,11 +96,15 @@ class Supervisor:
                     f"axis {a} (node {self.nodes[a]}): drive reports {st.name}",
                 )
         if max_torque is not None:
-            sat = np.abs(torque) >= max_torque
-            self._sat = np.where(sat, self._sat + 1, 0)
-            hit = np.flatnonzero(self._sat >= self.saturation_cycles)
-            if hit.size:
-                a = int(hit[0])
+            # the run length of |torque| ≥ limit per axis: +1 where saturated, else 0
+            np.abs(torque, out=mag)
+            np.greater_equal(mag, max_torque, out=flag)
+            sat = self._sat
+            sat += 1
+            sat *= flag
+            if sat.max() >= self.saturation_cycles:
+                t = cycle * self.period
+                a = int(np.flatnonzero(sat >= self.saturation_cycles)[0])
                 return Trip(
                     cycle,
                     t,
@@ -102,11 +117,14 @@ class Supervisor:
                     f"at the limit ±{max_torque[a]:.3f} N·m for {self.saturation_cycles} cycles "
                     f"({self.saturation_cycles * self.period * 1e3:.1f} ms) at t = {t:.4f} s",
                 )
-        over = np.abs(e) > self.window
-        self._over = np.where(over, self._over + 1, 0)
-        hit = np.flatnonzero(self._over >= self.timeout_cycles)
-        if hit.size:
-            a = int(hit[0])
+        np.abs(e, out=mag)
+        np.greater(mag, self.window, out=flag)
+        over = self._over
+        over += 1
+        over *= flag
+        if over.max() >= self.timeout_cycles:
+            t = cycle * self.period
+            a = int(np.flatnonzero(over >= self.timeout_cycles)[0])
             return Trip(
                 cycle,
                 t,
