@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from controller_rt.app import build_setup
+from controller_rt.deadline import distribution_us
 from controller_rt.loop import CyclicLoop, LoopResult
 from controller_rt.master import Master, MasterError
 from controller_rt.supervisor import Supervisor
@@ -206,6 +207,11 @@ def main(argv: list[str] | None = None) -> int:
     master.shutdown()
     dstats = loop.monitor.stats()
     dstats.pop("histograms", None)
+    # the TPDO wait (SYNC_k sent -> last TPDO_k in), both modes: in lockstep it stands
+    # where the wake latency stands in realtime (what the cycle waited for before computing)
+    waits = res.log.wait_ns[1 : res.log.cycles]
+    if waits.size:
+        dstats.setdefault("figures", {})["tpdo_wait_ns"] = distribution_us(waits)
     summary = summarize(cfg, res, setup.k_alpha, dstats)
     summary.injections = [InjectionRecord.from_dict(i.as_dict()) for i in injection_log(buses)]
     if args.result:

@@ -82,7 +82,8 @@ def histogram_ns(x: np.ndarray, period_ns: int, bin_ns: int = 10_000) -> dict[st
     }
 
 
-def _distribution_us(x: np.ndarray) -> dict[str, float]:
+def distribution_us(x: np.ndarray) -> dict[str, float]:
+    """min, mean, p50, p99, p99.9, max of ``x`` (ns) in µs (see :func:`timing_stats`)."""
     d = distribution(x)
     return {k: getattr(d, k) / 1e3 for k in ("min", "mean", "p50", "p99", "p999", "max")}
 
@@ -133,7 +134,7 @@ def timing_stats(
         "longest_miss_run": longest_run(m),
         "last_miss_cycle": None if last is None else int(k[last]),
         "last_miss_time_s": None if last is None else float(tt[last]),
-        "figures": {q: _distribution_us(v) for q, v in quantities.items()} if n else {},
+        "figures": {q: distribution_us(v) for q, v in quantities.items()} if n else {},
         "histograms": (
             {q: histogram_ns(v, period_ns, bin_ns) for q, v in quantities.items()} if n else {}
         ),

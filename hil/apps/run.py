@@ -287,6 +287,7 @@ def format_report(out: RunOutcome) -> str:
         f"(bus+drives {tm.wait_p50:.0f}, compute {tm.compute_p50:.0f}, "
         f"send {tm.send_p50:.0f})"
     )
+    lines.append(format_deadline(r.deadline, out.config.mode))
     if r.trip is not None:
         lines.append(f"FAULT-STOP: {r.trip.message}")
     lines.append("drives: " + ", ".join(f"node {k} {v}" for k, v in r.final_states.items()))
@@ -300,6 +301,39 @@ def format_report(out: RunOutcome) -> str:
         lines.append("recording: no recorder report (see recorder output)")
     lines.append(f"files: {out.run_dir}")
     return "\n".join(lines)
+
+
+def format_deadline(d: dict[str, Any] | None, mode: str) -> str:
+    """The report's ``deadline:`` line from result.json's "deadline" figures
+    (``controller_rt.deadline.DeadlineMonitor.stats``; docs/design.md §5, §6).
+
+    ``deadline: misses N of M (P %), <wait> p50 a / p99 b µs, compute p50 c / p99 d µs,
+    end-to-end p50 e / p99 f µs``. In realtime ``<wait>`` is the wake latency (woken −
+    SYNC due) and a miss is a command not sent before the next SYNC was due. In lockstep
+    there is no wall deadline to wake for: ``<wait>`` is labelled ``TPDO wait (lockstep)``
+    (SYNC_k sent → last TPDO_k in: bus, drives and plant), and a miss is a compute time
+    of a period or more. A figure the result lacks prints as n/a.
+    """
+    if not d:
+        return "deadline: n/a (the controller's result has no deadline figures)"
+    figs = d.get("figures") or {}
+
+    def pair(key: str) -> str:
+        f = figs.get(key)
+        return "n/a" if not f else f"p50 {f['p50']:.0f} / p99 {f['p99']:.0f} µs"
+
+    n, m = int(d.get("misses", 0)), int(d.get("cycles", 0))
+    pct = 100.0 * n / m if m else 0.0
+    if mode == "lockstep":
+        wait = f"TPDO wait (lockstep) {pair('tpdo_wait_ns')}"
+        judged = "compute ≥ period"
+    else:
+        wait = f"wake latency {pair('wake_latency_ns')}"
+        judged = "command after next SYNC"
+    return (
+        f"deadline: misses {n} of {m} ({pct:.2f} %) [{judged}], {wait}, "
+        f"compute {pair('compute_ns')}, end-to-end {pair('end_to_end_ns')}"
+    )
 
 
 def _parse_sets(items: list[str]) -> dict[str, str]:
