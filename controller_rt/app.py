@@ -48,8 +48,9 @@ def _single_axes(cfg: RunConfig, params: SingleAxesParams) -> ControlSetup:
             f"{cfg.robot} robot: allowed: pd"
         )
     n = len(params.axes)
-    amps = (0.05, 0.03, 0.04, 0.02, 0.05, 0.03)[:n]
-    freqs = (0.5, 0.8, 0.6, 0.9, 0.4, 0.7)[:n]
+    # six amplitudes and frequencies, repeated for robots with more axes (demo12, demo24)
+    amps = tuple((0.05, 0.03, 0.04, 0.02, 0.05, 0.03)[i % 6] for i in range(n))
+    freqs = tuple((0.5, 0.8, 0.6, 0.9, 0.4, 0.7)[i % 6] for i in range(n))
     ctl = PdGravityController(params)
     return ControlSetup(
         ctl,

@@ -1,6 +1,8 @@
 #!/usr/bin/env python3
-"""Benchmark: lockstep cycles per second, two processes over udp_multicast beside the
-same loop in one process on python-can's virtual bus, for 2 and 6 axes.
+"""Benchmark: lockstep cycles per second, two processes over each ``--transports`` bus
+(udp_multicast by default; hil_fast once installed) beside the same loop in one process
+on python-can's virtual bus, against the number of axes (demo2, demo6, demo12, demo24:
+2, 6, 12, 24 axes on as many buses as the bus-load check needs).
 
 Prints, per configuration, the median and p99 cycle time split into the wait for the
 drives' TPDOs (bus + drive emulator + plant), the controller's compute and the RPDO
@@ -8,18 +10,21 @@ send, and the resulting cycles per second. Medians over ``--repeat`` runs. Figur
 depend on the machine and its load: compare the rows of one run, not across runs.
 
     python3 tools/bench_lockstep.py [--duration 2] [--repeat 3]
+        [--robots demo2,demo6,demo12,demo24] [--transports udp_multicast,hil_fast]
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import subprocess
 import sys
 import tempfile
 import threading
 import uuid
 from pathlib import Path
 
+import can
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -81,18 +86,32 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=3, help="runs per configuration (median)")
     ap.add_argument(
         "--robots",
-        default="demo2,demo6",
-        help="comma-separated robots: demo2 (2 axes, 1 bus), demo6 (6 axes, 2 buses), "
-        "mistral, foehn (6 axes, 2 buses)",
+        default="demo2,demo6,demo12,demo24",
+        help="comma-separated robots: demo2, demo6, demo12, demo24 (2-24 axes), mistral, foehn",
+    )
+    ap.add_argument(
+        "--transports",
+        default="udp_multicast",
+        help="comma-separated bus interfaces of the two-process runs, e.g. "
+        "udp_multicast,hil_fast (one not installed is reported and skipped)",
     )
     args = ap.parse_args()
+    uptime = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+    transports = []
+    for t in args.transports.split(","):
+        if t in can.interfaces.VALID_INTERFACES:
+            transports.append(t)
+        else:
+            print(f"{t}: not an installed python-can interface here: skipped")
     rows = []
     with tempfile.TemporaryDirectory() as tmpd:
         tmp = Path(tmpd)
-        layout = {"demo2": ((1, 2), 1)}
         for robot in args.robots.split(","):
-            nodes, nbus = layout.get(robot, ((1, 2, 3, 4, 5, 6), 2))
-            for where in ("two processes, udp_multicast", "one process, virtual"):
+            # node ids and bus count as hil run resolves them (the bus-load check)
+            probe = hcfg.resolve(hcfg.from_mapping({"robot": robot, "buses": ["virtual"]}))
+            nodes, nbus = probe.node_ids, len(probe.buses)
+            wheres = [f"two processes, {t}" for t in transports] + ["one process, virtual"]
+            for where in wheres:
                 per: dict[str, list[float]] = {
                     "wait": [],
                     "compute": [],
@@ -100,9 +119,12 @@ def main() -> int:
                     "cycle": [],
                     "p99": [],
                 }
+                iface = where.split(", ")[1]
+                if iface == "virtual":  # the in-process run makes its own virtual buses
+                    iface = "udp_multicast"
                 for r in range(args.repeat):
                     buses = tuple(
-                        f"udp_multicast:{fresh_multicast_group()}:{43113 + i}" for i in range(nbus)
+                        f"{iface}:{fresh_multicast_group()}:{43113 + i}" for i in range(nbus)
                     )
                     cfg = hcfg.resolve(
                         hcfg.from_mapping(
@@ -123,15 +145,29 @@ def main() -> int:
                     per["cycle"].append(float(np.median(cyc)) / 1e3)
                     per["p99"].append(float(np.percentile(cyc, 99)) / 1e3)
                 med = {k: statistics.median(v) for k, v in per.items()}
-                rows.append((f"{robot}", where, med))
+                rows.append((robot, len(nodes), where, med))
+    print(uptime)
     print(f"lockstep, {args.duration:g} s emulated per run, medians of {args.repeat} runs (µs)")
-    head = ("robot", "where", "cycle p50", "p99", "bus+drives", "compute", "send", "cycles/s")
-    print("{:>7}  {:<30} {:>9} {:>7} {:>10} {:>8} {:>6} {:>9}".format(*head))
-    for n, where, m in rows:
+    head = (
+        "robot",
+        "axes",
+        "where",
+        "cycle p50",
+        "p99",
+        "bus+drives",
+        "compute",
+        "send",
+        "per axis",
+        "cycles/s",
+    )
+    print("{:>7} {:>4}  {:<30} {:>9} {:>7} {:>10} {:>8} {:>6} {:>8} {:>9}".format(*head))
+    for n, axes, where, m in rows:
         print(
-            f"{n:>7}  {where:<30} {m['cycle']:>9.0f} {m['p99']:>7.0f} {m['wait']:>10.0f} "
-            f"{m['compute']:>8.0f} {m['send']:>6.0f} {1e6 / m['cycle']:>9.0f}"
+            f"{n:>7} {axes:>4}  {where:<30} {m['cycle']:>9.0f} {m['p99']:>7.0f} {m['wait']:>10.0f} "
+            f"{m['compute']:>8.0f} {m['send']:>6.0f} {m['cycle'] / axes:>8.1f} "
+            f"{1e6 / m['cycle']:>9.0f}"
         )
+    print(subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
     print("real-time factor = cycles/s x period (0.5 ms): 1.0 would be real time")
     return 0
 

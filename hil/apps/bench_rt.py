@@ -200,11 +200,116 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="rt_settings runs (default both)",
     )
     p.add_argument("--record", action="store_true", help="record telemetry too (more load)")
+    p.add_argument(
+        "--axes-sweep",
+        action="store_true",
+        help="instead: the cost per cycle against the number of axes, realtime pd runs on "
+        f"{', '.join(SWEEP_ROBOTS)} over each of --transports",
+    )
+    p.add_argument(
+        "--transports",
+        default="udp_multicast",
+        help="--axes-sweep: comma-separated bus interfaces, e.g. udp_multicast,hil_fast "
+        "(one not installed is reported and skipped)",
+    )
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field")
     p.add_argument("--out", default="runs", help="directory for the bench folder")
 
 
+SWEEP_ROBOTS = ("demo2", "demo6", "demo12", "demo24")
+
+
+def _uptime() -> str:
+    with open("/proc/loadavg") as f:
+        return "load average " + ", ".join(f.read().split()[:3])
+
+
+def _installed(interface: str) -> bool:
+    import can
+
+    return interface in can.interfaces.VALID_INTERFACES
+
+
+def _fig(run: BenchRun, key: str, stat: str) -> float | None:
+    f = _deadline(run).get("figures", {}).get(key)
+    return None if not f else float(f[stat])
+
+
+def format_sweep(rows: list[tuple[str, int, str, BenchRun]]) -> str:
+    """One line per (robot, transport): misses, compute and end-to-end p50/p99 (µs) and
+    the end-to-end p50 per axis."""
+    head = (
+        "robot",
+        "axes",
+        "transport",
+        "status",
+        "cycles",
+        "miss %",
+        "compute p50",
+        "p99",
+        "end-to-end p50",
+        "p99",
+        "per axis",
+    )
+    out = ["{:>7} {:>4} {:>14} {:>6} {:>7} {:>7} {:>11} {:>7} {:>14} {:>7} {:>8}".format(*head)]
+    for robot, axes, transport, run in rows:
+        d = _deadline(run)
+        e50 = _fig(run, "end_to_end_ns", "p50")
+        out.append(
+            f"{robot:>7} {axes:>4} {transport:>14} {run.status:>6} {d.get('cycles', 0):>7} "
+            f"{_cell(_pct(d.get('miss_fraction')), '{:.2f}'):>7} "
+            f"{_cell(_fig(run, 'compute_ns', 'p50')):>11} "
+            f"{_cell(_fig(run, 'compute_ns', 'p99')):>7} "
+            f"{_cell(e50):>14} {_cell(_fig(run, 'end_to_end_ns', 'p99')):>7} "
+            f"{_cell(None if e50 is None else e50 / axes):>8}"
+        )
+    return "\n".join(out)
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """``--axes-sweep``: realtime pd runs of demo2..demo24 over each transport."""
+    from hil.core.robots.presets import axis_count
+
+    out_dir = Path(args.out) / f"bench-rt-axes-{uuid.uuid4().hex[:8]}"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    print(f"bench rt, axes sweep: {_uptime()}")
+    rows = []
+    for transport in [t for t in args.transports.split(",") if t]:
+        if not _installed(transport):
+            print(f"{transport}: not an installed python-can interface here: skipped")
+            continue
+        for robot in SWEEP_ROBOTS:
+            over: dict[str, Any] = {
+                "robot": robot,
+                "duration": args.seconds,
+                "mode": "realtime",
+                "record": bool(args.record),
+                "buses": [transport],
+            }
+            over.update(_parse_sets(args.set or []))
+            try:
+                base = hcfg.load(None, over)
+            except hcfg.ConfigError as exc:
+                print(f"hil bench rt: {exc}", file=sys.stderr)
+                return 2
+            print(f"running {robot} over {transport} ({args.seconds:g} s) ...", file=sys.stderr)
+            run = run_one(base, "pd", False, out_dir / transport / robot)
+            rows.append((robot, axis_count(robot), transport, run))
+    print(format_sweep(rows))
+    print(f"end: {_uptime()}")
+    path = out_dir / "bench_rt_axes.json"
+    path.write_text(
+        json.dumps(
+            [{"robot": r, "transport": t, **run.summary()} for r, _, t, run in rows], indent=1
+        )
+    )
+    print(f"figures: {path}")
+    return 0
+
+
 def cmd_rt(args: argparse.Namespace) -> int:
+    if args.axes_sweep:
+        return cmd_sweep(args)
     try:
         over: dict[str, Any] = {
             "robot": args.robot,
@@ -228,7 +333,10 @@ def cmd_rt(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
             runs.append(run_one(base, ctl, rt, out_dir))
-    print(f"bench rt: {base.robot}, {base.rate_hz:.0f} Hz realtime, {args.seconds:g} s per run")
+    print(
+        f"bench rt: {base.robot}, {base.rate_hz:.0f} Hz realtime, {args.seconds:g} s per run; "
+        f"{_uptime()}"
+    )
     print(format_table(runs))
     path = out_dir / "bench_rt.json"
     path.write_text(json.dumps([r.summary() for r in runs], indent=1))

@@ -18,7 +18,7 @@ from hil.core.robots.hexapod.dynamics import HexapodModel
 from hil.core.robots.hexapod.kinematics import SingularPoseError
 from hil.core.robots.hexapod.params import load_hexapod_preset
 
-pytestmark = pytest.mark.skipif(kin._fk_kernel is None, reason="numba is not importable")
+pytestmark = pytest.mark.skipif(kin._fk_kernel() is None, reason="numba is not importable")
 
 NAMES = ("mistral", "foehn")
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from scipy.linalg import lapack
@@ -134,7 +135,7 @@ class HexapodKinematics:
         self._B_l = self.B.tolist()
         self.cond_limit = params.cond_limit
         # the compiled FK's preallocated inputs and scratch (see _fk_kernel_py)
-        self.compiled_fk = _fk_kernel is not None
+        self.compiled_fk = True  # use the kernel where numba is importable
         self._A6 = np.ascontiguousarray(self.A, dtype=float)
         self._B6 = np.ascontiguousarray(self.B, dtype=float)
         self._fk_q = np.zeros(6)
@@ -325,7 +326,7 @@ class HexapodKinematics:
             SingularPoseError: cond(J) exceeds ``params.cond_limit`` at an iterate, or
                 no convergence within ``iterations``.
         """
-        kernel = _fk_kernel if self.compiled_fk else None
+        kernel = _fk_kernel() if self.compiled_fk else None
         if kernel is not None:
             X = np.array(X0, dtype=float)
             qa = self._fk_q
@@ -589,11 +590,21 @@ def _lu_solve_py(lu: np.ndarray, piv: np.ndarray, b: np.ndarray) -> None:
 
 
 _lu_solve = _lu_solve_py
-_fk_kernel = None
-try:
-    import numba
-except ImportError:  # pragma: no cover - numba is optional
-    logger.debug("numba not importable: forward kinematics runs in Python")
-else:
-    _lu_solve = numba.njit(cache=True)(_lu_solve_py)
-    _fk_kernel = numba.njit(cache=True)(_fk_kernel_py)
+_KERNEL: list[Any] = []  # [the compiled kernel, or None without numba], once looked up
+
+
+def _fk_kernel() -> Any:
+    """The compiled FK kernel, or None without numba. numba is imported (and the kernel
+    loaded from its cache, or compiled) at the first call only: a process that never
+    runs FK (the drive emulator, every law but SMC) does not pay for it."""
+    global _lu_solve
+    if not _KERNEL:
+        try:
+            import numba
+        except ImportError:
+            logger.debug("numba not importable: forward kinematics runs in Python")
+            _KERNEL.append(None)
+        else:
+            _lu_solve = numba.njit(cache=True)(_lu_solve_py)
+            _KERNEL.append(numba.njit(cache=True)(_fk_kernel_py))
+    return _KERNEL[0]
