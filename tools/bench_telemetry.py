@@ -43,9 +43,11 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from hil.apps.analysis.reader import read_recording
 from hil.apps.recorder.process import RecorderProcess
 from hil.core.telemetry import ZenohOptions, ZenohSink
+from hil.core.telemetry.loop_publish import ControllerTelemetry, DriveTelemetry
 from hil.core.telemetry.sink import TelemetrySink
 from hil.core.telemetry.synthetic import SyntheticRun
 from hil.core.telemetry.zenoh_config import free_tcp_endpoint
+from protocols.telemetry import ControllerSample, DriveState, PlantTruth, TimingSample
 
 PERIOD_NS = 500_000
 NOMINAL = 2000 * 9  # samples/s of a 2 kHz 6-axis loop with every topic
@@ -65,6 +67,11 @@ class TimedSink(TelemetrySink):
         self.inner.publish(topic, sample, t_ns)
         self.durations[self.i] = time.perf_counter_ns() - t0
         self.i += 1
+
+
+def _uptime() -> str:
+    with open("/proc/loadavg") as f:
+        return "load average " + ", ".join(f.read().split()[:3])
 
 
 def _pct(a: np.ndarray) -> dict[str, float]:
@@ -117,6 +124,134 @@ def stage_cost(seconds: float, offload: bool, tmp: str) -> dict[str, object]:
         "publish_per_cycle_9_topics_incl_fill": _pct(cycle),
         "overrun_cycles": overruns,
         "recorder_lost": report["lost"],
+    }
+
+
+class _MessageFill:
+    """The per-cycle fill of the controller and drive telemetry as it was before the hand
+    encoders: protobuf messages refilled from numpy (``.tolist()``) and ``publish``."""
+
+    def __init__(self, run: SyntheticRun) -> None:
+        self.c = ControllerSample(gain_names=run.gain_names, supervisor_state="RUNNING")
+        self.tm = TimingSample()
+        self.d = [DriveState(node_id=j + 1) for j in range(run.n_axes)]
+        self.p = PlantTruth()
+
+    def cycle(self, sink: TelemetrySink, run: SyntheticRun, k: int, t_ns: int) -> None:
+        c = self.c
+        c.cycle = k
+        q_d, q, qdot, torque = run.q_d[k], run.q[k], run.qdot[k], run.torque[k]
+        c.q_d[:] = q_d.tolist()
+        c.q[:] = q.tolist()
+        c.qdot[:] = qdot.tolist()
+        c.e[:] = (q_d - q).tolist()
+        c.e_dot[:] = (qdot - qdot).tolist()
+        c.torque[:] = torque.tolist()
+        c.gains[:] = run.gains[k].tolist()
+        c.x_d[:] = run.x_d[k].tolist()
+        sink.publish("controller", c, t_ns)
+        tm = self.tm
+        tm.cycle = k
+        tm.wake_latency_ns = int(run.wake[k])
+        tm.compute_ns = int(run.compute[k])
+        tm.end_to_end_ns = int(run.e2e[k])
+        tm.slack_ns = int(run.slack[k])
+        tm.missed = bool(run.missed[k])
+        sink.publish("timing", tm, t_ns)
+        for j, d in enumerate(self.d):
+            d.statusword = 0x1027
+            d.mode_display = 10
+            d.torque_actual = float(torque[j])
+            d.position = float(q[j])
+            d.velocity = float(qdot[j])
+            d.emcy_code = 0
+            d.fault = False
+            d.state = "OPERATION_ENABLED"
+            sink.publish(f"drive/{j + 1}", d, t_ns)
+        p = self.p
+        p.q[:] = q.tolist()
+        p.qdot[:] = qdot.tolist()
+        p.pose[:] = run.x[k].tolist()
+        p.twist[:] = run.x_d[k].tolist()
+        sink.publish("truth", p, t_ns)
+
+
+class _EncodedFill:
+    """The same cycle through the loops' own publishers (hand encoders, publish_encoded)."""
+
+    def __init__(self, sink: TelemetrySink, run: SyntheticRun) -> None:
+        self.ct = ControllerTelemetry(sink, run.gain_names)
+        self.dt = DriveTelemetry(sink, list(range(1, run.n_axes + 1)))
+
+    def cycle(self, sink: TelemetrySink, run: SyntheticRun, k: int, t_ns: int) -> None:
+        q_d, q, qdot, torque = run.q_d[k], run.q[k], run.qdot[k], run.torque[k]
+        self.ct.cycle(k, t_ns, q_d, q, qdot, qdot, torque, run.gains[k], run.x_d[k])
+        self.ct.timing(
+            k,
+            t_ns,
+            int(run.wake[k]),
+            int(run.compute[k]),
+            int(run.e2e[k]),
+            int(run.slack[k]),
+            bool(run.missed[k]),
+        )
+        drive = self.dt.drive
+        for j in range(run.n_axes):
+            drive(
+                t_ns,
+                j + 1,
+                0x1027,
+                10,
+                float(torque[j]),
+                float(q[j]),
+                float(qdot[j]),
+                0,
+                False,
+                "OPERATION_ENABLED",
+            )
+        self.dt.truth(t_ns, q, qdot, run.x[k], run.x_d[k])
+
+
+def stage_fill(seconds: float, tmp: str, block: int = 500) -> dict[str, object]:
+    """Per-cycle fill + publish of the 9 topics, message objects vs hand encoders, in one
+    run: the same offloaded sink, paced at 2 kHz, alternating blocks of ``block`` cycles
+    so that both see the same machine load."""
+    n = int(seconds * 2000)
+    run = SyntheticRun(n_cycles=n, seed=0)
+    ep = free_tcp_endpoint()
+    rec = RecorderProcess("fill", tmp, "--expect-publishers", "1", listen=ep)
+    rec.wait_ready()
+    sink = ZenohSink("fill", ZenohOptions(connect=(ep,)), publisher="loop")
+    assert sink.wait_matched(20)
+    ways = [_MessageFill(run), _EncodedFill(sink, run)]
+    cost = [np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)]
+    used = [0, 0]
+    nxt = time.perf_counter_ns() + PERIOD_NS
+    for k in range(n):
+        d = nxt - time.perf_counter_ns() - 60_000
+        if d > 0:
+            time.sleep(d / 1e9)
+        while time.perf_counter_ns() < nxt:
+            pass
+        nxt += PERIOD_NS
+        w = (k // block) % 2
+        t0 = time.perf_counter_ns()
+        ways[w].cycle(sink, run, k, int(run.t_ns[k]))
+        cost[w][used[w]] = time.perf_counter_ns() - t0
+        used[w] += 1
+        if time.perf_counter_ns() > nxt:
+            nxt = time.perf_counter_ns() + PERIOD_NS
+    sink.close()
+    report = rec.wait_report(60)
+    in_file = sum(_file_counts(report["files"][0]).values())
+    rec.close()
+    return {
+        "cycles": n,
+        "messages_per_cycle": _pct(cost[0][: used[0]]),
+        "encoded_per_cycle": _pct(cost[1][: used[1]]),
+        "recorder_lost": report["lost"],
+        "in_file": in_file,
+        "published": sum(sink.published().values()),
     }
 
 
@@ -244,11 +379,25 @@ def main() -> int:
     p.add_argument("--speeds", default="3,5,7,10,14", help="capacity stage, × real time")
     p.add_argument("--quick", action="store_true", help="short stages (smoke test)")
     p.add_argument("--json", help="write all figures to this file")
+    p.add_argument("--fill-only", action="store_true", help="only the fill stage")
     args = p.parse_args()
     if args.quick:
         args.cost_seconds, args.seconds_equivalent, args.speeds = 2.0, 5.0, "5"
     out: dict[str, object] = {}
     with tempfile.TemporaryDirectory() as tmp:
+        fl = stage_fill(args.cost_seconds, tmp)
+        out["fill"] = fl
+        mo, en = fl["messages_per_cycle"], fl["encoded_per_cycle"]
+        print(
+            f"[fill] 9 topics per cycle, fill + publish (offload), same run, alternating "
+            f"blocks: protobuf messages median {mo['median_us']:.1f} µs p99 "
+            f"{mo['p99_us']:.1f} µs; hand encoders median {en['median_us']:.1f} µs p99 "
+            f"{en['p99_us']:.1f} µs; recorder lost {fl['recorder_lost']}, file "
+            f"{fl['in_file']}/{fl['published']}; load: {_uptime()}",
+            flush=True,
+        )
+        if args.fill_only:
+            return 0
         for offload in (True, False):
             r = stage_cost(args.cost_seconds, offload, tmp)
             out[f"cost_{'offload' if offload else 'inline'}"] = r

@@ -2,8 +2,11 @@
 
 :class:`ControllerTelemetry` (controller process: ``controller``, ``timing``,
 ``events``) and :class:`DriveTelemetry` (drive emulator: ``drive/<node>``, ``truth``,
-``events``) each keep one message per topic and refill it in place every cycle, so the
-cycle allocates no message objects; the sink serializes before returning.
+``events``) keep one object per topic and refill it every cycle, so a cycle allocates
+no message objects. The samples with arrays (``controller``, ``truth``) are hand
+encoders (:mod:`hil.core.telemetry.encode`) filled straight into preallocated bytes
+from numpy; the scalar ones (``timing``, ``drive/<n>``) are reused protobuf messages,
+whose upb serializer is cheaper than any Python varint code (see that module).
 Time stamps: the cycle time t_k = k·T in integer ns (the emulated time base of both
 processes, equal in lockstep and realtime alike), so the two sides line up in a
 recording.
@@ -15,16 +18,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from hil.core.telemetry.encode import ControllerSampleEncoder, PlantTruthEncoder
 from hil.core.telemetry.sink import NullSink, TelemetrySink
 from hil.core.telemetry.zenoh_config import ZenohOptions
-from protocols.telemetry.schemas import (
-    EVENT_KIND,
-    ControllerSample,
-    DriveState,
-    Event,
-    PlantTruth,
-    TimingSample,
-)
+from protocols.telemetry.schemas import EVENT_KIND, DriveState, Event, TimingSample
 
 
 def make_sink(run_id: str, endpoint: str, publisher: str) -> TelemetrySink:
@@ -50,7 +47,7 @@ class _Events:
 class ControllerTelemetry(_Events):
     def __init__(self, sink: TelemetrySink, gain_names: Sequence[str] = ()) -> None:
         super().__init__(sink)
-        self._c = ControllerSample(gain_names=list(gain_names), supervisor_state="RUNNING")
+        self._c = ControllerSampleEncoder(gain_names, supervisor_state="RUNNING")
         self._t = TimingSample()
         self._enabled = not isinstance(sink, NullSink)
 
@@ -66,21 +63,11 @@ class ControllerTelemetry(_Events):
         gains: np.ndarray | None,
         x_d: np.ndarray | None = None,
     ) -> None:
+        """Cycle k's controller sample; ``gains``/``x_d`` None repeat the last ones."""
         if not self._enabled:
             return
-        c = self._c
-        c.cycle = k
-        c.q_d[:] = q_d.tolist()
-        c.q[:] = q.tolist()
-        c.qdot[:] = qdot.tolist()
-        c.e[:] = (q_d - q).tolist()
-        c.e_dot[:] = (qdot_d - qdot).tolist()
-        c.torque[:] = torque.tolist()
-        if gains is not None:
-            c.gains[:] = gains.tolist()
-        if x_d is not None:
-            c.x_d[:] = x_d.tolist()
-        self.sink.publish("controller", c, t_ns)
+        self._c.fill(k, q_d, q, qdot, qdot_d, torque, gains, x_d)
+        self.sink.publish_encoded("controller", self._c, t_ns)
 
     def timing(
         self, k: int, t_ns: int, wake: int, compute: int, e2e: int, slack: int, missed: bool
@@ -98,12 +85,12 @@ class ControllerTelemetry(_Events):
 
     @property
     def gain_names(self) -> list[str]:
-        return list(self._c.gain_names)
+        return self._c.gain_names
 
     @gain_names.setter
     def gain_names(self, names: Sequence[str]) -> None:
         """Names of the entries of ``gains`` (set once, before the first cycle)."""
-        self._c.gain_names[:] = list(names)
+        self._c.gain_names = names
 
     def supervisor_state(self, state: str) -> None:
         self._c.supervisor_state = state
@@ -114,7 +101,7 @@ class DriveTelemetry(_Events):
         super().__init__(sink)
         self._d = {n: DriveState(node_id=n) for n in nodes}
         self._topic = {n: f"drive/{n}" for n in nodes}
-        self._p = PlantTruth()
+        self._p = PlantTruthEncoder()
         self._enabled = not isinstance(sink, NullSink)
 
     def drive(
@@ -151,13 +138,8 @@ class DriveTelemetry(_Events):
         pose: np.ndarray | None,
         twist: np.ndarray | None,
     ) -> None:
+        """The plant's truth; ``pose``/``twist`` None repeat the last ones."""
         if not self._enabled:
             return
-        p = self._p
-        p.q[:] = q.tolist()
-        p.qdot[:] = qdot.tolist()
-        if pose is not None:
-            p.pose[:] = pose.tolist()
-        if twist is not None:
-            p.twist[:] = twist.tolist()
-        self.sink.publish("truth", p, t_ns)
+        self._p.fill(q, qdot, pose, twist)
+        self.sink.publish_encoded("truth", self._p, t_ns)

@@ -61,7 +61,7 @@ class ShmRing:
         self._r = self._pos[1]
 
     # -- writer side ------------------------------------------------------------------
-    def write(self, frame: bytes) -> bool:
+    def write(self, frame: bytes | bytearray | memoryview) -> bool:
         """Copy ``frame`` in if it fits entirely; False (nothing written) if it does not."""
         n = len(frame)
         w = self._w

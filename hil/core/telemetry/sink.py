@@ -7,6 +7,11 @@ sequence number still advances so the loss is visible downstream); it stamps the
 sample's ``t_ns`` and ``seq`` fields (every schema of
 :mod:`protocols.telemetry.schemas` has them) and serializes it before returning, so the
 caller may reuse one message object per topic.
+
+The per-cycle samples go through :meth:`TelemetrySink.publish_encoded` instead: an
+:class:`EncodedSample` (:mod:`hil.core.telemetry.encode`) holds the sample already
+serialized except for ``t_ns`` and ``seq``, so a sink that ships bytes (the Zenoh sink)
+never builds a message object.
 """
 
 from __future__ import annotations
@@ -14,10 +19,24 @@ from __future__ import annotations
 import logging
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from typing import Protocol
 
 from google.protobuf.message import Message
 
 log = logging.getLogger(__name__)
+
+
+class EncodedSample(Protocol):
+    """A sample encoded by hand (see :mod:`hil.core.telemetry.encode`)."""
+
+    schema: str  # full protobuf name of the message type
+    message: type[Message]  # the message class the bytes decode to
+
+    def finish(self, t_ns: int, seq: int) -> tuple[bytes | bytearray, int, int]:
+        """Stamp ``t_ns`` and ``seq``; the serialized sample is ``buf[start:end]``. When
+        ``start`` > 0, ``buf`` is a bytearray whose bytes before ``start`` are free (room
+        for a frame header)."""
+        ...
 
 
 class TelemetrySink(ABC):
@@ -41,6 +60,18 @@ class TelemetrySink(ABC):
 
         Real-time safe: never blocks, never waits for the network.
         """
+
+    def publish_encoded(self, topic: str, sample: EncodedSample, t_ns: int) -> None:
+        """Send a hand-encoded sample (same contract as :meth:`publish`).
+
+        This default decodes the bytes into a message and calls :meth:`publish`, so every
+        sink takes encoded samples; sinks that ship bytes override it.
+        """
+        seq = self._seq.get(topic, 0)  # the number publish() will stamp
+        buf, start, end = sample.finish(t_ns, seq)
+        msg = sample.message()
+        msg.ParseFromString(bytes(buf[start:end]))
+        self.publish(topic, msg, t_ns)
 
     def skip(self, topic: str) -> int:
         """Consume the next sequence number of ``topic`` without sending anything.
@@ -75,6 +106,9 @@ class NullSink(TelemetrySink):
     """Discards everything (the default when telemetry is off); counts sequence only."""
 
     def publish(self, topic: str, sample: Message, t_ns: int) -> None:
+        self._seq[topic] = self._seq.get(topic, 0) + 1
+
+    def publish_encoded(self, topic: str, sample: EncodedSample, t_ns: int) -> None:
         self._seq[topic] = self._seq.get(topic, 0) + 1
 
 

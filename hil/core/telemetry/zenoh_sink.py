@@ -35,10 +35,14 @@ from google.protobuf.message import Message
 from hil.core.telemetry.lines import LineReader
 from hil.core.telemetry.publisher import BatchPublisher
 from hil.core.telemetry.ring import FRAME, TOPIC_CLOSE, TOPIC_REGISTER, ShmRing
-from hil.core.telemetry.sink import TelemetrySink
+from hil.core.telemetry.sink import EncodedSample, TelemetrySink
 from hil.core.telemetry.zenoh_config import DEFAULT_ENDPOINT, ZenohOptions
 
 log = logging.getLogger(__name__)
+
+_FRAME_SIZE = FRAME.size
+_pack_frame = FRAME.pack_into
+_pack = FRAME.pack
 
 
 def _ring_path() -> str:
@@ -142,7 +146,7 @@ class ZenohSink(TelemetrySink):
         payload = sample.SerializeToString()
         if self._ring is not None:
             tid = self._ids.get(topic)
-            if tid is None and (tid := self._register(topic, sample)) is None:
+            if tid is None and (tid := self._register(topic, sample.DESCRIPTOR.full_name)) is None:
                 self._dropped[topic] = self._dropped.get(topic, 0) + 1
                 return
             if not self._ring.write(FRAME.pack(len(payload), tid, t_ns, seq) + payload):
@@ -152,12 +156,37 @@ class ZenohSink(TelemetrySink):
             self._pub.add(topic, sample.DESCRIPTOR.full_name, t_ns, seq, payload)
             self._pub.flush_aged(time.monotonic_ns())
 
-    def _register(self, topic: str, sample: Message) -> int | None:
+    def publish_encoded(self, topic: str, sample: EncodedSample, t_ns: int) -> None:
+        """Stamp a hand-encoded sample and copy it with its frame header (written in the
+        encoder's headroom when it has one) into the ring; never blocks."""
+        seq = self._seq.get(topic, 0)
+        self._seq[topic] = seq + 1
+        buf, start, end = sample.finish(t_ns, seq)
+        ring = self._ring
+        if ring is not None:
+            tid = self._ids.get(topic)
+            if tid is None and (tid := self._register(topic, sample.schema)) is None:
+                self._dropped[topic] = self._dropped.get(topic, 0) + 1
+                return
+            head = start - _FRAME_SIZE
+            if head >= 0:
+                _pack_frame(buf, head, end - start, tid, t_ns, seq)  # type: ignore[arg-type]
+                frame = buf[head:end]
+            else:
+                frame = _pack(end - start, tid, t_ns, seq) + buf[start:end]
+            if not ring.write(frame):
+                self._dropped[topic] = self._dropped.get(topic, 0) + 1
+        else:
+            assert self._pub is not None
+            self._pub.add(topic, sample.schema, t_ns, seq, bytes(buf[start:end]))
+            self._pub.flush_aged(time.monotonic_ns())
+
+    def _register(self, topic: str, schema: str) -> int | None:
         assert self._ring is not None
         tid = len(self._ids)
         if tid >= TOPIC_CLOSE:
             raise ValueError(f"too many topics (limit {TOPIC_CLOSE}), adding {topic!r}")
-        text = f"{tid}\n{topic}\n{sample.DESCRIPTOR.full_name}".encode()
+        text = f"{tid}\n{topic}\n{schema}".encode()
         if not self._ring.write(FRAME.pack(len(text), TOPIC_REGISTER, 0, 0) + text):
             return None
         self._ids[topic] = tid
