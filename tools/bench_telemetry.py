@@ -37,6 +37,7 @@ import tempfile
 import time
 
 import numpy as np
+import psutil
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -265,6 +266,9 @@ def _stream(
     rec.wait_ready()
     sink = ZenohSink(run_id, ZenohOptions(connect=(ep,)), publisher="loop", ring_bytes=64 << 20)
     assert sink.wait_matched(20)
+    assert sink._proc is not None
+    procs = {"recorder": psutil.Process(rec.proc.pid), "forwarder": psutil.Process(sink._proc.pid)}
+    cpu0 = {k: sum(p.cpu_times()[:2]) for k, p in procs.items()}
     skip = skip or {}
     t_start = time.perf_counter()
     step = 0.001
@@ -289,6 +293,13 @@ def _stream(
             done += 1
         time.sleep(step)
     elapsed = time.perf_counter() - t_start
+    # CPU of the helpers once the recorder has everything on disk (both still running)
+    want = sum(sink.published().values()) - sum(sink.dropped().values())
+    flushed = 0
+    t_wait = time.monotonic() + 60
+    while flushed < want and time.monotonic() < t_wait:
+        flushed = int(rec.wait_line("recorder flushed", 60).split()[-1])
+    cpu = {k: sum(p.cpu_times()[:2]) - cpu0[k] for k, p in procs.items()}
     sink.close()
     report = rec.wait_report(120)
     rec.close()
@@ -303,6 +314,8 @@ def _stream(
         "report": report,
         "source_dropped": sum(sink.dropped().values()),
         "file": report["files"][0],
+        "cpu_s": cpu,
+        "cpu_us_per_cycle": {k: v / cycles * 1e6 for k, v in cpu.items()},
     }
 
 
@@ -371,6 +384,34 @@ def _file_counts(path: str) -> dict[str, int]:
     return {t[1:]: len(v) for t, v in r.topics.items() if t != "/recorder/stats"}
 
 
+def _fill_and_cost(args: argparse.Namespace, tmp: str, out: dict[str, object]) -> None:
+    fl = stage_fill(args.cost_seconds, tmp)
+    out["fill"] = fl
+    mo, en = fl["messages_per_cycle"], fl["encoded_per_cycle"]
+    print(
+        f"[fill] 9 topics per cycle, fill + publish (offload), same run, alternating "
+        f"blocks: protobuf messages median {mo['median_us']:.1f} µs p99 "
+        f"{mo['p99_us']:.1f} µs; hand encoders median {en['median_us']:.1f} µs p99 "
+        f"{en['p99_us']:.1f} µs; recorder lost {fl['recorder_lost']}, file "
+        f"{fl['in_file']}/{fl['published']}; load: {_uptime()}",
+        flush=True,
+    )
+    if args.fill_only:
+        return
+    for offload in (True, False):
+        r = stage_cost(args.cost_seconds, offload, tmp)
+        out[f"cost_{'offload' if offload else 'inline'}"] = r
+        c, cy = r["publish_per_call"], r["publish_per_cycle_9_topics_incl_fill"]
+        print(
+            f"[cost] {r['mode']}: publish per call median {c['median_us']:.1f} µs, "
+            f"p99 {c['p99_us']:.1f} µs, p99.9 {c['p999_us']:.1f} µs, max {c['max_us']:.0f} µs;"
+            f" per cycle (9 topics, with message filling) median {cy['median_us']:.1f} µs, "
+            f"p99 {cy['p99_us']:.1f} µs; overruns {r['overrun_cycles']}/{r['cycles']}; "
+            f"recorder lost {r['recorder_lost']}",
+            flush=True,
+        )
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--cost-seconds", type=float, default=10.0)
@@ -380,48 +421,33 @@ def main() -> int:
     p.add_argument("--quick", action="store_true", help="short stages (smoke test)")
     p.add_argument("--json", help="write all figures to this file")
     p.add_argument("--fill-only", action="store_true", help="only the fill stage")
+    p.add_argument("--stream-only", action="store_true", help="only the stream stage (CPU)")
     args = p.parse_args()
     if args.quick:
         args.cost_seconds, args.seconds_equivalent, args.speeds = 2.0, 5.0, "5"
     out: dict[str, object] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        fl = stage_fill(args.cost_seconds, tmp)
-        out["fill"] = fl
-        mo, en = fl["messages_per_cycle"], fl["encoded_per_cycle"]
-        print(
-            f"[fill] 9 topics per cycle, fill + publish (offload), same run, alternating "
-            f"blocks: protobuf messages median {mo['median_us']:.1f} µs p99 "
-            f"{mo['p99_us']:.1f} µs; hand encoders median {en['median_us']:.1f} µs p99 "
-            f"{en['p99_us']:.1f} µs; recorder lost {fl['recorder_lost']}, file "
-            f"{fl['in_file']}/{fl['published']}; load: {_uptime()}",
-            flush=True,
-        )
-        if args.fill_only:
-            return 0
-        for offload in (True, False):
-            r = stage_cost(args.cost_seconds, offload, tmp)
-            out[f"cost_{'offload' if offload else 'inline'}"] = r
-            c, cy = r["publish_per_call"], r["publish_per_cycle_9_topics_incl_fill"]
-            print(
-                f"[cost] {r['mode']}: publish per call median {c['median_us']:.1f} µs, "
-                f"p99 {c['p99_us']:.1f} µs, p99.9 {c['p999_us']:.1f} µs, max {c['max_us']:.0f} µs;"
-                f" per cycle (9 topics, with message filling) median {cy['median_us']:.1f} µs, "
-                f"p99 {cy['p99_us']:.1f} µs; overruns {r['overrun_cycles']}/{r['cycles']}; "
-                f"recorder lost {r['recorder_lost']}",
-                flush=True,
-            )
+        if not args.stream_only:
+            _fill_and_cost(args, tmp, out)
+            if args.fill_only:
+                return 0
 
         cycles = int(args.seconds_equivalent * 2000)
         s = _stream(cycles, args.speed, tmp, "stream")
         counts = _file_counts(s["file"])  # type: ignore[arg-type]
         rep = s["report"]
         in_file = sum(counts.values())
+        cpu = s["cpu_us_per_cycle"]
         print(
             f"[stream] {cycles} cycles (= {args.seconds_equivalent:.0f} s at 2 kHz) × 9 topics "
             f"= {s['samples']} samples at {args.speed}× real time in {s['elapsed_s']:.1f} s: "
-            f"recorder lost {rep['lost']}, gaps {rep['gaps']}, file holds {in_file}",  # type: ignore[index]
+            f"recorder lost {rep['lost']}, gaps {rep['gaps']}, file holds {in_file}; "  # type: ignore[index]
+            f"CPU per cycle: recorder {cpu['recorder']:.0f} µs, forwarder (all 9 topics) "  # type: ignore[index]
+            f"{cpu['forwarder']:.0f} µs; {_uptime()}",  # type: ignore[index]
             flush=True,
         )
+        if args.stream_only:
+            return 0
         out["stream"] = {k: v for k, v in s.items() if k != "report"} | {
             "lost": rep["lost"],
             "in_file": in_file,

@@ -4,7 +4,12 @@
 writes ``DIR/<ID>.mcap`` (zstd chunks, protobuf schemas with their
 FileDescriptorSet so Foxglove decodes them). Each ``Batch`` received is un-batched into
 one MCAP message per sample on channel ``/<topic>``, with log and publish time = the
-sample's cycle time (ns) and MCAP sequence = its sequence number (mod 2³²).
+sample's cycle time (ns) and MCAP sequence = its sequence number (mod 2³²). Each
+publisher has its own channel of a topic (channel metadata ``publisher``), so that a
+channel's sequence numbers are one sequence: ``/events`` has two channels, one per
+process, under the one topic name (Foxglove and :mod:`hil.apps.analysis.reader` merge
+channels by topic). Batches are written whole (:mod:`hil.apps.recorder.mcap_batch`),
+and the process runs under ``SCHED_IDLE`` (:mod:`hil.core.telemetry.idle`).
 
 Bookkeeping: per (topic, publisher) the recorder follows the sequence numbers and counts
 received samples, holes (``gaps``) and the samples missing in them (``dropped``); a

@@ -13,8 +13,10 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, BinaryIO
 
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 
+from hil.apps.recorder.mcap_batch import BatchWriter
+from hil.core.telemetry.idle import run_at_idle_priority
 from hil.core.telemetry.zenoh_config import DEFAULT_ENDPOINT, EOS_PREFIX, ZenohOptions
 from protocols.telemetry.schemas import (
     FILE_DESCRIPTOR_SET,
@@ -45,6 +47,17 @@ class StreamStats:
     next_seq: int = 0
     published: int | None = None  # from the end-of-stream record
     dropped_at_source: int = 0
+
+    def account_batch(self, seqs: list[int]) -> None:
+        """:meth:`account` of each entry, in one step when they continue the sequence."""
+        n = len(seqs)
+        first = self.next_seq
+        if n and seqs[-1] == first + n - 1 and seqs == list(range(first, first + n)):
+            self.received += n
+            self.next_seq = first + n
+            return
+        for s in seqs:
+            self.account(s)
 
     def account(self, seq: int) -> None:
         self.received += 1
@@ -117,9 +130,9 @@ class Recorder:
         self._received_total = 0
         self._queue: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
         self._stop = False
-        self._writer: Writer | None = None
+        self._writer: BatchWriter | None = None
         self._file: BinaryIO | None = None
-        self._channels: dict[str, int] = {}
+        self._channels: dict[tuple[str, str], int] = {}
         self._schemas: dict[str, int] = {}
         self._file_started = 0.0
         self._last_flush = 0.0
@@ -142,6 +155,7 @@ class Recorder:
         """Open the session, subscribe, open the first file, announce readiness."""
         import zenoh
 
+        run_at_idle_priority("recorder")
         os.makedirs(self.cfg.out_dir, exist_ok=True)
         self._open_file()
         self._session = zenoh.open(self.cfg.options.build())
@@ -166,7 +180,7 @@ class Recorder:
     def _open_file(self) -> None:
         path = self._file_name()
         self._file = open(path, "wb")  # noqa: SIM115 - closed in _close_file
-        self._writer = Writer(
+        self._writer = BatchWriter(
             self._file, chunk_size=self.cfg.chunk_size, compression=CompressionType.ZSTD
         )
         self._writer.start(profile="protobuf", library="pkm-hil recorder")
@@ -195,8 +209,12 @@ class Recorder:
         self._writer = None
         self._file = None
 
-    def _channel(self, topic: str, schema: str) -> int:
-        cid = self._channels.get(topic)
+    def _channel(self, topic: str, schema: str, publisher: str) -> int:
+        """The channel of ``topic`` as ``publisher`` sends it: one per publisher, so that
+        each channel's MCAP sequence numbers are one publisher's, without false gaps
+        (``/events`` comes from both processes); metadata ``publisher`` names it."""
+        key = (topic, publisher)
+        cid = self._channels.get(key)
         if cid is None:
             assert self._writer is not None
             sid = self._schemas.get(schema)
@@ -207,8 +225,10 @@ class Recorder:
                     log.warning("schema %r of topic %r is not in this version", schema, topic)
                 sid = self._writer.register_schema(schema, "protobuf", FILE_DESCRIPTOR_SET)
                 self._schemas[schema] = sid
-            cid = self._writer.register_channel(topic, "protobuf", sid)
-            self._channels[topic] = cid
+            cid = self._writer.register_channel(
+                topic, "protobuf", sid, metadata={"publisher": publisher}
+            )
+            self._channels[key] = cid
         return cid
 
     # -- samples ----------------------------------------------------------------------
@@ -226,18 +246,23 @@ class Recorder:
         st = self.streams.get(skey)
         if st is None:
             st = self.streams[skey] = StreamStats(suffix, batch.publisher)
-        cid = self._channel("/" + suffix, batch.schema)
+        cid = self._channel("/" + suffix, batch.schema, batch.publisher)
         assert self._writer is not None
-        add = self._writer.add_message
-        account = st.account
-        newest = self._newest_ns
-        for t, s, data in zip(batch.t_ns, batch.seq, batch.samples, strict=True):
-            account(s)
-            add(cid, log_time=t, data=data, publish_time=t, sequence=s & U32)
-            if t > newest:
-                newest = t
-        self._newest_ns = newest
-        self._received_total += len(batch.samples)
+        times = list(batch.t_ns)
+        seqs = list(batch.seq)
+        samples = list(batch.samples)
+        if not (len(times) == len(seqs) == len(samples)):
+            raise ValueError(
+                f"batch of {suffix!r} from {batch.publisher!r} is inconsistent: "
+                f"{len(times)} times, {len(seqs)} sequence numbers, {len(samples)} samples"
+            )
+        st.account_batch(seqs)
+        self._writer.add_batch(cid, times, seqs, samples)
+        if times:
+            newest = max(times)
+            if newest > self._newest_ns:
+                self._newest_ns = newest
+        self._received_total += len(samples)
 
     def _on_eos(self, payload: bytes) -> None:
         eos = EndOfStream()
@@ -278,7 +303,7 @@ class Recorder:
             bytes_written=self._bytes_closed + (self._file.tell() if self._file else 0),
             topics=topics,
         )
-        cid = self._channel(STATS_TOPIC, full_name("RecorderStats"))
+        cid = self._channel(STATS_TOPIC, full_name("RecorderStats"), "recorder")
         self._writer.add_message(
             cid,
             log_time=self._newest_ns,
@@ -314,7 +339,6 @@ class Recorder:
         """Record until stopped (signal, or all expected end-of-stream records)."""
         get = self._queue.get
         handle = self._handle
-        n = 0
         while not self._stop and not self._done():
             try:
                 key, payload = get(timeout=0.05)
@@ -322,9 +346,9 @@ class Recorder:
                 self._housekeeping(time.monotonic())
                 continue
             handle(key, payload)
-            n += 1
-            if n % 64 == 0:
-                self._housekeeping(time.monotonic())
+            # a Zenoh message is a batch of up to ~100 samples: checking the clock and
+            # the file size after each costs nothing next to writing it
+            self._housekeeping(time.monotonic())
         return self.finish()
 
     def finish(self) -> dict[str, Any]:

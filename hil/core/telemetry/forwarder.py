@@ -3,17 +3,16 @@
 Started by :class:`hil.core.telemetry.zenoh_sink.ZenohSink` (offload mode) as
 ``python -m hil.core.telemetry.forwarder``, so that neither Zenoh's threads nor the batching
 and the puts run in the real-time loop's process. It polls the ring every
-``--poll`` seconds (1 ms by default: at 2 kHz two cycles' worth), runs at a lower
-priority (nice +5) than the loop, and exits when the sink closes the ring or the parent
-process disappears. Stdout is a line protocol to the parent: ``ready`` once the Zenoh
-session is open, ``matched`` once a recorder subscribes to the run, ``done <json>`` at
-the end.
+``--poll`` seconds (10 ms by default: 20 cycles at 2 kHz, each wake-up costs CPU, and an
+8 MiB ring holds ~2 s), runs under ``SCHED_IDLE`` (:mod:`hil.core.telemetry.idle`), and
+exits when the sink closes the ring or the parent process disappears. Stdout is a line
+protocol to the parent: ``ready`` once the Zenoh session is open, ``matched`` once a
+recorder subscribes to the run, ``done <json>`` at the end.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import logging
 import os
@@ -21,6 +20,7 @@ import sys
 import time
 from collections.abc import Sequence
 
+from hil.core.telemetry.idle import run_at_idle_priority
 from hil.core.telemetry.publisher import BatchPublisher
 from hil.core.telemetry.ring import FRAME, TOPIC_CLOSE, TOPIC_REGISTER, ShmRing
 from hil.core.telemetry.zenoh_config import ZenohOptions
@@ -40,8 +40,10 @@ def forward(ring: ShmRing, pub: BatchPublisher, poll_s: float, parent: int) -> d
     told_matched = False
     pending = b""
     closed = False
+    add = pub.add
     while True:
         data = ring.read()
+        now = time.monotonic_ns()
         if data:
             buf = pending + data if pending else data
             off = 0
@@ -61,9 +63,8 @@ def forward(ring: ShmRing, pub: BatchPublisher, poll_s: float, parent: int) -> d
                     closed = True
                 else:
                     topic, schema = topics[tid]
-                    pub.add(topic, schema, t_ns, seq, payload)
+                    add(topic, schema, t_ns, seq, payload, now)
             pending = buf[off:]
-        now = time.monotonic_ns()
         pub.flush_aged(now)
         if not told_matched and pub.matched():
             _say("matched")
@@ -88,12 +89,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--batch-size", type=int, default=10)
     p.add_argument("--max-delay", type=float, default=0.05)
     p.add_argument("--congestion", default="drop")
-    p.add_argument("--poll", type=float, default=0.001)
+    p.add_argument("--poll", type=float, default=0.01)
     p.add_argument("--parent", type=int, default=os.getppid())
     args = p.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    with contextlib.suppress(OSError):  # lower priority is a wish, not a requirement
-        os.nice(5)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    run_at_idle_priority(f"telemetry forwarder of {args.publisher}")
     import zenoh
 
     ring = ShmRing(args.ring)

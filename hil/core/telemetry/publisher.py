@@ -57,15 +57,18 @@ class BatchPublisher:
         # matching status tells whether a recorder is there.
         self.probe = session.declare_publisher(key_expr(run_id, f"_probe/{publisher}"))
 
-    def add(self, topic: str, schema: str, t_ns: int, seq: int, payload: bytes) -> None:
-        """Queue one sample; puts the topic's batch when it is full."""
+    def add(
+        self, topic: str, schema: str, t_ns: int, seq: int, payload: bytes, now_ns: int = 0
+    ) -> None:
+        """Queue one sample; puts the topic's batch when it is full. ``now_ns``: the
+        caller's ``time.monotonic_ns()`` if it has one (one clock read per ring read)."""
         b = self._batchers.get(topic)
         if b is None:
             b = self._batchers[topic] = TopicBatcher(schema, self.publisher)
             self._pubs[topic] = self.session.declare_publisher(
                 key_expr(self.run_id, topic), congestion_control=self._cc
             )
-        b.add(t_ns, seq, payload, time.monotonic_ns())
+        b.add(t_ns, seq, payload, now_ns or time.monotonic_ns())
         if len(b) >= self.batch_size:
             self._put(topic, b)
 
