@@ -103,6 +103,15 @@ def _tail(path: Path, lines: int = 5) -> str:
 
 
 Procs = dict[str, "subprocess.Popen[bytes]"]
+RECORDING = "run.mcap"
+
+
+def _finalise_recording(run_dir: Path, run_id: str) -> Path | None:
+    """Give the recorder's ``<run-id>.mcap`` its name in the run folder, ``run.mcap``."""
+    mcap = run_dir / f"{run_id}.mcap"
+    if mcap.exists():
+        return mcap.rename(run_dir / RECORDING)
+    return None
 
 
 def launch(
@@ -223,12 +232,14 @@ def launch(
                 drv.wait(10.0)  # the drives exit once NMT has stopped them all
     except BaseException:
         # Ctrl-C or a failure of our own: the recorder goes with the run (SIGTERM finishes
-        # its file cleanly), so nothing is left behind
-        if recorder is not None and recorder.proc.poll() is None:
+        # its file cleanly; a Ctrl-C to the whole group may have stopped it already), and
+        # the recording keeps its normal name, so nothing is left behind
+        if recorder is not None:
             with contextlib.suppress(Exception):
                 _stop(procs)
-                recorder.stop(10.0)
+                recorder.stop(30.0)
             recorder.close()
+            _finalise_recording(run_dir, cfg.run_id)
         raise
     finally:
         _stop(procs)
@@ -247,9 +258,7 @@ def launch(
             rec_report = recorder.stop(20.0) if recorder.proc.poll() is None else None
         finally:
             recorder.close()
-        mcap = run_dir / f"{cfg.run_id}.mcap"
-        if mcap.exists():
-            mcap.rename(run_dir / "run.mcap")
+        _finalise_recording(run_dir, cfg.run_id)
     result = load_result(run_dir / "result.json")
     drives = load_drives(run_dir / "drives.json")
     if result is not None and rec_report is not None:
@@ -375,7 +384,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     if can_log is not None and can_log.suffix.lower() not in (".log", ".asc"):
         print(f"hil run: --can-log {can_log}: the suffix must be .log or .asc", file=sys.stderr)
         return 2
-    out = launch(cfg, Path(args.out) / cfg.run_id, can_log=can_log)
+    run_dir = Path(args.out) / cfg.run_id
+    try:
+        out = launch(cfg, run_dir, can_log=can_log)
+    except KeyboardInterrupt:
+        if (run_dir / RECORDING).exists():
+            print(f"recording (run interrupted): {run_dir / RECORDING}", flush=True)
+        raise
     print(format_report(out))
     if can_log is not None:
         print(f"frame log: {can_log}")

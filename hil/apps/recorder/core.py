@@ -16,7 +16,7 @@ from typing import Any, BinaryIO
 from mcap.writer import CompressionType
 
 from hil.apps.recorder.mcap_batch import BatchWriter
-from hil.core.telemetry.idle import run_at_idle_priority
+from hil.core.telemetry.idle import back_to_normal_priority, run_at_idle_priority
 from hil.core.telemetry.zenoh_config import DEFAULT_ENDPOINT, EOS_PREFIX, ZenohOptions
 from protocols.telemetry.schemas import (
     FILE_DESCRIPTOR_SET,
@@ -353,6 +353,7 @@ class Recorder:
 
     def finish(self) -> dict[str, Any]:
         """Stop receiving, drain the queue, write the last file's summary and report."""
+        back_to_normal_priority("recorder")
         if self._sub is not None:
             self._sub.undeclare()
             self._sub = None

@@ -20,7 +20,7 @@ import sys
 import time
 from collections.abc import Sequence
 
-from hil.core.telemetry.idle import run_at_idle_priority
+from hil.core.telemetry.idle import back_to_normal_priority, run_at_idle_priority
 from hil.core.telemetry.publisher import BatchPublisher
 from hil.core.telemetry.ring import FRAME, TOPIC_CLOSE, TOPIC_REGISTER, ShmRing
 from hil.core.telemetry.zenoh_config import ZenohOptions
@@ -41,7 +41,12 @@ def forward(ring: ShmRing, pub: BatchPublisher, poll_s: float, parent: int) -> d
     pending = b""
     closed = False
     add = pub.add
+    boosted = False
     while True:
+        if not boosted and ring.closed:
+            # the sink is closing: drain and say goodbye without waiting behind the loops
+            back_to_normal_priority(f"telemetry forwarder of {pub.publisher}")
+            boosted = True
         data = ring.read()
         now = time.monotonic_ns()
         if data:

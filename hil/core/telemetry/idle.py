@@ -33,3 +33,18 @@ def run_at_idle_priority(who: str) -> bool:
         return False
     log.info("%s: running under SCHED_IDLE (pid %d)", who, os.getpid())
     return True
+
+
+def back_to_normal_priority(who: str) -> None:
+    """Leave ``SCHED_IDLE`` for the calling thread (Linux policies are per thread): a
+    helper that is finishing (draining, writing its summary) must not starve behind
+    a busy machine once the run it served is over. Logged once per call."""
+    policy = getattr(os, "SCHED_IDLE", None)
+    if policy is None or os.sched_getscheduler(0) != policy:
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except OSError as exc:
+        log.warning("%s: could not leave SCHED_IDLE to finish (%s)", who, exc)
+        return
+    log.info("%s: finishing at normal priority", who)
