@@ -125,4 +125,6 @@ def test_each_publisher_of_events_has_its_own_channel(tmp_path: Path) -> None:
     assert len(channels) == 2
     # a stock reader checks MCAP sequences per channel: each one is gapless
     assert by_pub == {"controller": list(range(30)), "drives": list(range(15))}
-    assert read_recording(path).count("/events") == 45  # hil's reader merges by topic
+    merged = read_recording(path)  # hil's reader merges the channels of a topic
+    assert merged.count("/events") == 45
+    assert sorted(merged.publishers["/events"]) == ["controller", "drives"]

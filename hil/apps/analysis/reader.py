@@ -51,6 +51,9 @@ class Recording:
     path: str
     topics: dict[str, list[Sample]] = field(default_factory=dict)
     schemas: dict[str, str] = field(default_factory=dict)  # topic -> schema name
+    # topic -> publishers of its channels (the recorder writes one channel per publisher
+    # of a topic, metadata "publisher"; their samples are merged here in file order)
+    publishers: dict[str, list[str]] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     truncated: str | None = None  # why reading stopped early, None if the file is whole
 
@@ -103,6 +106,10 @@ def read_recording(path: str, topics: set[str] | None = None) -> Recording:
         elif isinstance(r, Channel):
             name = schemas.get(r.schema_id, "")
             rec.schemas[r.topic] = name
+            pubs = rec.publishers.setdefault(r.topic, [])
+            pub = r.metadata.get("publisher", "")
+            if pub not in pubs:
+                pubs.append(pub)
             channels[r.id] = (r.topic, message_class(name))
         elif isinstance(r, Message):
             topic, cls = channels[r.channel_id]
