@@ -16,7 +16,11 @@ from typing import Any, BinaryIO
 from mcap.writer import CompressionType
 
 from hil.apps.recorder.mcap_batch import BatchWriter
-from hil.core.telemetry.idle import back_to_normal_priority, run_at_idle_priority
+from hil.core.telemetry.idle import (
+    IdleUnlessBehind,
+    back_to_normal_priority,
+    run_at_idle_priority,
+)
 from hil.core.telemetry.zenoh_config import DEFAULT_ENDPOINT, EOS_PREFIX, ZenohOptions
 from protocols.telemetry.schemas import (
     FILE_DESCRIPTOR_SET,
@@ -31,6 +35,7 @@ from protocols.telemetry.schemas import (
 log = logging.getLogger(__name__)
 
 STATS_TOPIC = "/recorder/stats"
+EOS_GRACE_S = 5.0  # how long samples may trail their publisher's end-of-stream
 U32 = 0xFFFFFFFF
 
 
@@ -143,6 +148,8 @@ class Recorder:
         self._session: Any = None
         self._sub: Any = None
         self._prefix = f"hil/{cfg.run_id}/"
+        self._priority: IdleUnlessBehind | None = None
+        self._last_eos = 0.0
 
     # -- Zenoh side (runs on a Zenoh thread: keep it short) -----------------------------
     def _on_sample(self, sample: Any) -> None:
@@ -155,7 +162,8 @@ class Recorder:
         """Open the session, subscribe, open the first file, announce readiness."""
         import zenoh
 
-        run_at_idle_priority("recorder")
+        # idle unless ~2 s of a 2 kHz 9-topic stream (batches of 100) wait in the queue
+        self._priority = IdleUnlessBehind("recorder", 400, 20, run_at_idle_priority("recorder"))
         os.makedirs(self.cfg.out_dir, exist_ok=True)
         self._open_file()
         self._session = zenoh.open(self.cfg.options.build())
@@ -275,6 +283,7 @@ class Recorder:
             st.published = n
             st.dropped_at_source = d
         self.eos[eos.publisher] = dict(zip(eos.topics, eos.published, strict=True))
+        self._last_eos = time.monotonic()
         print(f"recorder eos {eos.publisher}", flush=True)
 
     def _write_stats(self) -> None:
@@ -333,7 +342,17 @@ class Recorder:
 
     def _done(self) -> bool:
         n = self.cfg.expect_publishers
-        return n is not None and len(self.eos) >= n and self._queue.empty()
+        if n is None or len(self.eos) < n or not self._queue.empty():
+            return False
+        # Every end-of-stream is in, the queue is empty: finished when each stream holds
+        # what its publisher says it sent. Samples can still be on their way (seen on a
+        # machine loaded far beyond its cores, with the forwarders starved): wait for
+        # them up to EOS_GRACE_S after the last end-of-stream, then report the loss.
+        complete = all(
+            st.published is None or st.received + st.dropped_at_source >= st.published
+            for st in self.streams.values()
+        )
+        return complete or time.monotonic() - self._last_eos >= EOS_GRACE_S
 
     def run(self) -> dict[str, Any]:
         """Record until stopped (signal, or all expected end-of-stream records)."""
@@ -346,6 +365,8 @@ class Recorder:
                 self._housekeeping(time.monotonic())
                 continue
             handle(key, payload)
+            if self._priority is not None:
+                self._priority.update(self._queue.qsize())
             # a Zenoh message is a batch of up to ~100 samples: checking the clock and
             # the file size after each costs nothing next to writing it
             self._housekeeping(time.monotonic())
@@ -353,6 +374,8 @@ class Recorder:
 
     def finish(self) -> dict[str, Any]:
         """Stop receiving, drain the queue, write the last file's summary and report."""
+        if self._priority is not None:
+            self._priority.stop()
         back_to_normal_priority("recorder")
         if self._sub is not None:
             self._sub.undeclare()
@@ -387,6 +410,7 @@ class Recorder:
             "lost": sum(s.get("lost", 0) for s in streams),
             "batches": self.batches,
             "queue_overflow": self.overflow,
+            "priority_boosts": 0 if self._priority is None else self._priority.boosts,
             "publishers_finished": sorted(self.eos),
             "streams": streams,
         }

@@ -20,7 +20,11 @@ import sys
 import time
 from collections.abc import Sequence
 
-from hil.core.telemetry.idle import back_to_normal_priority, run_at_idle_priority
+from hil.core.telemetry.idle import (
+    IdleUnlessBehind,
+    back_to_normal_priority,
+    run_at_idle_priority,
+)
 from hil.core.telemetry.publisher import BatchPublisher
 from hil.core.telemetry.ring import FRAME, TOPIC_CLOSE, TOPIC_REGISTER, ShmRing
 from hil.core.telemetry.zenoh_config import ZenohOptions
@@ -33,7 +37,13 @@ def _say(line: str) -> None:
     sys.stdout.flush()
 
 
-def forward(ring: ShmRing, pub: BatchPublisher, poll_s: float, parent: int) -> dict[str, object]:
+def forward(
+    ring: ShmRing,
+    pub: BatchPublisher,
+    poll_s: float,
+    parent: int,
+    priority: IdleUnlessBehind | None = None,
+) -> dict[str, object]:
     """Run until the close frame (or the parent's death); returns the final figures."""
     topics: dict[int, tuple[str, str]] = {}
     counts: dict[str, object] = {}
@@ -45,9 +55,13 @@ def forward(ring: ShmRing, pub: BatchPublisher, poll_s: float, parent: int) -> d
     while True:
         if not boosted and ring.closed:
             # the sink is closing: drain and say goodbye without waiting behind the loops
+            if priority is not None:
+                priority.stop()
             back_to_normal_priority(f"telemetry forwarder of {pub.publisher}")
             boosted = True
         data = ring.read()
+        if priority is not None:
+            priority.update(len(data) / ring.capacity)
         now = time.monotonic_ns()
         if data:
             buf = pending + data if pending else data
@@ -76,13 +90,17 @@ def forward(ring: ShmRing, pub: BatchPublisher, poll_s: float, parent: int) -> d
             told_matched = True
         if closed:
             pub.end_of_stream(counts.get("published", {}), counts.get("dropped", {}))  # type: ignore[arg-type]
-            return {"batches": pub.batches_sent, **counts}
+            return {"batches": pub.batches_sent, "boosts": boosts(priority), **counts}
         if not data:
             if os.getppid() != parent:
                 log.error("parent process %d is gone; flushing and exiting", parent)
                 pub.flush()
                 return {"batches": pub.batches_sent, "orphaned": True}
             time.sleep(poll_s)
+
+
+def boosts(priority: IdleUnlessBehind | None) -> int:
+    return 0 if priority is None else priority.boosts
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -98,7 +116,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--parent", type=int, default=os.getppid())
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    run_at_idle_priority(f"telemetry forwarder of {args.publisher}")
+    who = f"telemetry forwarder of {args.publisher}"
+    # idle unless a quarter of the ring waits (8 MiB: ~0.5 s of every topic at 2 kHz)
+    priority = IdleUnlessBehind(who, 0.25, 0.02, run_at_idle_priority(who))
     import zenoh
 
     ring = ShmRing(args.ring)
@@ -115,7 +135,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     _say("ready")
     try:
-        result = forward(ring, pub, args.poll, args.parent)
+        result = forward(ring, pub, args.poll, args.parent, priority)
     finally:
         pub.undeclare()
         session.close()

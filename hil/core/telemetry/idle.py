@@ -35,16 +35,77 @@ def run_at_idle_priority(who: str) -> bool:
     return True
 
 
+def _set_all_threads(policy: int) -> None:
+    """Scheduling policy of every thread of this process (Linux policies are per thread;
+    Zenoh's threads were started under the policy of the thread that opened the session)."""
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setscheduler(int(tid), policy, os.sched_param(0))
+        except ProcessLookupError:  # a thread that ended meanwhile
+            continue
+
+
 def back_to_normal_priority(who: str) -> None:
-    """Leave ``SCHED_IDLE`` for the calling thread (Linux policies are per thread): a
-    helper that is finishing (draining, writing its summary) must not starve behind
-    a busy machine once the run it served is over. Logged once per call."""
+    """Leave ``SCHED_IDLE`` (every thread): a helper that is finishing (draining,
+    writing its summary) must not starve behind a busy machine once the run it served
+    is over. Logged."""
     policy = getattr(os, "SCHED_IDLE", None)
     if policy is None or os.sched_getscheduler(0) != policy:
         return
     try:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        _set_all_threads(os.SCHED_OTHER)
     except OSError as exc:
         log.warning("%s: could not leave SCHED_IDLE to finish (%s)", who, exc)
         return
     log.info("%s: finishing at normal priority", who)
+
+
+class IdleUnlessBehind:
+    """``SCHED_IDLE`` while a helper keeps up; normal priority while it falls behind.
+
+    Under ``SCHED_IDLE`` a helper runs only on idle CPU: on a machine with none (other
+    jobs) it would stall until its buffer overflows and samples are lost. ``update``
+    takes the backlog (any unit) each loop: above ``high`` every thread goes back to
+    ``SCHED_OTHER``, below ``low`` back to ``SCHED_IDLE``. The first switch is logged,
+    every switch counted (:attr:`boosts`).
+    """
+
+    def __init__(self, who: str, high: float, low: float, idle: bool) -> None:
+        self.who = who
+        self.high = high
+        self.low = low
+        self.idle = idle  # run_at_idle_priority's result: nothing to do if refused
+        self.active = idle
+        self.boosts = 0
+
+    def update(self, backlog: float) -> None:
+        if not self.active:
+            return
+        if self.idle and backlog > self.high:
+            self._switch(os.SCHED_OTHER, backlog)
+            self.idle = False
+            self.boosts += 1
+        elif not self.idle and backlog < self.low:
+            self._switch(os.SCHED_IDLE, backlog)
+            self.idle = True
+
+    def stop(self) -> None:
+        """No more switching (the helper is finishing)."""
+        self.active = False
+
+    def _switch(self, policy: int, backlog: float) -> None:
+        try:
+            _set_all_threads(policy)
+        except OSError as exc:
+            log.warning("%s: priority switch refused (%s); staying as is", self.who, exc)
+            self.active = False
+            return
+        if self.boosts == 0:
+            log.info(
+                "%s: backlog %.3g above %.3g: normal priority until it is below %.3g "
+                "(further switches are counted, not logged)",
+                self.who,
+                backlog,
+                self.high,
+                self.low,
+            )
