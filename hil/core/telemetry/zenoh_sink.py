@@ -58,9 +58,10 @@ class ZenohSink(TelemetrySink):
         options: how to join Zenoh; default peer mode connecting to the recorder's
             default loopback endpoint, multicast scouting off.
         publisher: this process's name; each publisher has its own sequence space.
-        batch_size: samples per Zenoh message per topic (100 = 50 ms of a 2 kHz topic:
-            at 10 the puts and the recorder's per-message work were most of the
-            telemetry CPU; a batch also leaves after ``max_delay_s``).
+        batch_size: samples per Zenoh message per topic. 100 (fewer puts, less recorder
+            work per sample) lost the tail of runs in the suite on a machine at load
+            ~45 (the last batches did not arrive, the end-of-stream did): kept at 10
+            until that is understood.
         offload: do the batching and puts in a forwarder process (see module doc).
         max_delay_s: a partial batch leaves after this long.
         congestion: Zenoh congestion policy of the data puts, ``drop`` or ``block``.
@@ -77,7 +78,7 @@ class ZenohSink(TelemetrySink):
         run_id: str,
         options: ZenohOptions | None = None,
         publisher: str = "pub",
-        batch_size: int = 100,
+        batch_size: int = 10,
         offload: bool = True,
         max_delay_s: float = 0.05,
         congestion: str | None = None,
