@@ -10,6 +10,7 @@ import sys
 import time
 from typing import Any
 
+from hil.core.telemetry.idle import wake_helper
 from hil.core.telemetry.lines import LineReader
 
 log = logging.getLogger(__name__)
@@ -58,6 +59,7 @@ class RecorderProcess:
 
     def wait_report(self, timeout_s: float = 20.0) -> dict[str, Any]:
         """Wait for the final report (after end of stream or a stop signal) and the exit."""
+        wake_helper(self.proc.pid, "recorder")
         if self.report is None:
             self.wait_line("recorder report", timeout_s)
         self.proc.wait(timeout_s)
@@ -66,6 +68,7 @@ class RecorderProcess:
 
     def stop(self, timeout_s: float = 20.0) -> dict[str, Any]:
         """SIGTERM, then the report."""
+        wake_helper(self.proc.pid, "recorder")
         self.proc.send_signal(signal.SIGTERM)
         return self.wait_report(timeout_s)
 

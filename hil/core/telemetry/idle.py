@@ -109,3 +109,20 @@ class IdleUnlessBehind:
                 self.high,
                 self.low,
             )
+
+
+def wake_helper(pid: int, who: str) -> None:
+    """Move helper ``pid``'s main thread out of ``SCHED_IDLE`` (from its parent, before
+    waiting for it to finish): on a machine with no idle CPU an idle-class process may
+    not run at all, so it could not even notice that it should finish. Its main thread
+    then moves its other threads (:func:`back_to_normal_priority`)."""
+    policy = getattr(os, "SCHED_IDLE", None)
+    if policy is None:
+        return
+    try:
+        if os.sched_getscheduler(pid) == policy:
+            os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
+    except ProcessLookupError:
+        return  # already gone
+    except OSError as exc:
+        log.warning("%s (pid %d): could not lift SCHED_IDLE to let it finish (%s)", who, pid, exc)

@@ -32,6 +32,7 @@ from typing import Any
 
 from google.protobuf.message import Message
 
+from hil.core.telemetry.idle import wake_helper
 from hil.core.telemetry.lines import LineReader
 from hil.core.telemetry.publisher import BatchPublisher
 from hil.core.telemetry.ring import FRAME, TOPIC_CLOSE, TOPIC_REGISTER, ShmRing
@@ -235,6 +236,7 @@ class ZenohSink(TelemetrySink):
         self._closed = True
         counts = {"published": self.published(), "dropped": self.dropped()}
         if self._ring is not None and self._proc is not None:
+            wake_helper(self._proc.pid, "telemetry forwarder")
             text = json.dumps(counts).encode()
             frame = FRAME.pack(len(text), TOPIC_CLOSE, 0, 0) + text
             deadline = time.monotonic() + timeout_s
