@@ -19,7 +19,6 @@ from hil.apps.recorder.mcap_batch import BatchWriter
 from hil.core.telemetry.idle import (
     IdleUnlessBehind,
     back_to_normal_priority,
-    run_at_idle_priority,
 )
 from hil.core.telemetry.zenoh_config import DEFAULT_ENDPOINT, EOS_PREFIX, ZenohOptions
 from protocols.telemetry.schemas import (
@@ -163,7 +162,13 @@ class Recorder:
         import zenoh
 
         # idle unless ~2 s of a 2 kHz 9-topic stream (batches of 100) wait in the queue
-        self._priority = IdleUnlessBehind("recorder", 400, 20, run_at_idle_priority("recorder"))
+        # Not SCHED_IDLE (yet): with a helper there, the tail of a run still queued in the
+        # forwarder's Zenoh session was lost at its close (test_recorder_zenoh); nice +5.
+        self._priority = IdleUnlessBehind("recorder", 400, 20, False)
+        try:
+            os.nice(5)
+        except OSError as exc:
+            log.warning("recorder: nice +5 refused (%s); normal priority", exc)
         os.makedirs(self.cfg.out_dir, exist_ok=True)
         self._open_file()
         self._session = zenoh.open(self.cfg.options.build())

@@ -23,7 +23,6 @@ from collections.abc import Sequence
 from hil.core.telemetry.idle import (
     IdleUnlessBehind,
     back_to_normal_priority,
-    run_at_idle_priority,
 )
 from hil.core.telemetry.publisher import BatchPublisher
 from hil.core.telemetry.ring import FRAME, TOPIC_CLOSE, TOPIC_REGISTER, ShmRing
@@ -118,7 +117,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     who = f"telemetry forwarder of {args.publisher}"
     # idle unless a quarter of the ring waits (8 MiB: ~0.5 s of every topic at 2 kHz)
-    priority = IdleUnlessBehind(who, 0.25, 0.02, run_at_idle_priority(who))
+    # Not SCHED_IDLE (yet): with the forwarder there, runs lost the samples still queued
+    # in its Zenoh session when it closed (reproduced by test_recorder_zenoh); nice +5.
+    priority = IdleUnlessBehind(who, 0.25, 0.02, False)
+    try:
+        os.nice(5)
+        log.info("%s: running at nice +5", who)
+    except OSError as exc:
+        log.warning("%s: nice +5 refused (%s); normal priority", who, exc)
     import zenoh
 
     ring = ShmRing(args.ring)
