@@ -37,15 +37,18 @@ import tempfile
 import time
 
 import numpy as np
+import psutil
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from hil.apps.analysis.reader import read_recording
 from hil.apps.recorder.process import RecorderProcess
 from hil.core.telemetry import ZenohOptions, ZenohSink
+from hil.core.telemetry.loop_publish import ControllerTelemetry, DriveTelemetry
 from hil.core.telemetry.sink import TelemetrySink
 from hil.core.telemetry.synthetic import SyntheticRun
 from hil.core.telemetry.zenoh_config import free_tcp_endpoint
+from protocols.telemetry import ControllerSample, DriveState, PlantTruth, TimingSample
 
 PERIOD_NS = 500_000
 NOMINAL = 2000 * 9  # samples/s of a 2 kHz 6-axis loop with every topic
@@ -65,6 +68,11 @@ class TimedSink(TelemetrySink):
         self.inner.publish(topic, sample, t_ns)
         self.durations[self.i] = time.perf_counter_ns() - t0
         self.i += 1
+
+
+def _uptime() -> str:
+    with open("/proc/loadavg") as f:
+        return "load average " + ", ".join(f.read().split()[:3])
 
 
 def _pct(a: np.ndarray) -> dict[str, float]:
@@ -120,6 +128,134 @@ def stage_cost(seconds: float, offload: bool, tmp: str) -> dict[str, object]:
     }
 
 
+class _MessageFill:
+    """The per-cycle fill of the controller and drive telemetry as it was before the hand
+    encoders: protobuf messages refilled from numpy (``.tolist()``) and ``publish``."""
+
+    def __init__(self, run: SyntheticRun) -> None:
+        self.c = ControllerSample(gain_names=run.gain_names, supervisor_state="RUNNING")
+        self.tm = TimingSample()
+        self.d = [DriveState(node_id=j + 1) for j in range(run.n_axes)]
+        self.p = PlantTruth()
+
+    def cycle(self, sink: TelemetrySink, run: SyntheticRun, k: int, t_ns: int) -> None:
+        c = self.c
+        c.cycle = k
+        q_d, q, qdot, torque = run.q_d[k], run.q[k], run.qdot[k], run.torque[k]
+        c.q_d[:] = q_d.tolist()
+        c.q[:] = q.tolist()
+        c.qdot[:] = qdot.tolist()
+        c.e[:] = (q_d - q).tolist()
+        c.e_dot[:] = (qdot - qdot).tolist()
+        c.torque[:] = torque.tolist()
+        c.gains[:] = run.gains[k].tolist()
+        c.x_d[:] = run.x_d[k].tolist()
+        sink.publish("controller", c, t_ns)
+        tm = self.tm
+        tm.cycle = k
+        tm.wake_latency_ns = int(run.wake[k])
+        tm.compute_ns = int(run.compute[k])
+        tm.end_to_end_ns = int(run.e2e[k])
+        tm.slack_ns = int(run.slack[k])
+        tm.missed = bool(run.missed[k])
+        sink.publish("timing", tm, t_ns)
+        for j, d in enumerate(self.d):
+            d.statusword = 0x1027
+            d.mode_display = 10
+            d.torque_actual = float(torque[j])
+            d.position = float(q[j])
+            d.velocity = float(qdot[j])
+            d.emcy_code = 0
+            d.fault = False
+            d.state = "OPERATION_ENABLED"
+            sink.publish(f"drive/{j + 1}", d, t_ns)
+        p = self.p
+        p.q[:] = q.tolist()
+        p.qdot[:] = qdot.tolist()
+        p.pose[:] = run.x[k].tolist()
+        p.twist[:] = run.x_d[k].tolist()
+        sink.publish("truth", p, t_ns)
+
+
+class _EncodedFill:
+    """The same cycle through the loops' own publishers (hand encoders, publish_encoded)."""
+
+    def __init__(self, sink: TelemetrySink, run: SyntheticRun) -> None:
+        self.ct = ControllerTelemetry(sink, run.gain_names)
+        self.dt = DriveTelemetry(sink, list(range(1, run.n_axes + 1)))
+
+    def cycle(self, sink: TelemetrySink, run: SyntheticRun, k: int, t_ns: int) -> None:
+        q_d, q, qdot, torque = run.q_d[k], run.q[k], run.qdot[k], run.torque[k]
+        self.ct.cycle(k, t_ns, q_d, q, qdot, qdot, torque, run.gains[k], run.x_d[k])
+        self.ct.timing(
+            k,
+            t_ns,
+            int(run.wake[k]),
+            int(run.compute[k]),
+            int(run.e2e[k]),
+            int(run.slack[k]),
+            bool(run.missed[k]),
+        )
+        drive = self.dt.drive
+        for j in range(run.n_axes):
+            drive(
+                t_ns,
+                j + 1,
+                0x1027,
+                10,
+                float(torque[j]),
+                float(q[j]),
+                float(qdot[j]),
+                0,
+                False,
+                "OPERATION_ENABLED",
+            )
+        self.dt.truth(t_ns, q, qdot, run.x[k], run.x_d[k])
+
+
+def stage_fill(seconds: float, tmp: str, block: int = 500) -> dict[str, object]:
+    """Per-cycle fill + publish of the 9 topics, message objects vs hand encoders, in one
+    run: the same offloaded sink, paced at 2 kHz, alternating blocks of ``block`` cycles
+    so that both see the same machine load."""
+    n = int(seconds * 2000)
+    run = SyntheticRun(n_cycles=n, seed=0)
+    ep = free_tcp_endpoint()
+    rec = RecorderProcess("fill", tmp, "--expect-publishers", "1", listen=ep)
+    rec.wait_ready()
+    sink = ZenohSink("fill", ZenohOptions(connect=(ep,)), publisher="loop")
+    assert sink.wait_matched(20)
+    ways = [_MessageFill(run), _EncodedFill(sink, run)]
+    cost = [np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)]
+    used = [0, 0]
+    nxt = time.perf_counter_ns() + PERIOD_NS
+    for k in range(n):
+        d = nxt - time.perf_counter_ns() - 60_000
+        if d > 0:
+            time.sleep(d / 1e9)
+        while time.perf_counter_ns() < nxt:
+            pass
+        nxt += PERIOD_NS
+        w = (k // block) % 2
+        t0 = time.perf_counter_ns()
+        ways[w].cycle(sink, run, k, int(run.t_ns[k]))
+        cost[w][used[w]] = time.perf_counter_ns() - t0
+        used[w] += 1
+        if time.perf_counter_ns() > nxt:
+            nxt = time.perf_counter_ns() + PERIOD_NS
+    sink.close()
+    report = rec.wait_report(60)
+    in_file = sum(_file_counts(report["files"][0]).values())
+    rec.close()
+    return {
+        "cycles": n,
+        "messages_per_cycle": _pct(cost[0][: used[0]]),
+        "encoded_per_cycle": _pct(cost[1][: used[1]]),
+        "recorder_lost": report["lost"],
+        "in_file": in_file,
+        "published": sum(sink.published().values()),
+    }
+
+
 def _stream(
     cycles: int, speed: float, tmp: str, run_id: str, skip: dict[str, set[int]] | None = None
 ) -> dict[str, object]:
@@ -130,6 +266,9 @@ def _stream(
     rec.wait_ready()
     sink = ZenohSink(run_id, ZenohOptions(connect=(ep,)), publisher="loop", ring_bytes=64 << 20)
     assert sink.wait_matched(20)
+    assert sink._proc is not None
+    procs = {"recorder": psutil.Process(rec.proc.pid), "forwarder": psutil.Process(sink._proc.pid)}
+    cpu0 = {k: sum(p.cpu_times()[:2]) for k, p in procs.items()}
     skip = skip or {}
     t_start = time.perf_counter()
     step = 0.001
@@ -154,6 +293,13 @@ def _stream(
             done += 1
         time.sleep(step)
     elapsed = time.perf_counter() - t_start
+    # CPU of the helpers once the recorder has everything on disk (both still running)
+    want = sum(sink.published().values()) - sum(sink.dropped().values())
+    flushed = 0
+    t_wait = time.monotonic() + 60
+    while flushed < want and time.monotonic() < t_wait:
+        flushed = int(rec.wait_line("recorder flushed", 60).split()[-1])
+    cpu = {k: sum(p.cpu_times()[:2]) - cpu0[k] for k, p in procs.items()}
     sink.close()
     report = rec.wait_report(120)
     rec.close()
@@ -168,6 +314,8 @@ def _stream(
         "report": report,
         "source_dropped": sum(sink.dropped().values()),
         "file": report["files"][0],
+        "cpu_s": cpu,
+        "cpu_us_per_cycle": {k: v / cycles * 1e6 for k, v in cpu.items()},
     }
 
 
@@ -236,6 +384,34 @@ def _file_counts(path: str) -> dict[str, int]:
     return {t[1:]: len(v) for t, v in r.topics.items() if t != "/recorder/stats"}
 
 
+def _fill_and_cost(args: argparse.Namespace, tmp: str, out: dict[str, object]) -> None:
+    fl = stage_fill(args.cost_seconds, tmp)
+    out["fill"] = fl
+    mo, en = fl["messages_per_cycle"], fl["encoded_per_cycle"]
+    print(
+        f"[fill] 9 topics per cycle, fill + publish (offload), same run, alternating "
+        f"blocks: protobuf messages median {mo['median_us']:.1f} µs p99 "
+        f"{mo['p99_us']:.1f} µs; hand encoders median {en['median_us']:.1f} µs p99 "
+        f"{en['p99_us']:.1f} µs; recorder lost {fl['recorder_lost']}, file "
+        f"{fl['in_file']}/{fl['published']}; load: {_uptime()}",
+        flush=True,
+    )
+    if args.fill_only:
+        return
+    for offload in (True, False):
+        r = stage_cost(args.cost_seconds, offload, tmp)
+        out[f"cost_{'offload' if offload else 'inline'}"] = r
+        c, cy = r["publish_per_call"], r["publish_per_cycle_9_topics_incl_fill"]
+        print(
+            f"[cost] {r['mode']}: publish per call median {c['median_us']:.1f} µs, "
+            f"p99 {c['p99_us']:.1f} µs, p99.9 {c['p999_us']:.1f} µs, max {c['max_us']:.0f} µs;"
+            f" per cycle (9 topics, with message filling) median {cy['median_us']:.1f} µs, "
+            f"p99 {cy['p99_us']:.1f} µs; overruns {r['overrun_cycles']}/{r['cycles']}; "
+            f"recorder lost {r['recorder_lost']}",
+            flush=True,
+        )
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--cost-seconds", type=float, default=10.0)
@@ -244,35 +420,34 @@ def main() -> int:
     p.add_argument("--speeds", default="3,5,7,10,14", help="capacity stage, × real time")
     p.add_argument("--quick", action="store_true", help="short stages (smoke test)")
     p.add_argument("--json", help="write all figures to this file")
+    p.add_argument("--fill-only", action="store_true", help="only the fill stage")
+    p.add_argument("--stream-only", action="store_true", help="only the stream stage (CPU)")
     args = p.parse_args()
     if args.quick:
         args.cost_seconds, args.seconds_equivalent, args.speeds = 2.0, 5.0, "5"
     out: dict[str, object] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for offload in (True, False):
-            r = stage_cost(args.cost_seconds, offload, tmp)
-            out[f"cost_{'offload' if offload else 'inline'}"] = r
-            c, cy = r["publish_per_call"], r["publish_per_cycle_9_topics_incl_fill"]
-            print(
-                f"[cost] {r['mode']}: publish per call median {c['median_us']:.1f} µs, "
-                f"p99 {c['p99_us']:.1f} µs, p99.9 {c['p999_us']:.1f} µs, max {c['max_us']:.0f} µs;"
-                f" per cycle (9 topics, with message filling) median {cy['median_us']:.1f} µs, "
-                f"p99 {cy['p99_us']:.1f} µs; overruns {r['overrun_cycles']}/{r['cycles']}; "
-                f"recorder lost {r['recorder_lost']}",
-                flush=True,
-            )
+        if not args.stream_only:
+            _fill_and_cost(args, tmp, out)
+            if args.fill_only:
+                return 0
 
         cycles = int(args.seconds_equivalent * 2000)
         s = _stream(cycles, args.speed, tmp, "stream")
         counts = _file_counts(s["file"])  # type: ignore[arg-type]
         rep = s["report"]
         in_file = sum(counts.values())
+        cpu = s["cpu_us_per_cycle"]
         print(
             f"[stream] {cycles} cycles (= {args.seconds_equivalent:.0f} s at 2 kHz) × 9 topics "
             f"= {s['samples']} samples at {args.speed}× real time in {s['elapsed_s']:.1f} s: "
-            f"recorder lost {rep['lost']}, gaps {rep['gaps']}, file holds {in_file}",  # type: ignore[index]
+            f"recorder lost {rep['lost']}, gaps {rep['gaps']}, file holds {in_file}; "  # type: ignore[index]
+            f"CPU per cycle: recorder {cpu['recorder']:.0f} µs, forwarder (all 9 topics) "  # type: ignore[index]
+            f"{cpu['forwarder']:.0f} µs; {_uptime()}",  # type: ignore[index]
             flush=True,
         )
+        if args.stream_only:
+            return 0
         out["stream"] = {k: v for k, v in s.items() if k != "report"} | {
             "lost": rep["lost"],
             "in_file": in_file,

@@ -32,13 +32,18 @@ from typing import Any
 
 from google.protobuf.message import Message
 
+from hil.core.telemetry.idle import wake_helper
 from hil.core.telemetry.lines import LineReader
 from hil.core.telemetry.publisher import BatchPublisher
 from hil.core.telemetry.ring import FRAME, TOPIC_CLOSE, TOPIC_REGISTER, ShmRing
-from hil.core.telemetry.sink import TelemetrySink
+from hil.core.telemetry.sink import EncodedSample, TelemetrySink
 from hil.core.telemetry.zenoh_config import DEFAULT_ENDPOINT, ZenohOptions
 
 log = logging.getLogger(__name__)
+
+_FRAME_SIZE = FRAME.size
+_pack_frame = FRAME.pack_into
+_pack = FRAME.pack
 
 
 def _ring_path() -> str:
@@ -54,7 +59,10 @@ class ZenohSink(TelemetrySink):
         options: how to join Zenoh; default peer mode connecting to the recorder's
             default loopback endpoint, multicast scouting off.
         publisher: this process's name; each publisher has its own sequence space.
-        batch_size: samples per Zenoh message per topic.
+        batch_size: samples per Zenoh message per topic. 100 (fewer puts, less recorder
+            work per sample) lost the tail of runs in the suite on a machine at load
+            ~45 (the last batches did not arrive, the end-of-stream did): kept at 10
+            until that is understood.
         offload: do the batching and puts in a forwarder process (see module doc).
         max_delay_s: a partial batch leaves after this long.
         congestion: Zenoh congestion policy of the data puts, ``drop`` or ``block``.
@@ -142,7 +150,7 @@ class ZenohSink(TelemetrySink):
         payload = sample.SerializeToString()
         if self._ring is not None:
             tid = self._ids.get(topic)
-            if tid is None and (tid := self._register(topic, sample)) is None:
+            if tid is None and (tid := self._register(topic, sample.DESCRIPTOR.full_name)) is None:
                 self._dropped[topic] = self._dropped.get(topic, 0) + 1
                 return
             if not self._ring.write(FRAME.pack(len(payload), tid, t_ns, seq) + payload):
@@ -152,12 +160,37 @@ class ZenohSink(TelemetrySink):
             self._pub.add(topic, sample.DESCRIPTOR.full_name, t_ns, seq, payload)
             self._pub.flush_aged(time.monotonic_ns())
 
-    def _register(self, topic: str, sample: Message) -> int | None:
+    def publish_encoded(self, topic: str, sample: EncodedSample, t_ns: int) -> None:
+        """Stamp a hand-encoded sample and copy it with its frame header (written in the
+        encoder's headroom when it has one) into the ring; never blocks."""
+        seq = self._seq.get(topic, 0)
+        self._seq[topic] = seq + 1
+        buf, start, end = sample.finish(t_ns, seq)
+        ring = self._ring
+        if ring is not None:
+            tid = self._ids.get(topic)
+            if tid is None and (tid := self._register(topic, sample.schema)) is None:
+                self._dropped[topic] = self._dropped.get(topic, 0) + 1
+                return
+            head = start - _FRAME_SIZE
+            if head >= 0:
+                _pack_frame(buf, head, end - start, tid, t_ns, seq)  # type: ignore[arg-type]
+                frame = buf[head:end]
+            else:
+                frame = _pack(end - start, tid, t_ns, seq) + buf[start:end]
+            if not ring.write(frame):
+                self._dropped[topic] = self._dropped.get(topic, 0) + 1
+        else:
+            assert self._pub is not None
+            self._pub.add(topic, sample.schema, t_ns, seq, bytes(buf[start:end]))
+            self._pub.flush_aged(time.monotonic_ns())
+
+    def _register(self, topic: str, schema: str) -> int | None:
         assert self._ring is not None
         tid = len(self._ids)
         if tid >= TOPIC_CLOSE:
             raise ValueError(f"too many topics (limit {TOPIC_CLOSE}), adding {topic!r}")
-        text = f"{tid}\n{topic}\n{sample.DESCRIPTOR.full_name}".encode()
+        text = f"{tid}\n{topic}\n{schema}".encode()
         if not self._ring.write(FRAME.pack(len(text), TOPIC_REGISTER, 0, 0) + text):
             return None
         self._ids[topic] = tid
@@ -203,6 +236,7 @@ class ZenohSink(TelemetrySink):
         self._closed = True
         counts = {"published": self.published(), "dropped": self.dropped()}
         if self._ring is not None and self._proc is not None:
+            wake_helper(self._proc.pid, "telemetry forwarder")
             text = json.dumps(counts).encode()
             frame = FRAME.pack(len(text), TOPIC_CLOSE, 0, 0) + text
             deadline = time.monotonic() + timeout_s
