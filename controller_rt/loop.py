@@ -16,6 +16,7 @@ last RPDO went out). Each cycle records where its wall time went: waiting for th
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -242,6 +243,10 @@ class CyclicLoop:
         self.m = master
         self.controller = controller
         self.ref = ref
+        self._last_sync_ns = 0  # when the enable phase's last SYNC went out
+        self._announce_cycles = 0
+        self._announce_go = threading.Event()
+        self._announcer: threading.Thread | None = None
         self.period = period
         self.supervisor = supervisor
         # called once with the SYNC index the cyclic phase starts at (after enabling)
@@ -291,12 +296,14 @@ class CyclicLoop:
         """Enable, track the reference to its end (or a trip), stop."""
         m = self.m
         t0 = time.perf_counter()
+        self._warm_up()
+        self._start_announcer()
         enable_cycles = self.enable()
-        log.info("all drives operation enabled after %d cycles: cyclic loop started", enable_cycles)
-        if self.on_started is not None:
-            self.on_started(enable_cycles)
+        self._announce(enable_cycles)
         self._start_tracking(enable_cycles)
         k, trip = self.track()
+        if self._announcer is not None:
+            self._announcer.join()
         if trip is not None:
             self._report_trip(enable_cycles + k, trip)
         stop_cycles = self.stop(quick=trip is not None)
@@ -309,6 +316,7 @@ class CyclicLoop:
     def _exchange(self) -> None:
         """One unpaced cycle's SYNC and TPDOs (enable phase); no answer is an error."""
         m = self.m
+        self._last_sync_ns = time.monotonic_ns()
         m.sync()
         if not m.collect():
             raise MasterError(
@@ -338,12 +346,50 @@ class CyclicLoop:
         )
 
     # -- tracking phase --------------------------------------------------------------
+    def _announce(self, enable_cycles: int) -> None:
+        """Log that the cyclic phase starts and call ``on_started``. In realtime this is
+        handed to the thread :meth:`_start_announcer` started before the first SYNC: the
+        log line and the status file took 0.4 and 0.8 ms here, and starting a thread at
+        the transition 0.7-1.0 ms, each more than the slack before SYNC_1 (the drives time
+        out a SYNC 1.5 periods late)."""
+        self._announce_cycles = enable_cycles
+        if self._announcer is None:
+            self._announce_now()
+        else:
+            self._announce_go.set()
+
+    def _announce_now(self) -> None:
+        n = self._announce_cycles
+        log.info("all drives operation enabled after %d cycles: cyclic loop started", n)
+        if self.on_started is not None:
+            self.on_started(n)
+
+    def _start_announcer(self) -> None:
+        """Realtime: a thread that waits for the transition, announces it, and ends."""
+        self._announce_go = threading.Event()
+        self._announcer = None
+        if isinstance(self.pacer, LockstepPacer):
+            return
+
+        def wait_and_announce() -> None:
+            if self._announce_go.wait():
+                self._announce_now()
+
+        self._announcer = threading.Thread(target=wait_and_announce, name="announce", daemon=True)
+        self._announcer.start()
+
+    def _warm_up(self) -> None:
+        """One controller call on the reference's first point, before the first SYNC: the
+        first call loads caches and compiled code (SMC's forward kinematics: numba), which
+        must not happen between two SYNCs once the drives supervise their cadence."""
+        q0 = np.array(self.ref.q[0], dtype=float)
+        self.controller.update(0, q0, np.zeros_like(q0))
+        self.controller.reset()
+
     def _start_tracking(self, enable_cycles: int) -> None:
         """Warm the controller up, then give it, the supervisor and the monitor a clean
         state; announce the run on the telemetry."""
-        m, ctl = self.m, self.controller
-        # one warm-up call (first numpy paths, caches), then a clean controller state
-        ctl.update(0, m.fb.q.copy(), m.fb.qdot.copy())
+        ctl = self.controller
         ctl.reset()
         self.supervisor.reset()
         self.monitor.reset()
@@ -366,7 +412,7 @@ class CyclicLoop:
         Cycle 0 sends no SYNC of its own: its command answers the last enable TPDO.
         """
         pacer, step, n = self.pacer, self.step, len(self.ref)
-        times = pacer.first_cycle()
+        times = pacer.first_cycle(self._last_sync_ns)
         k = 0
         while k < n:
             if k > 0:

@@ -62,9 +62,10 @@ class Pacer(Protocol):
 
     judge: Judge
 
-    def first_cycle(self) -> CycleTimes:
+    def first_cycle(self, last_sync_ns: int) -> CycleTimes:
         """Start the tracking phase; cycle 0 answers the last enable TPDO, so it sends no
-        SYNC of its own."""
+        SYNC of its own. ``last_sync_ns`` is when the enable phase's last SYNC went out:
+        the SYNC cadence the drives supervise continues from it."""
         ...
 
     def open_cycle(self, k: int, m: Master) -> CycleTimes | Trip:
@@ -108,7 +109,7 @@ class LockstepPacer:
         self.period_ns = period_ns
         self.period = period_ns * 1e-9
 
-    def first_cycle(self) -> CycleTimes:
+    def first_cycle(self, last_sync_ns: int) -> CycleTimes:
         a = clock()
         return CycleTimes(a, a, a)
 
@@ -161,11 +162,18 @@ class RealtimePacer:
         self.max_stale = max_stale
         self.reserve_ns = min(period_ns // 3, 150_000)  # left for compute and send
         self.deadline = 0
+        self._anchor = 0  # when SYNC_1 is due (first_cycle)
         self.stale_cycles = 0  # cycles run on stale feedback, in all
         self._stale_run = 0
 
-    def first_cycle(self) -> CycleTimes:
-        self.clock.start()
+    def first_cycle(self, last_sync_ns: int) -> CycleTimes:
+        # SYNC_1 is due one period after the enable phase's last SYNC, not a period after
+        # the tracking set-up: the drives' SYNC timeout (1.5 periods) runs across the
+        # transition, and starting the grid later put SYNC_1 two periods after that SYNC.
+        # If the transition and cycle 0's compute end after that, SYNC_1 goes out at once
+        # and the grid is anchored there (next_cycle), rather than skipping to the next
+        # grid point, which would put it beyond the timeout.
+        self._anchor = last_sync_ns + self.period_ns
         a = clock()
         self.deadline = a
         return CycleTimes(a, a, a)
@@ -212,6 +220,10 @@ class RealtimePacer:
         return TimingFigures(t.wake - t.deadline, compute_ns, end - t.start, due - end, end > due)
 
     def next_cycle(self, k: int, mon: DeadlineMonitor) -> int:
+        if k == 0:  # SYNC_1: one period after the enable phase's last SYNC, or now if later
+            self.deadline = max(self._anchor, clock())
+            self.clock.start(now_ns=self.deadline, offset_ns=0)
+            return 1
         k += 1
         self.deadline, skipped = self.clock.next_deadline(clock())
         if skipped:
