@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from hil.apps import lpe_study as ls
+from hil.apps.tasks import SchedulerError, add_cluster_options, executor_from_args
 
 logger = logging.getLogger(__name__)
 
@@ -166,9 +167,13 @@ def cmd_lpe(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     with tqdm(total=len(specs), desc="hil lpe runs", unit="run") as bar:
         try:
-            dirs = ls.run_all(
-                specs, args.periods, out, args.workers, progress=lambda s: bar.update(1)
-            )
+            with executor_from_args(args) as ex:
+                dirs = ls.run_all(
+                    specs, args.periods, out, args.workers, lambda s: bar.update(1), executor=ex
+                )
+        except SchedulerError as exc:
+            print(f"hil lpe: {exc}", file=sys.stderr)
+            return 2
         except (RuntimeError, ValueError) as exc:
             print(f"hil lpe: {exc}", file=sys.stderr)
             return 1
@@ -188,7 +193,7 @@ def cmd_lpe(args: argparse.Namespace) -> int:
     files = plot(results, out)
     print(
         f"{len(specs)} runs ({args.periods:g} trajectory periods each) in {wall_runs:.1f} s "
-        f"with {args.workers} workers; total {time.monotonic() - t0:.1f} s; "
+        f"with {args.workers or 'one per core'} workers; total {time.monotonic() - t0:.1f} s; "
         f"recordings under {out}; plots: {', '.join(str(f) for f in files)}"
     )
     return 0
@@ -213,6 +218,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="comma-separated LPE time ratios (default the published 0.531,0.632,0.751,0.894)",
     )
     p.add_argument("--mismatch", action="store_true", help="add the direct run at 0.5 ms")
-    p.add_argument("--workers", type=int, default=2, help="parallel runs (default 2)")
+    p.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
+    add_cluster_options(p)
     p.add_argument("--out", default="runs/lpe", help="folder of the run folders and plots")
     p.set_defaults(func=cmd_lpe)

@@ -24,7 +24,6 @@ import logging
 import math
 import shutil
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,6 +36,7 @@ from drive_emulator.plants.machine_tool import LiftingAxisPlant, MachineToolPlan
 from hil.apps.analysis.reader import field_array, read_recording
 from hil.apps.inprocess import run_closed_loop
 from hil.apps.run import EXIT_FAULT_STOP
+from hil.apps.tasks import Executor, Task
 from hil.core import config as hcfg
 from hil.core.lpe import LpeResult, lpe_from_runs, peak_deviation, resample, rms_deviation
 from hil.core.reports import load_result
@@ -249,7 +249,9 @@ def plan_runs(
     return out
 
 
-def run_wire(spec: RunSpec, n_periods: float, out: Path, seed: int = 0) -> Path:
+def run_wire(
+    spec: RunSpec, n_periods: float, out: Path, seed: int = 0, timeout: float | None = None
+) -> Path:
     """One ``hil run`` of ``spec`` (two processes, recorded); returns its run folder.
 
     Raises:
@@ -281,7 +283,7 @@ def run_wire(spec: RunSpec, n_periods: float, out: Path, seed: int = 0) -> Path:
             **WIRE_TIMEOUTS,
         }
     )
-    res = launch(cfg, run_dir)
+    res = launch(cfg, run_dir, timeout=timeout)
     if lift and res.status == EXIT_FAULT_STOP:
         return run_dir  # the unstable loop's expected end: its trip is the result
     if res.status != 0:
@@ -295,23 +297,38 @@ def run_all(
     specs: Sequence[RunSpec],
     n_periods: float,
     out: Path,
-    workers: int = 2,
+    workers: int | None = 2,
     progress: Callable[[RunSpec], None] | None = None,
+    executor: Executor | None = None,
 ) -> dict[str, Path]:
-    """Every run of ``specs`` in ``workers`` parallel launches; run name -> run folder.
+    """Every run of ``specs`` as a task (:mod:`hil.apps.tasks`: a local cluster of
+    ``workers`` processes unless ``executor`` is given); run name -> run folder.
 
-    Threads are enough: each worker only waits on its two child processes.
+    The prediction reads the recordings, so ``out`` must be a folder the workers and
+    this process share (it is, on a local cluster).
+
+    Raises:
+        RuntimeError: a run failed, was killed at its time limit or ran out of attempts.
     """
-    if workers < 1:
+    if workers is not None and workers < 1:
         raise ValueError(f"workers = {workers}: expected >= 1")
     dirs: dict[str, Path] = {}
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        futures = {pool.submit(run_wire, s, n_periods, out): s for s in specs}
-        for fut in as_completed(futures):
-            spec = futures[fut]
-            dirs[spec.name] = fut.result()  # a failed run raises here, naming itself
+    by_name = {s.name: s for s in specs}
+    ex = executor or Executor(workers=workers)
+    try:
+        for rep in ex.run(
+            [Task(s.name, run_wire, (s, n_periods, out), out / s.name) for s in specs]
+        ):
+            if rep.value is None:
+                raise RuntimeError(f"run {rep.key}: {rep.error}")
+            if rep.retried:
+                logger.warning("run %s: %s", rep.key, rep.retry_note())
+            dirs[rep.key] = rep.value
             if progress is not None:
-                progress(spec)
+                progress(by_name[rep.key])
+    finally:
+        if executor is None:
+            ex.close()
     return dirs
 
 

@@ -1,13 +1,14 @@
 """``hil study``: a matrix of scenarios × controllers, each a real two-process run.
 
 Every case is a lockstep ``hil run`` (drive emulator and controller as two processes
-on their own CAN bus), run in parallel worker threads that each supervise their pair
-of processes, with a progress bar. Afterwards the joint errors come from the recorded
-samples; the Cartesian errors from the measured joints through forward kinematics
-(warm-started, as on the hardware), and beside them the true-pose error the emulator
-alone can give. Tables in the published form per scenario: RMSE_q (µm), RMSE_t (µm),
-RMSE_r (mdeg), the true-pose RMSE_t, peak torque, energy, and the improvement of each
-controller over each baseline, written as CSV and JSON too.
+on their own CAN bus), submitted as a task to a Dask cluster (:mod:`hil.apps.tasks`: a
+local one by default, ``--scheduler`` for an existing one), with a progress bar.
+Afterwards the joint errors come from the recorded samples; the Cartesian errors from
+the measured joints through forward kinematics (warm-started, as on the hardware), and
+beside them the true-pose error the emulator alone can give. Tables in the published
+form per scenario: RMSE_q (µm), RMSE_t (µm), RMSE_r (mdeg), the true-pose RMSE_t, peak
+torque, energy, and the improvement of each controller over each baseline, written as
+CSV and JSON too.
 """
 
 from __future__ import annotations
@@ -17,7 +18,6 @@ import csv
 import json
 import math
 import sys
-from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -25,6 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from hil.apps.run import launch
+from hil.apps.tasks import Executor, SchedulerError, Task, add_cluster_options, executor_from_args
 from hil.core import config as hcfg
 from hil.core.metrics import improvement, rmse_joint, rmse_rotation, rmse_translation
 from hil.core.reports import load_result
@@ -109,15 +110,17 @@ def run_matrix(
     controllers: list[str],
     duration: float | None,
     out: Path,
-    workers: int = 2,
+    workers: int | None = 2,
     seed: int = 0,
     progress: bool = True,
+    executor: Executor | None = None,
 ) -> list[CaseRow]:
-    """Run every (scenario, controller) pair; rows in matrix order."""
+    """Run every (scenario, controller) pair as a task (:mod:`hil.apps.tasks`: a local
+    cluster of ``workers`` processes unless ``executor`` is given); rows in matrix order."""
     cases = [(sc, c) for sc in scenarios for c in controllers]
     rows: dict[tuple[str, str], CaseRow] = {}
 
-    def one(sc: str, ctl: str) -> CaseRow:
+    def one(sc: str, ctl: str, timeout: float | None = None) -> CaseRow:
         full = resolve_scenario(robot, sc)
         d = full.duration if not duration else min(duration, full.duration)
         cfg = hcfg.from_mapping(
@@ -131,11 +134,13 @@ def run_matrix(
             }
         )
         run_dir = out / cfg.run_id
-        res = launch(cfg, run_dir)
+        res = launch(cfg, run_dir, timeout=timeout)
         return _case_row(robot, full.name, ctl, run_dir, res.status, res.message)
 
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        futures = {pool.submit(one, sc, c): (sc, c) for sc, c in cases}
+    todo = {f"{sc}-{c}": (sc, c) for sc, c in cases}
+    batch = [Task(k, one, sc_c, out / k) for k, sc_c in todo.items()]
+    ex = executor or Executor(workers=workers)
+    try:
         bar = tqdm(
             total=len(cases),
             desc=f"study {robot}",
@@ -143,12 +148,20 @@ def run_matrix(
             disable=not progress,
             file=sys.stderr,
         )
-        for fut in as_completed(futures):
-            sc, c = futures[fut]
-            rows[(sc, c)] = fut.result()
+        for rep in ex.run(batch):
+            sc, c = todo[rep.key]
+            row = rep.value
+            if row is None:  # killed at its time limit, or every attempt raised
+                row = CaseRow(robot, sc, c, -1, 0, *(math.nan,) * 7, rep.wall_s, rep.error[-200:])
+            if rep.retried:
+                row.note = "; ".join(n for n in (row.note, rep.retry_note()) if n)
+            rows[(sc, c)] = row
             bar.set_postfix_str(f"{sc}/{c}")
             bar.update(1)
         bar.close()
+    finally:
+        if executor is None:
+            ex.close()
     return [rows[k] for k in cases]
 
 
@@ -205,9 +218,21 @@ def cmd_study(args: argparse.Namespace) -> int:
             print(f"hil study: {exc}", file=sys.stderr)
             return 2
         controllers = args.controller or list(PUBLISHED[robot])
-        all_rows += run_matrix(
-            robot, scenarios, controllers, args.duration, out, args.workers, args.seed
-        )
+        try:
+            with executor_from_args(args) as ex:
+                all_rows += run_matrix(
+                    robot,
+                    scenarios,
+                    controllers,
+                    args.duration,
+                    out,
+                    args.workers,
+                    args.seed,
+                    executor=ex,
+                )
+        except SchedulerError as exc:
+            print(f"hil study: {exc}", file=sys.stderr)
+            return 2
     print(format_tables(all_rows))
     with open(out / "study.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(asdict(all_rows[0])))
@@ -232,7 +257,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument(
         "--duration", type=float, default=10.0, help="seconds per run (default 10; 0 = full)"
     )
-    p.add_argument("--workers", type=int, default=2, help="runs in parallel (default 2)")
+    p.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
     p.add_argument("--seed", type=int, default=0)
+    add_cluster_options(p)
     p.add_argument("--out", default="runs/study", help="output directory (default runs/study)")
     p.set_defaults(func=cmd_study)

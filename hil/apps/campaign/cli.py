@@ -40,6 +40,7 @@ from hil.apps.campaign.judge import EntryResult
 from hil.apps.campaign.report import format_table, write_tables
 from hil.apps.campaign.runner import CAMPAIGN_DEFAULTS, run_campaign
 from hil.apps.run import _parse_sets
+from hil.apps.tasks import SchedulerError, add_cluster_options, executor_from_args
 from hil.core import config as hcfg
 from hil.core.faults.schedule import FaultScheduleError, default_campaign_path, load_schedule
 
@@ -53,7 +54,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--duration", type=float, default=1.0, help="seconds of emulated time per run (default 1)"
     )
-    p.add_argument("--workers", type=int, default=2, help="parallel runs (default 2)")
+    p.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
+    add_cluster_options(p)
     p.add_argument("--no-record", action="store_true", help="no telemetry recording")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field")
     p.add_argument("--out", default="runs", help="directory for the campaign folder")
@@ -90,8 +92,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         bar.update(1)
 
     try:
-        c = run_campaign(sched, ref, base, out_dir, args.only, args.workers, progress)
-    except FaultScheduleError as exc:
+        with executor_from_args(args) as ex:
+            c = run_campaign(
+                sched, ref, base, out_dir, args.only, args.workers or 2, progress, executor=ex
+            )
+    except (FaultScheduleError, SchedulerError) as exc:
         print(f"hil faults run: {exc}", file=sys.stderr)
         return 2
     finally:

@@ -20,7 +20,6 @@ import threading
 import time
 import uuid
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,6 +28,7 @@ import can
 
 from hil.apps.campaign.judge import SAFE_WITHIN_CYCLES, EntryResult, judge
 from hil.apps.run import STATUS_FILE, Procs, launch
+from hil.apps.tasks import Executor, Task
 from hil.core import config as hcfg
 from hil.core.bus import make_bus, parse_bus_spec
 from hil.core.faults.schedule import Fault, FaultSchedule, FaultScheduleError, OtherFault
@@ -169,6 +169,7 @@ def run_entry(
     schedule: str,
     run_dir: Path,
     safe_within: int = SAFE_WITHIN_CYCLES,
+    timeout: float | None = None,
 ) -> EntryResult:
     """Run ``base`` with the one entry ``fault`` of ``schedule`` injected, and judge it."""
     cfg = hcfg.from_mapping(
@@ -181,7 +182,7 @@ def run_entry(
     notes = []
     for attempt in range(1 + START_RETRIES):
         try:
-            out = launch(cfg, run_dir, on_started=killer)
+            out = launch(cfg, run_dir, timeout=timeout, on_started=killer)
         finally:
             if killer is not None:
                 killer.join()
@@ -240,8 +241,10 @@ def run_campaign(
     only: Sequence[str] = (),
     workers: int = 2,
     progress: Callable[[EntryResult], None] | None = None,
+    executor: Executor | None = None,
 ) -> CampaignResult:
-    """Run every entry (or those named in ``only``) in ``workers`` parallel runs."""
+    """Run every entry (or those named in ``only``) as a task (:mod:`hil.apps.tasks`: a
+    local cluster of ``workers`` processes unless ``executor`` is given)."""
     names = sched.names()
     unknown = [n for n in only if n not in names]
     if unknown:
@@ -252,15 +255,58 @@ def run_campaign(
     safe_within = int(sched.campaign.get("safe_within_cycles", SAFE_WITHIN_CYCLES))
     out_dir.mkdir(parents=True, exist_ok=True)
     rows: dict[str, EntryResult] = {}
-    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
-        futs = {
-            pool.submit(run_entry, f, base, schedule_ref, out_dir / f.name, safe_within): f
-            for f in faults
-        }
-        for fut in as_completed(futs):
-            r = fut.result()
+    ex = executor or Executor(workers=max(1, workers))
+    by_name = {f.name: f for f in faults}
+    batch = [
+        Task(
+            f.name,
+            run_entry,
+            (f, base, schedule_ref, out_dir / f.name, safe_within),
+            out_dir / f.name,
+        )
+        for f in faults
+    ]
+    try:
+        for rep in ex.run(batch):
+            r = rep.value if rep.value is not None else _unfinished(by_name[rep.key], rep.error)
+            r.run_dir = r.run_dir or rep.location
+            if rep.retried:
+                r.notes.append(rep.retry_note())
             rows[r.name] = r
             if progress is not None:
                 progress(r)
+    finally:
+        if executor is None:
+            ex.close()
     ordered = [rows[f.name] for f in faults]
     return CampaignResult(ordered, sched.source, json.loads(base.to_json()))
+
+
+def _unfinished(fault: Fault, error: str) -> EntryResult:
+    """The row of an entry whose task never returned one: killed at its time limit, or
+    every attempt raised (``error`` says which)."""
+    return EntryResult(
+        name=fault.name,
+        kind=str(fault.kind),
+        status=-1,
+        injected=False,
+        inject_cycle=None,
+        detected=False,
+        detected_by="",
+        latency_cycles=None,
+        latency_ms=None,
+        latency_clock="",
+        reaction="",
+        final_states={},
+        brakes={},
+        safe=None,
+        safe_note="",
+        recording="",
+        recording_ok=None,
+        expect_detected=fault.expect.detected,
+        expect_within_cycles=fault.expect.within_cycles,
+        expect_emcy=[f"0x{c:04X}" if isinstance(c, int) else str(c) for c in fault.expect.emcy],
+        matches=False,
+        problems=[error],
+        message=error,
+    )
