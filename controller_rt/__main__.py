@@ -162,7 +162,13 @@ def main(argv: list[str] | None = None) -> int:
         sup = Supervisor(nodes, cfg.following_error_window, cfg.following_error_timeout, cfg.period)
         setup.controller.prepare(setup.reference, cfg.period)
         realtime = cfg.mode == "realtime"
-        sink = make_sink(cfg.run_id, cfg.telemetry_endpoint, "controller")
+        sink = make_sink(
+            cfg.run_id,
+            cfg.telemetry_endpoint,
+            "controller",
+            cfg.telemetry_mode,
+            cfg.telemetry_router,
+        )
         if cfg.telemetry_endpoint and not sink.wait_matched(30.0):  # type: ignore[attr-defined]
             log.warning("no recorder matched %s within 30 s", cfg.telemetry_endpoint)
         tel = ControllerTelemetry(sink)

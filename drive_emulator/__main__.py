@@ -122,7 +122,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         cfg = hcfg.load_run_file(args.config)
-        sink = make_sink(cfg.run_id, cfg.telemetry_endpoint, "drive_emulator")
+        sink = make_sink(
+            cfg.run_id,
+            cfg.telemetry_endpoint,
+            "drive_emulator",
+            cfg.telemetry_mode,
+            cfg.telemetry_router,
+        )
         if cfg.telemetry_endpoint and not sink.wait_matched(30.0):  # type: ignore[attr-defined]
             log.warning("no recorder matched %s within 30 s", cfg.telemetry_endpoint)
         group = build_group(cfg, DriveTelemetry(sink, list(cfg.node_ids)))

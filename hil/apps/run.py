@@ -18,12 +18,18 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from hil.core import config as hcfg
-from hil.core.bus import BusConfigError, derive_specs, parse_bus_spec
+from hil.core.bus import (
+    BusConfigError,
+    check_bus_addresses,
+    check_iface_syntax,
+    derive_specs,
+    parse_bus_spec,
+)
 from hil.core.reports import (
     ControllerResult,
     EmulatorReport,
@@ -66,6 +72,14 @@ def resolve_buses(cfg: hcfg.RunConfig) -> hcfg.RunConfig:
         specs = derive_specs(parse_bus_spec(given[0], fd=cfg.fd, fresh=True), len(cfg.buses))
     else:
         specs = [parse_bus_spec(b, fd=cfg.fd, fresh=True) for b in cfg.buses]
+    if cfg.bus_iface:  # opt-in: the multicast buses on a named interface (a rig across hosts)
+        iface = check_iface_syntax("bus_iface", cfg.bus_iface)
+        specs = [
+            replace(s, options={**s.options, "iface": iface})
+            if s.interface == "udp_multicast"
+            else s
+            for s in specs
+        ]
     return hcfg.from_mapping({"buses": [str(s) for s in specs]}, cfg)
 
 
@@ -314,6 +328,15 @@ def _parse_sets(items: list[str]) -> dict[str, str]:
     return out
 
 
+# options naming other hosts (a rig across hosts; README "Deployment"): config field each sets
+_ADDRESS_OPTIONS = (
+    ("iface", "bus_iface"),
+    ("telemetry_endpoint", "telemetry_endpoint"),
+    ("zenoh_mode", "telemetry_mode"),
+    ("zenoh_router", "telemetry_router"),
+)
+
+
 def config_from_args(args: argparse.Namespace) -> hcfg.RunConfig:
     overrides: dict[str, Any] = {}
     for name in ("robot", "controller", "scenario", "duration", "seed", "mode"):
@@ -324,6 +347,10 @@ def config_from_args(args: argparse.Namespace) -> hcfg.RunConfig:
         overrides["buses"] = args.bus
     if getattr(args, "allow_bus_overload", None):
         overrides["allow_bus_overload"] = True
+    for opt, name in _ADDRESS_OPTIONS:
+        v = getattr(args, opt, None)
+        if v:
+            overrides[name] = v
     overrides.update(_parse_sets(args.set or []))
     return hcfg.load(args.config, overrides)
 
@@ -347,6 +374,22 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
         default=None,
         help="run even if a bus's computed per-cycle load exceeds 100 %%",
     )
+    p.add_argument(
+        "--iface",
+        metavar="ADDR",
+        help="udp_multicast buses on this address or interface instead of loopback (TTL 1)",
+    )
+    p.add_argument(
+        "--telemetry-endpoint",
+        metavar="tcp/HOST:PORT",
+        help="the recorder's Zenoh endpoint (default: a free loopback port)",
+    )
+    p.add_argument(
+        "--zenoh-mode", choices=hcfg.TELEMETRY_MODES, help="how publishers join Zenoh (peer)"
+    )
+    p.add_argument(
+        "--zenoh-router", metavar="tcp/HOST:PORT", help="publish through this Zenoh router"
+    )
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config field")
     p.add_argument("--out", default="runs", help="directory for run folders (default ./runs)")
 
@@ -368,6 +411,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         cfg = resolve_buses(config_from_args(args))
         preset_path(cfg.robot)
         check_bus_load(cfg)
+        check_bus_addresses([parse_bus_spec(b, fd=cfg.fd) for b in cfg.buses])
     except (hcfg.ConfigError, BusConfigError, ValueError) as exc:
         print(f"hil run: {exc}", file=sys.stderr)
         return 2

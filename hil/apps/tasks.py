@@ -229,7 +229,7 @@ def run_task(task: Task, time_limit: float | None) -> TaskReport[Any]:
 # --- on the client --------------------------------------------------------------------
 
 
-def _task_counts(dask_scheduler: Any, keys: list[str]) -> dict[str, tuple[int, int]]:
+def _task_counts(keys: list[str], dask_scheduler: Any = None) -> dict[str, tuple[int, int]]:
     """(times its worker was lost, retries left) of each task, from the scheduler."""
     out = {}
     for k in keys:

@@ -9,14 +9,17 @@ one line saying which and why.
 
 ``udp_multicast`` traffic is kept on the loopback interface (the group is joined and
 sent on 127.0.0.1 with TTL 0), so two processes on one machine talk without any frame
-leaving the host.
+leaving the host; ``udp_multicast:GROUP:PORT:iface=ADDR`` opts in to one named
+interface instead (a rig across hosts, see :class:`LoopbackUdpMulticastBus`).
 """
 
 from __future__ import annotations
 
+import fcntl
 import logging
 import os
 import random
+import re
 import select
 import socket
 import struct
@@ -36,6 +39,8 @@ KNOWN_INTERFACES = ("auto", "socketcan", "udp_multicast", "virtual")
 DEFAULT_UDP_PORT = 43113
 LOOPBACK = "127.0.0.1"
 DEFAULT_GROUP_IPV4 = "239.74.163.2"  # python-can udp_multicast's default group
+_SIOCGIFADDR = 0x8915  # linux/sockios.h: an interface's address
+_LOGGED_IFACES: set[str] = set()  # a non-loopback interface is logged once per process
 
 
 class BusConfigError(ValidationError):
@@ -57,7 +62,8 @@ class BusSpec:
 
     def __str__(self) -> str:
         tail = f":{self.port}" if self.port is not None else ""
-        return f"{self.interface}:{self.channel}{tail}"
+        opts = "".join(f":{k}={v}" for k, v in sorted(self.options.items()))
+        return f"{self.interface}:{self.channel}{tail}{opts}"
 
 
 def parse_bus_spec(text: str, fd: bool = True, fresh: bool = False) -> BusSpec:
@@ -76,6 +82,12 @@ def parse_bus_spec(text: str, fd: bool = True, fresh: bool = False) -> BusSpec:
             )
         return default_bus_spec(fd=fd, fresh=fresh)
     if iface == "udp_multicast":
+        options = {}
+        while len(parts) > 1 and "=" in parts[-1]:
+            key, _, value = parts.pop().partition("=")
+            if key != "iface":
+                raise BusConfigError(where, "option", key, "iface=ADDR (the only option)")
+            options[key] = check_iface_syntax(where, value)
         channel = parts[1] if len(parts) > 1 and parts[1] else fresh_multicast_group()
         port = DEFAULT_UDP_PORT
         if len(parts) > 2:
@@ -91,7 +103,7 @@ def parse_bus_spec(text: str, fd: bool = True, fresh: bool = False) -> BusSpec:
             raise BusConfigError(
                 where, "channel", channel, "an IPv4 multicast group (224.0.0.0/4)"
             ) from None
-        return BusSpec("udp_multicast", channel, fd=fd, port=port)
+        return BusSpec("udp_multicast", channel, fd=fd, port=port, options=options)
     if iface == "socketcan":
         return BusSpec("socketcan", parts[1] if len(parts) > 1 else "vcan0", fd=fd)
     if iface == "virtual":
@@ -105,6 +117,56 @@ def parse_bus_spec(text: str, fd: bool = True, fresh: bool = False) -> BusSpec:
             f"({', '.join(sorted(can.VALID_INTERFACES))})",
         )
     return BusSpec(iface, ":".join(parts[1:]), fd=fd)
+
+
+def check_iface_syntax(where: str, value: str) -> str:
+    """``value`` if it can name a multicast interface: an IPv4 address or an interface name."""
+    try:
+        socket.inet_aton(value)
+        if value.count(".") == 3:
+            return value
+    except OSError:
+        pass
+    if re.fullmatch(r"[A-Za-z0-9_.@-]{1,15}", value) and not value[0].isdigit():
+        return value
+    raise BusConfigError(
+        where, "iface", value, "an IPv4 address of this host or an interface name (eth0)"
+    )
+
+
+def iface_address(iface: str) -> str:
+    """The IPv4 address of ``iface`` (an address of this host, or an interface name),
+    checked to be on this host; :class:`BusConfigError` otherwise."""
+    where = f"iface {iface!r}"
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            socket.inet_aton(iface)
+            addr = iface if iface.count(".") == 3 else ""
+        except OSError:
+            addr = ""
+        if not addr:
+            try:
+                req = struct.pack("256s", iface.encode()[:15])
+                addr = socket.inet_ntoa(fcntl.ioctl(s.fileno(), _SIOCGIFADDR, req)[20:24])
+            except OSError as exc:
+                raise BusConfigError(
+                    where, "iface", iface, f"an interface with an IPv4 address ({exc.strerror})"
+                ) from None
+        try:
+            s.bind((addr, 0))
+        except OSError as exc:
+            raise BusConfigError(
+                where, "iface", iface, f"an address of this host ({addr}: {exc.strerror})"
+            ) from None
+    return addr
+
+
+def check_bus_addresses(specs: Sequence[BusSpec]) -> None:
+    """Fail now, naming it, on an ``iface`` this host does not have (before processes
+    start on buses that could not open)."""
+    for spec in specs:
+        if "iface" in spec.options:
+            iface_address(str(spec.options["iface"]))
 
 
 def socketcan_available(channel: str = "vcan0") -> tuple[bool, str]:
@@ -162,6 +224,12 @@ class LoopbackUdpMulticastBus(can.BusABC):
     """The ``hil_udp`` python-can interface: CAN (FD) frames as UDP datagrams on an IPv4
     multicast group kept on the loopback interface (joined and sent on 127.0.0.1, TTL 0).
 
+    ``iface=ADDR`` (an address of this host or an interface name; spec
+    ``udp_multicast:GROUP:PORT:iface=ADDR``) puts the bus on that interface instead, for
+    a rig across hosts on one link: the group is joined and sent on that address with TTL
+    1 (never routed beyond the link), and the choice is logged once. Multicast loopback
+    stays on, so processes on the same host still hear each other.
+
     Wire-compatible with python-can's stock ``udp_multicast`` interface (one msgpack map
     per frame, same keys), so a stock peer on the same group and port hears this bus and
     is heard by it. Unlike the stock bus it does not echo: multicast loopback delivers a
@@ -180,6 +248,7 @@ class LoopbackUdpMulticastBus(can.BusABC):
         port: int | None = None,
         fd: bool = True,
         receive_own_messages: bool = False,
+        iface: str | None = None,
         **kwargs: Any,
     ) -> None:
         group, _, port_text = str(channel).partition(":")
@@ -189,9 +258,26 @@ class LoopbackUdpMulticastBus(can.BusABC):
         self._own = receive_own_messages
         self._echoes: dict[bytes, int] = {}
         self.echoes_dropped = 0
-        self._sock = _loopback_socket(self.group, self.port)
+        addr = LOOPBACK
+        if iface:
+            try:
+                addr = iface_address(iface)
+            except BusConfigError as exc:
+                raise can.CanInitializationError(f"hil_udp: {exc}") from None
+        self.iface = addr
+        if addr != LOOPBACK and iface not in _LOGGED_IFACES:
+            _LOGGED_IFACES.add(iface or addr)
+            log.info(
+                "hil_udp: multicast %s:%d on interface %s (%s), TTL 1: frames leave this host",
+                self.group,
+                self.port,
+                iface,
+                addr,
+            )
+        self._sock = _loopback_socket(self.group, self.port, addr)
         self._can_protocol = can.CanProtocol.CAN_FD if fd else can.CanProtocol.CAN_20
-        self.channel_info = f"hil_udp {self.group}:{self.port} (loopback)"
+        where = "loopback" if addr == LOOPBACK else f"on {addr}"
+        self.channel_info = f"hil_udp {self.group}:{self.port} ({where})"
         super().__init__(channel=channel, **kwargs)
 
     def fileno(self) -> int:
@@ -290,8 +376,9 @@ def _timestamp(ancillary: list[tuple[int, int, bytes]]) -> float:
     return time.time()
 
 
-def _loopback_socket(group: str, port: int) -> socket.socket:
-    """A UDP socket joined to ``group`` on loopback, sending there with TTL 0."""
+def _loopback_socket(group: str, port: int, addr: str = LOOPBACK) -> socket.socket:
+    """A UDP socket joined to ``group`` on the interface of ``addr`` (loopback by
+    default), sending there with TTL 0 on loopback and 1 elsewhere (link-local)."""
     try:
         if socket.inet_aton(group)[0] & 0xF0 != 0xE0:
             raise OSError("not in 224.0.0.0/4")
@@ -301,8 +388,9 @@ def _loopback_socket(group: str, port: int) -> socket.socket:
         ) from exc
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
-        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, struct.pack("@I", 0))
-        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(LOOPBACK))
+        ttl = 0 if addr == LOOPBACK else 1
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, struct.pack("@I", ttl))
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(addr))
         sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         if hasattr(socket, "SO_REUSEPORT"):
@@ -313,13 +401,13 @@ def _loopback_socket(group: str, port: int) -> socket.socket:
         except OSError as exc:  # then frames are stamped on reception by time.time()
             log.debug("hil_udp: no SO_TIMESTAMPNS (%s)", exc)
         sock.bind((group, port))
-        mreq = socket.inet_aton(group) + socket.inet_aton(LOOPBACK)
+        mreq = socket.inet_aton(group) + socket.inet_aton(addr)
         sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, mreq)
         return sock
     except OSError as error:
         sock.close()
         raise can.CanInitializationError(
-            f"could not open loopback multicast {group}:{port}: {error}"
+            f"could not open multicast {group}:{port} on {addr}: {error}"
         ) from error
 
 

@@ -9,6 +9,7 @@ processes as JSON so both run from exactly the same configuration.
 from __future__ import annotations
 
 import json
+import re
 import tomllib
 import uuid
 from dataclasses import MISSING, asdict, dataclass, field, fields, replace
@@ -18,6 +19,8 @@ from typing import Any
 from hil.core.validate import ValidationError, boolean
 
 MODES = ("lockstep", "realtime")
+TELEMETRY_MODES = ("peer", "client")
+_ENDPOINT = re.compile(r"^tcp/(\[[0-9a-fA-F:]+\]|[A-Za-z0-9_.-]+):\d{1,5}$")
 
 
 class ConfigError(ValidationError):
@@ -53,6 +56,7 @@ class RunConfig:
     seed: int = 0
     node_ids: tuple[int, ...] = ()  # () = 1..number of motors
     buses: tuple[str, ...] = ("auto",)
+    bus_iface: str = ""  # udp_multicast buses on this address/interface ("" = loopback only)
     fd: bool = True
     master_node: int = 127
     following_error_window: float = 0.005  # m
@@ -74,6 +78,8 @@ class RunConfig:
     fault: str = ""  # the one entry of the schedule to inject ("" = every entry)
     record: bool = True  # telemetry over Zenoh to a recorder writing runs/<id>/run.mcap
     telemetry_endpoint: str = ""  # the recorder's Zenoh endpoint (hil run picks one)
+    telemetry_mode: str = "peer"  # how the publishers join Zenoh: peer or client
+    telemetry_router: str = ""  # a Zenoh router the publishers connect to instead
     has_brake: bool = True
     brake_delay: float = 0.0
     run_id: str = field(default_factory=lambda: uuid.uuid4().hex[:8])
@@ -178,6 +184,12 @@ def validate(cfg: RunConfig) -> RunConfig:
         overrun_spec(cfg)
     if cfg.brake_delay < 0:
         raise ConfigError("brake_delay", cfg.brake_delay, ">= 0 s")
+    if cfg.telemetry_mode not in TELEMETRY_MODES:
+        raise ConfigError("telemetry_mode", cfg.telemetry_mode, " or ".join(TELEMETRY_MODES))
+    for name in ("telemetry_endpoint", "telemetry_router"):
+        v = getattr(cfg, name)
+        if v and not _ENDPOINT.match(v):
+            raise ConfigError(name, v, "a Zenoh endpoint tcp/HOST:PORT (or empty)")
     return cfg
 
 

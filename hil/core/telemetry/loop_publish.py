@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from hil.core.telemetry.sink import NullSink, TelemetrySink
-from hil.core.telemetry.zenoh_config import ZenohOptions
+from hil.core.telemetry.zenoh_config import publisher_options
 from protocols.telemetry.schemas import (
     EVENT_KIND,
     ControllerSample,
@@ -27,13 +27,16 @@ from protocols.telemetry.schemas import (
 )
 
 
-def make_sink(run_id: str, endpoint: str, publisher: str) -> TelemetrySink:
-    """A Zenoh sink connecting to the recorder at ``endpoint``; a null sink when empty."""
+def make_sink(
+    run_id: str, endpoint: str, publisher: str, mode: str = "peer", router: str = ""
+) -> TelemetrySink:
+    """A Zenoh sink connecting to the recorder at ``endpoint`` (or through ``router``,
+    see :func:`hil.core.telemetry.zenoh_config.publisher_options`); a null sink when empty."""
     if not endpoint:
         return NullSink()
     from hil.core.telemetry.zenoh_sink import ZenohSink
 
-    return ZenohSink(run_id, ZenohOptions(connect=(endpoint,)), publisher=publisher)
+    return ZenohSink(run_id, publisher_options(endpoint, mode, router), publisher=publisher)
 
 
 class _Events:

@@ -5,16 +5,25 @@ host and parallel runs (tests) do not discover each other. The recorder listens 
 :data:`DEFAULT_ENDPOINT` and publishers connect to it. For several hosts either give a
 router (``mode="client"`` or ``"peer"`` with ``connect=("tcp/router:7447",)``) or
 explicit listen/connect endpoints; a full Zenoh JSON5 file can be given instead.
+:func:`publisher_options` is what a run's publishers use (the run configuration's
+``telemetry_endpoint``, ``telemetry_mode`` and ``telemetry_router``).
 """
 
 from __future__ import annotations
 
 import json
+import logging
+import re
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+log = logging.getLogger(__name__)
+
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 MODES = ("peer", "client", "router")
+PUBLISHER_MODES = ("peer", "client")
+_ENDPOINT = re.compile(r"^tcp/(\[[0-9a-fA-F:]+\]|[A-Za-z0-9_.-]+):(\d{1,5})$")
+_LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "[::1]")
 
 
 @dataclass(frozen=True)
@@ -59,6 +68,39 @@ class ZenohOptions:
         for key, value in self.extra.items():
             cfg.insert_json5(key, json.dumps(value))
         return cfg
+
+
+def check_endpoint(text: str) -> str:
+    """``text`` if it is a Zenoh TCP endpoint ``tcp/HOST:PORT``; ValueError otherwise."""
+    m = _ENDPOINT.match(text)
+    if not m or not 1 <= int(m.group(2)) <= 65535:
+        raise ValueError(
+            f"zenoh endpoint {text!r} is not allowed: expected tcp/HOST:PORT, port 1..65535"
+        )
+    return text
+
+
+def is_loopback(endpoint: str) -> bool:
+    """Whether ``tcp/HOST:PORT`` names this host's loopback interface."""
+    host = endpoint.removeprefix("tcp/").rsplit(":", 1)[0]
+    return host in _LOOPBACK_HOSTS or host.startswith("127.")
+
+
+def publisher_options(endpoint: str, mode: str = "peer", router: str = "") -> ZenohOptions:
+    """How a run's publisher (controller, drive emulator) joins Zenoh: connect to the
+    recorder's ``endpoint`` in ``mode`` (peer by default, client for a routed set-up), or
+    through ``router`` when one is given. Anything but a loopback peer is logged."""
+    if mode not in PUBLISHER_MODES:
+        raise ValueError(f"zenoh mode {mode!r} is not one of {PUBLISHER_MODES}")
+    connect = tuple(check_endpoint(e) for e in ((router,) if router else (endpoint,)))
+    if mode != "peer" or router or not is_loopback(endpoint):
+        log.info(
+            "telemetry: zenoh %s connecting to %s%s (not loopback-only)",
+            mode,
+            ", ".join(connect),
+            " (router)" if router else "",
+        )
+    return ZenohOptions(mode=mode, connect=connect)
 
 
 def key_expr(run_id: str, topic: str) -> str:
