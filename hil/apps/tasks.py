@@ -190,7 +190,9 @@ def _worker_address() -> str:
         return "local"
 
 
-def run_task(task: Task, time_limit: float | None) -> TaskReport[Any]:
+def run_task(
+    task: Task, time_limit: float | None, hard_grace: float = HARD_GRACE_S
+) -> TaskReport[Any]:
     """Run ``task`` here (on a worker), guarded, and report it. A run stopped at the time
     limit (``TimeoutError``/:class:`RunTimeoutError` from it, or the watchdog) is reported,
     not raised; any other exception propagates, so dask retries it."""
@@ -198,7 +200,7 @@ def run_task(task: Task, time_limit: float | None) -> TaskReport[Any]:
     t0 = time.monotonic()
     run_dir = task.run_dir.resolve() if not task.run_dir.is_absolute() else task.run_dir
     run_dir.mkdir(parents=True, exist_ok=True)
-    dog = _Watchdog(run_dir, time_limit + HARD_GRACE_S if time_limit else None)
+    dog = _Watchdog(run_dir, time_limit + hard_grace if time_limit else None)
     value, error, timed_out = None, "", False
     try:
         kwargs = dict(task.kwargs)
@@ -213,7 +215,7 @@ def run_task(task: Task, time_limit: float | None) -> TaskReport[Any]:
         dog.close()
     if fired:
         timed_out = True
-        error = error or f"killed by the watchdog {HARD_GRACE_S:.0f} s past the time limit"
+        error = error or f"killed by the watchdog {hard_grace:g} s past the time limit"
     return TaskReport(
         task.key,
         None if error else value,
@@ -223,6 +225,41 @@ def run_task(task: Task, time_limit: float | None) -> TaskReport[Any]:
         f"{host}:{run_dir}",
         time.monotonic() - t0,
         timed_out,
+    )
+
+
+@dataclass
+class RunResult:
+    """What one plain ``hil run`` task returns (:func:`launch_run`)."""
+
+    run_id: str
+    status: int
+    message: str
+    cycles: int
+    rmse_q: float
+    trip: str  # "" without a fault-stop
+    recording: str  # the run's MCAP file ("" when not recorded)
+    lost: int | None  # samples the recorder reports lost (None without its report)
+
+
+def launch_run(overrides: dict[str, Any], run_dir: Path, timeout: float | None = None) -> RunResult:
+    """One ``hil run`` of the defaults with ``overrides`` (unresolved: bus ``auto`` and the
+    Zenoh endpoint are picked on the worker), files in ``run_dir``: a task function."""
+    from hil.apps.run import launch
+    from hil.core import config as hcfg
+
+    out = launch(hcfg.from_mapping(overrides), run_dir, timeout=timeout)
+    r = out.result
+    mcap = run_dir / "run.mcap"
+    return RunResult(
+        out.config.run_id,
+        out.status,
+        out.message,
+        r.cycles if r is not None else 0,
+        r.rmse_q if r is not None else float("nan"),
+        r.trip.message if r is not None and r.trip is not None else "",
+        str(mcap) if mcap.exists() else "",
+        r.recorder.lost if r is not None and r.recorder is not None else None,
     )
 
 
@@ -275,6 +312,7 @@ class Executor:
         workers: int | None = None,
         time_limit: float | None = None,
         retries: int = RETRIES,
+        hard_grace: float = HARD_GRACE_S,
     ) -> None:
         addr = scheduler if scheduler is not None else os.environ.get(SCHEDULER_ENV, "")
         self.scheduler = check_address(addr) if addr else ""
@@ -285,6 +323,7 @@ class Executor:
         self.workers = workers
         self.time_limit = time_limit
         self.retries = retries
+        self.hard_grace = hard_grace
         self._client: Any = None
         self._cluster: Any = None
 
@@ -364,6 +403,7 @@ class Executor:
                 run_task,
                 t,
                 self.time_limit,
+                self.hard_grace,
                 key=f"hil-{t.key}-{tag}",
                 retries=self.retries,
                 pure=False,
