@@ -114,34 +114,39 @@ class Task:
 # --- on the worker --------------------------------------------------------------------
 
 # The watchdog: a python process with nothing but the standard library (it starts in
-# milliseconds). It records the worker's children whose command line names the run
-# folder; when the worker dies (pidfd readable) or the hard deadline passes, it ends them.
+# milliseconds). It records the worker's children (by their parent in /proc/PID/stat)
+# whose command line names the run folder; when the worker dies (pidfd readable) or
+# the hard deadline passes, it ends them.
 _WATCHDOG = r"""
 import os, select, signal, sys, time
 pid, run_dir, deadline = int(sys.argv[1]), sys.argv[2], float(sys.argv[3])
-mine = {}
-def children(p):
-    out = []
-    try:
-        for t in os.listdir(f"/proc/{p}/task"):
-            with open(f"/proc/{p}/task/{t}/children") as f:
-                out += [int(c) for c in f.read().split()]
-    except OSError:
-        pass
-    return out
+me = os.getpid()
+mine = set()
 def cmd(p):
     try:
         with open(f"/proc/{p}/cmdline", "rb") as f:
             return f.read().replace(b"\0", b" ").decode(errors="replace")
     except OSError:
         return ""
+def children(parent):
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit() and int(d) != me:
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+            if ppid == parent:
+                out.append(int(d))
+    return out
 fd = os.pidfd_open(pid)
 why = ""
 while True:
     for c in children(pid):
-        if run_dir in cmd(c):
-            mine[c] = True
-    if select.select([fd], [], [], 0.1)[0]:
+        if c not in mine and run_dir in cmd(c):
+            mine.add(c)
+    if select.select([fd], [], [], 0.2)[0]:
         why = "worker died"
         break
     if deadline > 0 and time.monotonic() > deadline:

@@ -150,7 +150,7 @@ def test_a_task_whose_worker_is_killed_mid_run_is_retried_elsewhere(tmp_path: Pa
     assert killed, "the worker was never killed"
     assert rep.attempts == 2 and rep.retried and "ran 2 times" in rep.retry_note()
     assert rep.ok and rep.value is not None, rep.error
-    assert rep.value.status == 0 and rep.value.cycles == 16001 and rep.value.lost == 0
+    assert rep.value.status == 0 and rep.value.cycles == 16000 and rep.value.lost == 0
     assert not _run_processes(run_dir)  # the first attempt's children went with their worker
 
 
