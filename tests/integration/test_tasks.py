@@ -98,7 +98,12 @@ def dask_cluster(tmp_path: Path) -> Iterator[str]:
         import json
 
         _wait_for(lambda: "address" in json.loads(sf.read_text() or "{}"), 30, "address")
-        yield json.loads(sf.read_text())["address"]
+        addr = json.loads(sf.read_text())["address"]
+        from distributed import Client
+
+        with Client(addr, timeout="60s") as c:  # both workers up before the test begins
+            c.wait_for_workers(2, timeout=120)
+        yield addr
     finally:
         for p in reversed(procs):
             p.terminate()
