@@ -152,6 +152,7 @@ while True:
     if deadline > 0 and time.monotonic() > deadline:
         why = "hard time limit"
         break
+signal.signal(signal.SIGTERM, signal.SIG_IGN)  # fired: finish and say so
 alive = [c for c in mine if run_dir in cmd(c)]
 for c in alive:
     try:
@@ -175,15 +176,15 @@ class _Watchdog:
             start_new_session=True,  # not in the worker's process group: it must outlive it
         )
 
-    def fired(self) -> bool:
-        return self.proc.poll() == 3
-
-    def close(self) -> None:
+    def close(self) -> bool:
+        """Stop the watchdog; whether it fired (killed the run's processes)."""
         if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
+            self.proc.send_signal(signal.SIGTERM)  # ignored once it has fired
         self.proc.wait()
+        said = self.proc.stdout.read() if self.proc.stdout is not None else b""
         if self.proc.stdout is not None:
             self.proc.stdout.close()
+        return said.startswith(b"watchdog:")
 
 
 def _worker_address() -> str:
@@ -216,8 +217,7 @@ def run_task(
         timed_out, error = True, f"killed at the time limit of {time_limit} s: {exc}"
         log.warning("task %s: %s", task.key, error)
     finally:
-        fired = dog.fired()
-        dog.close()
+        fired = dog.close()
     if fired:
         timed_out = True
         error = error or f"killed by the watchdog {hard_grace:g} s past the time limit"
