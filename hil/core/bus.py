@@ -14,13 +14,18 @@ datagram) stays selectable. Both are kept on the loopback interface (the group i
 joined and sent on 127.0.0.1 with TTL 0), so processes on one machine talk without any
 frame leaving the host. A ``hil_fast`` spec takes options after commas:
 ``hil_fast:GROUP:PORT,iface=10.0.0.2,peers=10.0.0.5:20000/10.0.0.6:20000``.
+``udp_multicast`` takes one option, the interface to bind instead of loopback (a rig across
+hosts, see :class:`LoopbackUdpMulticastBus`): ``udp_multicast:GROUP:PORT,iface=ADDR``
+(``:iface=ADDR`` after the port is read the same way).
 """
 
 from __future__ import annotations
 
+import fcntl
 import logging
 import os
 import random
+import re
 import select
 import socket
 import struct
@@ -44,6 +49,8 @@ DEFAULT_FAST_PORT = fast_bus.DEFAULT_PORT
 FAST_OPTIONS = ("iface", "peers")  # hil_fast options (keyword arguments of FastUdpBus)
 LOOPBACK = "127.0.0.1"
 DEFAULT_GROUP_IPV4 = "239.74.163.2"  # python-can udp_multicast's default group
+_SIOCGIFADDR = 0x8915  # linux/sockios.h: an interface's address
+_LOGGED_IFACES: set[str] = set()  # a non-loopback interface is logged once per process
 
 
 class BusConfigError(ValidationError):
@@ -65,7 +72,7 @@ class BusSpec:
 
     def __str__(self) -> str:
         tail = f":{self.port}" if self.port is not None else ""
-        opts = "".join(f",{k}={v}" for k, v in self.options.items() if k in FAST_OPTIONS)
+        opts = "".join(f",{k}={v}" for k, v in sorted(self.options.items()) if k in FAST_OPTIONS)
         return f"{self.interface}:{self.channel}{tail}{opts}"
 
 
@@ -113,14 +120,18 @@ def _fast_options(where: str, items: list[str]) -> dict[str, Any]:
 
 def parse_bus_spec(text: str, fd: bool = True, fresh: bool = False) -> BusSpec:
     """Parse ``INTERFACE[:CHANNEL[:PORT]][,KEY=VALUE...]``; ``auto`` resolves to the
-    machine's default. Options are for ``hil_fast`` only (``iface``, ``peers``)."""
+    machine's default. Options: ``hil_fast`` takes ``iface`` and ``peers``,
+    ``udp_multicast`` ``iface``."""
     where = f"bus {text!r}"
     head, *option_items = text.strip().split(",")
     parts = head.split(":")
     iface = parts[0]
-    if option_items and iface != "hil_fast":
+    if option_items and iface not in ("hil_fast", "udp_multicast"):
         raise BusConfigError(
-            where, "options", ",".join(option_items), "none (only hil_fast takes options)"
+            where,
+            "options",
+            ",".join(option_items),
+            "none (only hil_fast and udp_multicast take options)",
         )
     if not iface:
         raise BusConfigError(
@@ -133,7 +144,15 @@ def parse_bus_spec(text: str, fd: bool = True, fresh: bool = False) -> BusSpec:
             )
         return default_bus_spec(fd=fd, fresh=fresh)
     if iface == "udp_multicast":
-        return _multicast_spec(where, iface, parts, fd)
+        options: dict[str, Any] = {}
+        while len(parts) > 1 and "=" in parts[-1]:  # GROUP:PORT:iface=ADDR
+            option_items.append(parts.pop())
+        for item in option_items:
+            key, _, value = item.partition("=")
+            if key != "iface":
+                raise BusConfigError(where, "option", key, "iface=ADDR (the only option)")
+            options[key] = check_iface_syntax(where, value)
+        return replace(_multicast_spec(where, iface, parts, fd), options=options)
     if iface == "hil_fast":
         spec = _multicast_spec(where, iface, parts, fd)
         return replace(spec, options=_fast_options(where, option_items))
@@ -150,6 +169,56 @@ def parse_bus_spec(text: str, fd: bool = True, fresh: bool = False) -> BusSpec:
             f"({', '.join(sorted(can.VALID_INTERFACES))})",
         )
     return BusSpec(iface, ":".join(parts[1:]), fd=fd)
+
+
+def check_iface_syntax(where: str, value: str) -> str:
+    """``value`` if it can name a multicast interface: an IPv4 address or an interface name."""
+    try:
+        socket.inet_aton(value)
+        if value.count(".") == 3:
+            return value
+    except OSError:
+        pass
+    if re.fullmatch(r"[A-Za-z0-9_.@-]{1,15}", value) and not value[0].isdigit():
+        return value
+    raise BusConfigError(
+        where, "iface", value, "an IPv4 address of this host or an interface name (eth0)"
+    )
+
+
+def iface_address(iface: str) -> str:
+    """The IPv4 address of ``iface`` (an address of this host, or an interface name),
+    checked to be on this host; :class:`BusConfigError` otherwise."""
+    where = f"iface {iface!r}"
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            socket.inet_aton(iface)
+            addr = iface if iface.count(".") == 3 else ""
+        except OSError:
+            addr = ""
+        if not addr:
+            try:
+                req = struct.pack("256s", iface.encode()[:15])
+                addr = socket.inet_ntoa(fcntl.ioctl(s.fileno(), _SIOCGIFADDR, req)[20:24])
+            except OSError as exc:
+                raise BusConfigError(
+                    where, "iface", iface, f"an interface with an IPv4 address ({exc.strerror})"
+                ) from None
+        try:
+            s.bind((addr, 0))
+        except OSError as exc:
+            raise BusConfigError(
+                where, "iface", iface, f"an address of this host ({addr}: {exc.strerror})"
+            ) from None
+    return addr
+
+
+def check_bus_addresses(specs: Sequence[BusSpec]) -> None:
+    """Fail now, naming it, on an ``iface`` this host does not have (before processes
+    start on buses that could not open)."""
+    for spec in specs:
+        if "iface" in spec.options:
+            iface_address(str(spec.options["iface"]))
 
 
 def socketcan_available(channel: str = "vcan0") -> tuple[bool, str]:
@@ -208,6 +277,12 @@ class LoopbackUdpMulticastBus(can.BusABC):
     """The ``hil_udp`` python-can interface: CAN (FD) frames as UDP datagrams on an IPv4
     multicast group kept on the loopback interface (joined and sent on 127.0.0.1, TTL 0).
 
+    ``iface=ADDR`` (an address of this host or an interface name; spec
+    ``udp_multicast:GROUP:PORT:iface=ADDR``) puts the bus on that interface instead, for
+    a rig across hosts on one link: the group is joined and sent on that address with TTL
+    1 (never routed beyond the link), and the choice is logged once. Multicast loopback
+    stays on, so processes on the same host still hear each other.
+
     Wire-compatible with python-can's stock ``udp_multicast`` interface (one msgpack map
     per frame, same keys), so a stock peer on the same group and port hears this bus and
     is heard by it. Unlike the stock bus it does not echo: multicast loopback delivers a
@@ -226,6 +301,7 @@ class LoopbackUdpMulticastBus(can.BusABC):
         port: int | None = None,
         fd: bool = True,
         receive_own_messages: bool = False,
+        iface: str | None = None,
         **kwargs: Any,
     ) -> None:
         group, _, port_text = str(channel).partition(":")
@@ -235,9 +311,26 @@ class LoopbackUdpMulticastBus(can.BusABC):
         self._own = receive_own_messages
         self._echoes: dict[bytes, int] = {}
         self.echoes_dropped = 0
-        self._sock = _loopback_socket(self.group, self.port)
+        addr = LOOPBACK
+        if iface:
+            try:
+                addr = iface_address(iface)
+            except BusConfigError as exc:
+                raise can.CanInitializationError(f"hil_udp: {exc}") from None
+        self.iface = addr
+        if addr != LOOPBACK and iface not in _LOGGED_IFACES:
+            _LOGGED_IFACES.add(iface or addr)
+            log.info(
+                "hil_udp: multicast %s:%d on interface %s (%s), TTL 1: frames leave this host",
+                self.group,
+                self.port,
+                iface,
+                addr,
+            )
+        self._sock = _loopback_socket(self.group, self.port, addr)
         self._can_protocol = can.CanProtocol.CAN_FD if fd else can.CanProtocol.CAN_20
-        self.channel_info = f"hil_udp {self.group}:{self.port} (loopback)"
+        where = "loopback" if addr == LOOPBACK else f"on {addr}"
+        self.channel_info = f"hil_udp {self.group}:{self.port} ({where})"
         super().__init__(channel=channel, **kwargs)
 
     def fileno(self) -> int:
@@ -336,8 +429,9 @@ def _timestamp(ancillary: list[tuple[int, int, bytes]]) -> float:
     return time.time()
 
 
-def _loopback_socket(group: str, port: int) -> socket.socket:
-    """A UDP socket joined to ``group`` on loopback, sending there with TTL 0."""
+def _loopback_socket(group: str, port: int, addr: str = LOOPBACK) -> socket.socket:
+    """A UDP socket joined to ``group`` on the interface of ``addr`` (loopback by
+    default), sending there with TTL 0 on loopback and 1 elsewhere (link-local)."""
     try:
         if socket.inet_aton(group)[0] & 0xF0 != 0xE0:
             raise OSError("not in 224.0.0.0/4")
@@ -347,8 +441,9 @@ def _loopback_socket(group: str, port: int) -> socket.socket:
         ) from exc
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
-        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, struct.pack("@I", 0))
-        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(LOOPBACK))
+        ttl = 0 if addr == LOOPBACK else 1
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, struct.pack("@I", ttl))
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(addr))
         sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         if hasattr(socket, "SO_REUSEPORT"):
@@ -359,13 +454,13 @@ def _loopback_socket(group: str, port: int) -> socket.socket:
         except OSError as exc:  # then frames are stamped on reception by time.time()
             log.debug("hil_udp: no SO_TIMESTAMPNS (%s)", exc)
         sock.bind((group, port))
-        mreq = socket.inet_aton(group) + socket.inet_aton(LOOPBACK)
+        mreq = socket.inet_aton(group) + socket.inet_aton(addr)
         sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, mreq)
         return sock
     except OSError as error:
         sock.close()
         raise can.CanInitializationError(
-            f"could not open loopback multicast {group}:{port}: {error}"
+            f"could not open multicast {group}:{port} on {addr}: {error}"
         ) from error
 
 

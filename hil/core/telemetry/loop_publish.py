@@ -20,17 +20,25 @@ import numpy as np
 
 from hil.core.telemetry.encode import ControllerSampleEncoder, PlantTruthEncoder
 from hil.core.telemetry.sink import NullSink, TelemetrySink
-from hil.core.telemetry.zenoh_config import ZenohOptions
-from protocols.telemetry.schemas import EVENT_KIND, DriveState, Event, TimingSample
+from hil.core.telemetry.zenoh_config import publisher_options
+from protocols.telemetry.schemas import (
+    EVENT_KIND,
+    DriveState,
+    Event,
+    TimingSample,
+)
 
 
-def make_sink(run_id: str, endpoint: str, publisher: str) -> TelemetrySink:
-    """A Zenoh sink connecting to the recorder at ``endpoint``; a null sink when empty."""
+def make_sink(
+    run_id: str, endpoint: str, publisher: str, mode: str = "peer", router: str = ""
+) -> TelemetrySink:
+    """A Zenoh sink connecting to the recorder at ``endpoint`` (or through ``router``,
+    see :func:`hil.core.telemetry.zenoh_config.publisher_options`); a null sink when empty."""
     if not endpoint:
         return NullSink()
     from hil.core.telemetry.zenoh_sink import ZenohSink
 
-    return ZenohSink(run_id, ZenohOptions(connect=(endpoint,)), publisher=publisher)
+    return ZenohSink(run_id, publisher_options(endpoint, mode, router), publisher=publisher)
 
 
 class _Events:
