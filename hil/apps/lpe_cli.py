@@ -180,7 +180,8 @@ def cmd_lpe(args: argparse.Namespace) -> int:
     try:
         lam_set = _lambda_set(args.lambda_t) if args.lambda_t else ls.LPE_SET
         number("hil lpe", "--periods", args.periods, 0.0, open_lo=True)
-        int_in("hil lpe", "--workers", args.workers, 1)
+        if args.workers is not None:
+            int_in("hil lpe", "--workers", args.workers, 1)
     except ValidationError as exc:
         print(f"hil lpe: {exc}", file=sys.stderr)
         return 2

@@ -30,6 +30,7 @@ from hil.core.bus import (
     check_bus_addresses,
     check_iface_syntax,
     derive_specs,
+    iface_address,
     parse_bus_spec,
 )
 from hil.core.reports import (
@@ -80,9 +81,13 @@ def resolve_buses(cfg: hcfg.RunConfig) -> hcfg.RunConfig:
         specs = [parse_bus_spec(b, fd=cfg.fd, fresh=True) for b in cfg.buses]
     if cfg.bus_iface:  # opt-in: the multicast buses on a named interface (a rig across hosts)
         iface = check_iface_syntax("bus_iface", cfg.bus_iface)
+        # hil_fast binds an IPv4 address: an interface name is resolved to its address here
+        fast_iface = iface_address(iface) if any(s.interface == "hil_fast" for s in specs) else ""
         specs = [
             replace(s, options={**s.options, "iface": iface})
             if s.interface == "udp_multicast"
+            else replace(s, options={**s.options, "iface": fast_iface})
+            if s.interface == "hil_fast"
             else s
             for s in specs
         ]

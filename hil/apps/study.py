@@ -283,7 +283,8 @@ def plan(args: argparse.Namespace) -> list[tuple[str, list[str], list[str]]]:
     """(robot, scenarios, controllers) per robot, every name checked before any run
     starts (:func:`hil.core.config.preflight`); raises :class:`ValidationError`."""
     number("hil study", "--duration", args.duration, 0.0)
-    int_in("hil study", "--workers", args.workers, 1)
+    if args.workers is not None:
+        int_in("hil study", "--workers", args.workers, 1)
     out = []
     for robot in _names(args.robot) or list(PUBLISHED):
         if base_robot(robot) not in PUBLISHED:

@@ -278,7 +278,7 @@ class LoopbackUdpMulticastBus(can.BusABC):
     multicast group kept on the loopback interface (joined and sent on 127.0.0.1, TTL 0).
 
     ``iface=ADDR`` (an address of this host or an interface name; spec
-    ``udp_multicast:GROUP:PORT:iface=ADDR``) puts the bus on that interface instead, for
+    ``udp_multicast:GROUP:PORT,iface=ADDR``) puts the bus on that interface instead, for
     a rig across hosts on one link: the group is joined and sent on that address with TTL
     1 (never routed beyond the link), and the choice is logged once. Multicast loopback
     stays on, so processes on the same host still hear each other.

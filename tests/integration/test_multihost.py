@@ -178,7 +178,7 @@ def test_a_lockstep_run_across_three_namespaces_equals_loopback(rig: Rig, tmp_pa
         }
     )
     cfg = resolve_buses(cfg)
-    assert all(b.endswith(":iface=hil0") for b in cfg.buses), cfg.buses
+    assert all(b.endswith(",iface=hil0") for b in cfg.buses), cfg.buses
     d = tmp_path / "rig"
     d.mkdir()
     (d / "run.json").write_text(cfg.to_json())

@@ -14,7 +14,7 @@ from hil.core.telemetry.zenoh_config import check_endpoint, is_loopback, publish
 def test_iface_is_an_option_of_the_spec_and_survives_the_round_trip() -> None:
     s = parse_bus_spec("udp_multicast:239.255.9.8:45001:iface=10.200.0.1")
     assert (s.channel, s.port, s.options) == ("239.255.9.8", 45001, {"iface": "10.200.0.1"})
-    assert str(s) == "udp_multicast:239.255.9.8:45001:iface=10.200.0.1"
+    assert str(s) == "udp_multicast:239.255.9.8:45001,iface=10.200.0.1"
     assert parse_bus_spec(str(s)) == s
     assert parse_bus_spec("udp_multicast:239.255.9.8:45001").options == {}
     assert parse_bus_spec("udp_multicast:239.255.9.8:iface=eth1").port == 43113
@@ -83,7 +83,7 @@ def test_bus_iface_goes_onto_every_multicast_bus_of_a_resolved_run() -> None:
     cfg = resolve_buses(
         hcfg.from_mapping({"robot": "mistral", "buses": "udp_multicast", "bus_iface": "lo"})
     )
-    assert len(cfg.buses) == 2 and all(b.endswith(":iface=lo") for b in cfg.buses)
+    assert len(cfg.buses) == 2 and all(b.endswith(",iface=lo") for b in cfg.buses)
     assert len({parse_bus_spec(b).channel for b in cfg.buses}) == 2
 
 
