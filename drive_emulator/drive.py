@@ -6,6 +6,17 @@ RPDO, the communication-loss supervision and its fault reactions. It sees only
 it talks to the bus and the plant). All SI <-> drive-unit conversion happens here:
 positions and velocities in encoder increments (2^20 counts per motor revolution
 through k_α), torques in per mille of the rated torque 0x6076.
+
+NMT (CiA 301, docs/design.md §1.1): *reset node* restores the whole dictionary to its
+power-on values (the defaults, or the parameters stored with 0x1010 "save"; 0x1011 "load"
+forgets them) and restarts the 402 machine NOT READY TO SWITCH ON -> SWITCH ON DISABLED
+with the torque off and the brake applied; *reset communication* restores 0x1000-0x1FFF.
+Both answer with the boot-up frame. EMCY: every error is kept active until it clears
+(a fault by the fault reset, a communication error without a fault by the next valid
+RPDO), 0x1001 is the OR of the active errors' class bits, 0x1003 their history (newest
+at sub 1, sub 0 the count, writing 0 clears it), an EMCY 0x0000 says the last one
+cleared. EMCYs go out on 0x1014 (bit 31 set: none) no closer together than 0x1015
+(100 µs units, emulated time; held ones leave at a later SYNC).
 """
 
 from __future__ import annotations
@@ -13,6 +24,7 @@ from __future__ import annotations
 import functools
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from protocols import canopen as co
@@ -28,7 +40,13 @@ from protocols.cia402 import (
     next_state,
     statusword,
 )
-from protocols.drive_od import build_drive_od, map_from_od
+from protocols.drive_od import (
+    ERROR_HISTORY_DEPTH,
+    LOAD_SIGNATURE,
+    SAVE_SIGNATURE,
+    build_drive_od,
+    map_from_od,
+)
 from protocols.od import AbortCode, Entry, SdoAbortError
 from protocols.pdo import PdoLengthError, PdoMap
 from protocols.sdo import SdoServer
@@ -164,6 +182,23 @@ class EmulatedDrive:
             self.od.on_write(0x1A01, self._on_mapping_write)
         self.od.on_write(0x6040, self._on_controlword_sdo)
         self.od.on_write(0x6060, self._on_mode_write)
+        self.od.on_write(0x1003, self._on_error_history_write)
+        self.od.on_write(0x1010, self._on_store_write)
+        self.od.on_write(0x1011, self._on_restore_write)
+        self.od.on_write(0x1014, self._on_emcy_cob_write)
+        self.od.on_write(0x1016, self._on_consumer_write)
+        self.od.on_write(0x1017, self._on_heartbeat_write)
+        # called with the drive when its heartbeat producer time (0x1017) changes or the
+        # node resets: the loop reschedules its heartbeat at once
+        self.on_heartbeat_change: Callable[[EmulatedDrive], None] | None = None
+        self._stored: dict[tuple[int, int], int] = {}  # parameters saved with 0x1010
+        # active errors (code, caused a fault, extra 0x1001 bits), oldest first
+        self._errors: list[tuple[int, bool, int]] = []
+        self._outbox: list[Frame] = []  # frames an SDO-written controlword caused (EMCY)
+        self._emcy_held: list[bytes] = []  # EMCY payloads waiting for the inhibit time
+        self._last_emcy_t: float | None = None
+        self._e_emcy_cob, self._e_emcy_inhibit = od.entry(0x1014, 0), od.entry(0x1015, 0)
+        self._emcy_cob_word = self._e_emcy_cob.value
         self._enter(State.SWITCH_ON_DISABLED, 1)  # transition 0 then 1 at power-on
 
     # -- configuration -------------------------------------------------------------
@@ -217,6 +252,112 @@ class EmulatedDrive:
     def _on_controlword_sdo(self, entry: Entry, value: int) -> None:
         self._apply_controlword(value)
 
+    def _on_error_history_write(self, entry: Entry, value: int) -> None:
+        if entry.subindex != 0 or value != 0:
+            raise SdoAbortError(
+                AbortCode.VALUE_RANGE, 0x1003, entry.subindex, f"{value}: only 0 (clear) allowed"
+            )
+        for i in range(1, ERROR_HISTORY_DEPTH + 1):
+            self.od.set(0x1003, i, 0)
+
+    def _on_store_write(self, entry: Entry, value: int) -> None:
+        if value != SAVE_SIGNATURE:
+            raise SdoAbortError(
+                AbortCode.DATA_STORE, 0x1010, entry.subindex, f"0x{value:08X} is not 'save'"
+            )
+        entry.value = 1
+        self._stored = self.od.parameters()
+        for key in ((0x1010, 1), (0x1011, 1)):
+            self._stored.pop(key, None)
+        log.info("node %d: %d parameters stored", self.node, len(self._stored))
+
+    def _on_restore_write(self, entry: Entry, value: int) -> None:
+        if value != LOAD_SIGNATURE:
+            raise SdoAbortError(
+                AbortCode.DATA_STORE, 0x1011, entry.subindex, f"0x{value:08X} is not 'load'"
+            )
+        entry.value = 1
+        self._stored = {}  # the defaults come back at the next reset (CiA 301)
+
+    def _on_emcy_cob_write(self, entry: Entry, value: int) -> None:
+        old = self._emcy_cob_word
+        if value & (1 << 29) or value & 0x1FFFF800:
+            raise SdoAbortError(
+                AbortCode.VALUE_RANGE, 0x1014, 0, f"0x{value:08X}: 11-bit CAN-IDs only"
+            )
+        can_id = value & 0x7FF
+        if not value & (1 << 31) and co.is_restricted_id(can_id):
+            raise SdoAbortError(
+                AbortCode.VALUE_RANGE, 0x1014, 0, f"CAN-ID 0x{can_id:03X} is restricted"
+            )
+        if not old & (1 << 31) and not value & (1 << 31) and can_id != old & 0x7FF:
+            raise SdoAbortError(
+                AbortCode.VALUE_RANGE, 0x1014, 0, "the CAN-ID changes only while bit 31 is set"
+            )
+        self._emcy_cob_word = value
+
+    def _on_consumer_write(self, entry: Entry, value: int) -> None:
+        node, ms = (value >> 16) & 0xFF, value & 0xFFFF
+        if value >> 24 or node > co.MAX_NODE_ID:
+            raise SdoAbortError(
+                AbortCode.VALUE_RANGE, 0x1016, entry.subindex, f"0x{value:08X}: node id 0..127"
+            )
+        if node and ms:
+            for e in self.od.subentries(0x1016)[1:]:
+                w = e.value
+                if e.subindex != entry.subindex and (w >> 16) & 0xFF == node and w & 0xFFFF:
+                    raise SdoAbortError(
+                        AbortCode.GENERAL_INCOMPATIBILITY,
+                        0x1016,
+                        entry.subindex,
+                        f"node {node} is already consumed by sub {e.subindex}",
+                    )
+
+    def _on_heartbeat_write(self, entry: Entry, value: int) -> None:
+        if self.on_heartbeat_change is not None:
+            self.on_heartbeat_change(self)
+
+    # -- NMT resets ----------------------------------------------------------------
+    def _reset(self, node: bool) -> None:
+        """NMT reset node (``node``) or reset communication (docs/design.md §1.1)."""
+        keep = frozenset({0x1001, 0x1003})  # error state: reset node clears it below
+        if node:
+            self.od.restore(stored=self._stored, keep=keep)
+            self._errors = []
+            self._pending_fault = None
+            for i in range(ERROR_HISTORY_DEPTH + 1):
+                self.od.set(0x1003, i, 0)
+            self.od.set(0x1001, 0, 0)
+            self._restart_402()
+        else:
+            self.od.restore(0x1000, 0x1FFF, self._stored, keep)
+        self._emcy_cob_word = self._e_emcy_cob.value
+        self._emcy_held = []
+        self._last_emcy_t = None
+        self._rebuild_maps()
+        if self.on_heartbeat_change is not None:
+            self.on_heartbeat_change(self)
+
+    def _restart_402(self) -> None:
+        """The application restarts: NOT READY TO SWITCH ON, then SWITCH ON DISABLED
+        (transitions 0 and 1), torque off, brake applied at once, nothing latched."""
+        self._latched_cw = None
+        self._latched_torque = 0
+        self._fresh_rpdo = False
+        self._cw_prev = 0
+        self._held = None
+        self._flags = 0
+        self._applied_torque = 0.0
+        self._last_counts = None
+        self._velocity_counts = 0
+        self._last_rpdo_time = self.t
+        self._brake_since = self.t - self.brake_delay  # engaged now
+        old, self.state = self.state, State.NOT_READY_TO_SWITCH_ON
+        self.transitions.append((self.t, old, self.state, 0))
+        self._status_base = statusword(self.state, 0)
+        self._enter(State.SWITCH_ON_DISABLED, 1)
+        self._e_status.value = self.statusword
+
     # -- state machine ---------------------------------------------------------------
     def _enter(self, new: State, transition: int) -> None:
         old = self.state
@@ -266,8 +407,8 @@ class EmulatedDrive:
             return
         if tr == 15:
             self.od.set(0x603F, 0, 0)
-            self.od.set(0x1001, 0, 0)
             self._pending_fault = None
+            self._outbox += self._clear_errors(faults=True)
         if tr == 11 and self.od.get(0x605A) == 0:
             self._enter(State.QUICK_STOP_ACTIVE, 11)
             self._enter(State.SWITCH_ON_DISABLED, 12)  # option 0: disable drive at once
@@ -276,9 +417,8 @@ class EmulatedDrive:
 
     def raise_fault(self, code: int, register: int = co.ErrorRegister.GENERIC) -> list[Frame]:
         """Enter Fault Reaction Active with an EMCY (transition 13)."""
-        frames = self._emcy(code, register)
+        frames = self._emcy(code, register, fault=True)
         self.od.set(0x603F, 0, code)
-        self.od.set(0x1001, 0, self.od.get(0x1001) | register)
         new, tr = fault_transition(self.state)
         if tr is not None:
             self._enter(new, tr)
@@ -308,21 +448,78 @@ class EmulatedDrive:
         else:
             self._enter(State.QUICK_STOP_ACTIVE, 11)
 
-    def _emcy(self, code: int, register: int) -> list[Frame]:
+    # -- errors and EMCY ------------------------------------------------------------
+    def _error_register(self) -> int:
+        """0x1001: bit 0 with any active error, and each one's class bits."""
+        reg = 0
+        for code, _fault, register in self._errors:
+            reg |= co.error_register_bits(code) | register
+        return reg | co.ErrorRegister.GENERIC if reg else 0
+
+    def _emcy(self, code: int, register: int, fault: bool = False) -> list[Frame]:
+        """An error occurred: make it active, record it in 0x1003, send its EMCY."""
+        if not any(c == code and f == fault for c, f, _r in self._errors):
+            self._errors.append((code, fault, register))
+        reg = self._error_register()
+        self.od.set(0x1001, 0, reg)
+        history = [self.od.get(0x1003, i) for i in range(1, ERROR_HISTORY_DEPTH)]
+        for i, word in enumerate([code, *history], start=1):
+            self.od.set(0x1003, i, word)
+        self.od.set(0x1003, 0, min(ERROR_HISTORY_DEPTH, self.od.get(0x1003) + 1))
+        return self._send_emcy(code, reg)
+
+    def _clear_errors(self, faults: bool) -> list[Frame]:
+        """The errors that caused a fault (``faults``: fault reset) or the communication
+        errors without one (a valid RPDO) clear; EMCY 0x0000 once none is left."""
+        left = [e for e in self._errors if e[1] is not faults]
+        if len(left) == len(self._errors):
+            return []
+        self._errors = left
+        self.od.set(0x1001, 0, self._error_register())
+        if left:
+            return []
+        return self._send_emcy(co.EmcyCode.NO_ERROR, 0)
+
+    def _send_emcy(self, code: int, register: int) -> list[Frame]:
+        word = self._emcy_cob_word
+        if word & (1 << 31):
+            return []  # EMCY not valid (0x1014 bit 31)
         self.counters.emcy_sent.append(code)
-        payload = co.encode_emcy(co.Emcy(code, self.od.get(0x1001) | register))
-        return [(co.emcy_id(self.node), payload)]
+        payload = co.encode_emcy(co.Emcy(code, register))
+        inhibit = self._e_emcy_inhibit.value * 1e-4
+        last = self._last_emcy_t
+        if inhibit and (self._emcy_held or (last is not None and self.t - last < inhibit - 1e-12)):
+            self._emcy_held.append(payload)
+            return []
+        self._last_emcy_t = self.t
+        return [(word & 0x7FF, payload)]
+
+    def _release_emcy(self) -> list[Frame]:
+        """The held EMCY whose inhibit time has run out (one per inhibit time)."""
+        last = self._last_emcy_t
+        if last is not None and self.t - last < self._e_emcy_inhibit.value * 1e-4 - 1e-12:
+            return []
+        self._last_emcy_t = self.t
+        return [(self._emcy_cob_word & 0x7FF, self._emcy_held.pop(0))]
 
     # -- frames --------------------------------------------------------------------
     def on_nmt(self, command: co.NmtCommand) -> list[Frame]:
+        """NMT module control: a stopped node still obeys it (CiA 301); the resets end in
+        PRE-OPERATIONAL after the boot-up frame."""
         before = self.nmt
         self.nmt = co.nmt_after(self.nmt, command)
-        if command in (co.NmtCommand.RESET_NODE, co.NmtCommand.RESET_COMMUNICATION):
-            return [(co.heartbeat_id(self.node), co.encode_heartbeat(co.NmtState.BOOTUP))]
+        out: list[Frame] = []
         left = before is co.NmtState.OPERATIONAL and self.nmt is not co.NmtState.OPERATIONAL
-        if left and self.state is State.OPERATION_ENABLED:
-            return self.comm_loss(co.EmcyCode.SYNC_TIMEOUT)
-        return []
+        if command is co.NmtCommand.RESET_NODE:
+            self._reset(node=True)  # the application restarts: no reaction to run first
+        else:
+            if left and self.state is State.OPERATION_ENABLED:
+                out = self.comm_loss(co.EmcyCode.SYNC_TIMEOUT)
+            if command is co.NmtCommand.RESET_COMMUNICATION:
+                self._reset(node=False)
+        if command in (co.NmtCommand.RESET_NODE, co.NmtCommand.RESET_COMMUNICATION):
+            out.append((co.heartbeat_id(self.node), co.encode_heartbeat(co.NmtState.BOOTUP)))
+        return out
 
     def on_sdo(self, data: bytes) -> list[Frame]:
         if self.nmt is co.NmtState.STOPPED:
@@ -331,7 +528,11 @@ class EmulatedDrive:
         before = self.sdo.aborts
         response = self.sdo.handle(data)
         self.counters.sdo_aborts += self.sdo.aborts - before
-        return [] if response is None else [(co.sdo_tx_id(self.node), response)]
+        out = [] if response is None else [(co.sdo_tx_id(self.node), response)]
+        if self._outbox:  # e.g. the EMCY 0x0000 of a fault reset written by SDO
+            out += self._outbox
+            self._outbox = []
+        return out
 
     def on_rpdo(self, data: bytes) -> list[Frame]:
         """Latch an RPDO; it is applied at the next SYNC. A wrong length raises EMCY."""
@@ -352,6 +553,8 @@ class EmulatedDrive:
             elif slot == _RPDO_OFFSET:
                 self.od.set(0x60B2, 0, v)
         self._fresh_rpdo = True
+        if self._errors:  # communication is back: its errors without a fault clear
+            return self._clear_errors(faults=False)
         return []
 
     def check_rpdo_timeout(self, t: float) -> list[Frame]:
@@ -388,6 +591,11 @@ class EmulatedDrive:
                 counters.first_missed_rpdo_t = t
         self._fresh_rpdo = False
         frames = self.check_rpdo_timeout(t) if self._e_rpdo_timer.value else []
+        if self._outbox:  # the EMCY 0x0000 of a fault reset by RPDO, a held EMCY
+            frames += self._outbox
+            self._outbox = []
+        if self._emcy_held:
+            frames += self._release_emcy()
         # AxisUnits.position_counts, inline: I32 wraps like an encoder
         counts = round(q * self._counts_per_m)
         if not -_I32 <= counts < _I32:

@@ -150,6 +150,15 @@ class DriveGroup:
         self._torques = np.zeros(plant.n_axes)
         self._brake = np.zeros(plant.n_axes, dtype=bool)
         self._routes = self._dispatch_table(nodes)
+        # heartbeat production (wall clock, driven by the I/O edge): when each node's next
+        # heartbeat is due; a node whose 0x1017 changed (or that reset) is rescheduled
+        # at the next call of :meth:`heartbeats`, 0 disabling it (CiA 301)
+        self._hb_next: dict[int, float] = {}
+        self._hb_changed: set[int] = set(nodes)
+        self.heartbeat_changed = True
+        self.next_heartbeat = float("inf")
+        for d in self.drives.values():
+            d.on_heartbeat_change = self._heartbeat_changed
         # NMT target (0 = all) -> the drives of each bus it addresses, in bus order
         self._nmt_targets: list[dict[int, list[EmulatedDrive]]] = [
             {0: [self.drives[n] for n in g], **{n: [self.drives[n]] for n in g}}
@@ -188,6 +197,30 @@ class DriveGroup:
     @property
     def t(self) -> float:
         return self.cycle * self.period
+
+    def _heartbeat_changed(self, drive: EmulatedDrive) -> None:
+        self._hb_changed.add(drive.node)
+        self.heartbeat_changed = True
+
+    def heartbeats(self, now: float) -> list[tuple[int, Frame]]:
+        """(bus, heartbeat) of every node due at ``now`` (s, the edge's clock), each at its
+        own 0x1017 period; updates :attr:`next_heartbeat`. A changed 0x1017 counts from
+        the first call after the change: the new period applies at once, 0 stops it."""
+        if self.heartbeat_changed:
+            for n in self._hb_changed:
+                ms = self.drives[n].od.get(0x1017)
+                self._hb_next[n] = now + ms * 1e-3 if ms else float("inf")
+            self._hb_changed.clear()
+            self.heartbeat_changed = False
+        out: list[tuple[int, Frame]] = []
+        for b, nodes in enumerate(self.bus_nodes):
+            for n in nodes:
+                if self._hb_next[n] <= now:
+                    d = self.drives[n]
+                    out.append((b, d.heartbeat()))
+                    self._hb_next[n] = now + d.od.get(0x1017) * 1e-3
+        self.next_heartbeat = min(self._hb_next.values())
+        return out
 
     def filters(self, bus_index: int) -> list[dict[str, int]]:
         """Kernel receive filters for a bus: only the COB-IDs its drives consume."""
@@ -382,12 +415,14 @@ class DriveGroup:
         return out
 
     def heartbeat_timeout(self, bus_index: int) -> float:
-        """Consumer heartbeat time of the master (0x1016:1, node id << 16 | ms) in s; 0 = off."""
+        """Consumer heartbeat time of the master (0x1016, node id << 16 | ms) in s; 0 = off."""
         worst = 0
         for n in self.bus_nodes[bus_index]:
-            word = self.drives[n].od.get(0x1016, 1)
-            if (word >> 16) & 0x7F == self.master_node:
-                worst = max(worst, word & 0xFFFF)
+            od = self.drives[n].od
+            for i in range(1, od.get(0x1016, 0) + 1):
+                word = od.get(0x1016, i)
+                if (word >> 16) & 0xFF == self.master_node:
+                    worst = max(worst, word & 0xFFFF)
         return worst * 1e-3
 
     def all_stopped(self) -> bool:
@@ -429,7 +464,10 @@ class DriveGroup:
 
 
 class EmulatorLoop:
-    """Runs a :class:`DriveGroup` on real buses until every node is NMT-stopped or a signal."""
+    """Runs a :class:`DriveGroup` on real buses until a signal (SIGTERM/SIGINT with
+    ``install_signals``, or :meth:`request_stop`) or the idle timeout. NMT-stopped nodes
+    keep producing heartbeats and obeying NMT; only ``exit_on_stop`` (an explicit request
+    of the caller) ends the loop once every node has been NMT-stopped."""
 
     def __init__(
         self,
@@ -439,7 +477,7 @@ class EmulatorLoop:
         heartbeat_consumer_timeout: float = 0.0,  # s; 0 = as each drive's 0x1016 says
         idle_timeout: float = 30.0,
         startup_timeout: float = 300.0,
-        exit_on_stop: bool = True,
+        exit_on_stop: bool = False,
         sync_spin: float = 0.0,  # s before a SYNC is due to busy-poll for it; 0 = sleep
     ) -> None:
         if len(buses) != len(group.bus_nodes):
@@ -472,10 +510,6 @@ class EmulatorLoop:
             port.send(can_id, data)
         port.flush()
 
-    def _heartbeats(self) -> None:
-        for b, nodes in enumerate(self.group.bus_nodes):
-            self._send(b, [self.group.drives[n].heartbeat() for n in nodes])
-
     def run(self, install_signals: bool = False) -> str:
         """Serve until done; returns why it stopped. ``install_signals`` makes SIGTERM and
         SIGINT end the loop cleanly (main thread of the process only)."""
@@ -490,9 +524,8 @@ class EmulatorLoop:
         for d in g.drives.values():
             d.nmt = co.NmtState.PRE_OPERATIONAL
         ports = self.ports
-        hb_period = max(g.drives[n].od.get(0x1017) for n in g.drives) * 1e-3
         now = time.monotonic()
-        next_hb = now + hb_period if hb_period > 0 else float("inf")
+        g.heartbeats(now)  # schedules each node's first heartbeat
         last_sync = [now] * len(self.buses)
         last_master_hb = [now] * len(self.buses)
         sync_lost = [False] * len(self.buses)
@@ -505,7 +538,7 @@ class EmulatorLoop:
         sync_due = float("inf")  # when the next SYNC is due (spin only), monotonic s
         while not self._stop:
             now = time.monotonic()
-            timeout = max(0.0, min(next_hb - now, 0.05))
+            timeout = max(0.0, min(g.next_heartbeat - now, 0.05))
             spin_s = 0.0
             if spin > 0 and sync_due < now + timeout + spin and gate.open():
                 if now >= sync_due - spin:  # in the window around the due SYNC: poll
@@ -536,9 +569,12 @@ class EmulatorLoop:
             if spin > 0 and time.monotonic() > sync_due + spin:
                 sync_due = float("inf")  # late: sleep until it comes (the watchdog judges)
             now = time.monotonic()
-            if now >= next_hb:
-                self._heartbeats()
-                next_hb = now + hb_period
+            if now >= g.next_heartbeat or g.heartbeat_changed:
+                by_bus: dict[int, list[Frame]] = {}
+                for b, f in g.heartbeats(now):
+                    by_bus.setdefault(b, []).append(f)
+                for b, frames in by_bus.items():
+                    self._send(b, frames)
             for b in range(len(self.buses)):
                 operational = any(
                     g.drives[n].nmt is co.NmtState.OPERATIONAL for n in g.bus_nodes[b]

@@ -229,6 +229,51 @@ class ErrorRegister(IntEnum):
     TEMPERATURE = 1 << 3
     COMMUNICATION = 1 << 4
     PROFILE = 1 << 5
+    MANUFACTURER = 1 << 7
+
+
+def error_register_bits(code: int) -> int:
+    """The error register (0x1001) bits an active error ``code`` sets (CiA 301 error code
+    classes): bit 0 always, plus current 0x2xxx, voltage 0x3xxx, temperature 0x4xxx,
+    communication 0x81xx/0x82xx, device profile 0x86xx-0x8Fxx (CiA 402 monitoring, e.g.
+    following error 0x8611) and manufacturer 0xFFxx."""
+    if not 0 <= code <= 0xFFFF:
+        raise ValueError(f"EMCY error code {code!r} outside 0x0000..0xFFFF")
+    if code == 0:
+        return 0
+    bits = int(ErrorRegister.GENERIC)
+    top = code >> 12
+    if top == 0x2:
+        bits |= ErrorRegister.CURRENT
+    elif top == 0x3:
+        bits |= ErrorRegister.VOLTAGE
+    elif top == 0x4:
+        bits |= ErrorRegister.TEMPERATURE
+    elif code >> 8 in (0x81, 0x82):
+        bits |= ErrorRegister.COMMUNICATION
+    elif top == 0x8:
+        bits |= ErrorRegister.PROFILE
+    elif code >> 8 == 0xFF:
+        bits |= ErrorRegister.MANUFACTURER
+    return bits
+
+
+# CAN-IDs CiA 301 reserves for NMT, SYNC, SDO, heartbeat and LSS: no EMCY or PDO uses them
+_RESTRICTED_IDS = (
+    (0x000, 0x000),
+    (0x001, 0x07F),
+    (0x101, 0x180),
+    (0x581, 0x5FF),
+    (0x601, 0x67F),
+    (0x6E0, 0x6FF),
+    (0x701, 0x77F),
+    (0x780, 0x7FF),
+)
+
+
+def is_restricted_id(can_id: int) -> bool:
+    """Whether an 11-bit CAN-ID is one CiA 301 forbids for EMCY and PDOs."""
+    return any(lo <= can_id <= hi for lo, hi in _RESTRICTED_IDS)
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,7 @@ default PDO mappings both sides build their :class:`~protocols.pdo.PdoMap` from.
 
 from __future__ import annotations
 
-from protocols.canopen import check_node_id, rpdo_id, tpdo_id
+from protocols.canopen import check_node_id, emcy_id, rpdo_id, tpdo_id
 from protocols.od import Access, DataType, Entry, ObjectDictionary
 from protocols.pdo import MapEntry, PdoMap
 
@@ -42,6 +42,10 @@ MAPPABLE_TYPES: dict[tuple[int, int], DataType] = {
 
 DEVICE_TYPE_CST_SERVO = 0x00020192
 SUPPORTED_MODES_CST = 1 << 9
+ERROR_HISTORY_DEPTH = 8  # 0x1003 keeps the newest 8 errors
+SAVE_SIGNATURE = 0x65766173  # "save" (0x1010), little-endian ASCII
+LOAD_SIGNATURE = 0x64616F6C  # "load" (0x1011)
+HEARTBEAT_CONSUMERS = 2  # 0x1016 entries
 
 
 def default_maps(fd: bool = True) -> tuple[PdoMap, list[PdoMap]]:
@@ -72,15 +76,38 @@ def build_drive_od(
     od = ObjectDictionary(f"drive{node}")
     od.add_var(0x1000, "Device type", U32, access=Access.CONST, default=DEVICE_TYPE_CST_SERVO)
     od.add_var(0x1001, "Error register", U8, access=Access.RO)
+    _record(
+        od,
+        0x1003,
+        "Pre-defined error field",
+        [Entry(0x1003, 0, "Number of errors", U8, Access.RW, 0)]
+        + [
+            Entry(0x1003, i, f"Standard error field {i}", U32, Access.RO, 0)
+            for i in range(1, ERROR_HISTORY_DEPTH + 1)
+        ],
+    )
     od.add_var(0x1006, "Communication cycle period", U32, default=period_us)
     od.add_var(0x1007, "Synchronous window length", U32, default=0)
+    for index, name in ((0x1010, "Store parameters"), (0x1011, "Restore default parameters")):
+        _record(
+            od,
+            index,
+            name,
+            [
+                Entry(index, 0, "Highest sub-index supported", U8, Access.CONST, 1),
+                # reads 1: the drive stores (restores) on command only
+                Entry(index, 1, "All parameters", U32, Access.RW, 1),
+            ],
+        )
+    od.add_var(0x1014, "COB-ID EMCY", U32, default=emcy_id(node))
+    od.add_var(0x1015, "Inhibit time EMCY", U16, default=0)  # multiples of 100 µs
     od.add_var(0x1017, "Producer heartbeat time", U16, default=heartbeat_ms)
     _record(
         od,
         0x1016,
         "Consumer heartbeat time",
         [
-            Entry(0x1016, 0, "Highest sub-index supported", U8, Access.CONST, 1),
+            Entry(0x1016, 0, "Highest sub-index supported", U8, Access.CONST, HEARTBEAT_CONSUMERS),
             Entry(
                 0x1016,
                 1,
@@ -89,6 +116,10 @@ def build_drive_od(
                 Access.RW,
                 (master_node << 16) | master_heartbeat_ms,
             ),
+        ]
+        + [
+            Entry(0x1016, i, f"Consumer heartbeat time {i}", U32, Access.RW, 0)
+            for i in range(2, HEARTBEAT_CONSUMERS + 1)
         ],
     )
     _record(

@@ -83,6 +83,7 @@ class AbortCode(IntEnum):
     VALUE_TOO_HIGH = 0x06090031
     VALUE_TOO_LOW = 0x06090032
     GENERAL = 0x08000000
+    DATA_STORE = 0x08000020
     DEVICE_STATE = 0x08000022
 
 
@@ -199,6 +200,29 @@ class ObjectDictionary:
                 f"0x{index:04X}:{subindex:02X} {e.name}: {value} outside the {e.dtype.name} range"
             )
         e.value = int(value)
+
+    def parameters(self) -> dict[tuple[int, int], int]:
+        """The values of every writable parameter (RW, not process data): what 0x1010 stores."""
+        return {
+            (e.index, e.subindex): e.value
+            for e in self._entries.values()
+            if e.access in (Access.RW, Access.WO) and not e.pdo_mappable
+        }
+
+    def restore(
+        self,
+        low: int = 0x0000,
+        high: int = 0xFFFF,
+        stored: dict[tuple[int, int], int] | None = None,
+        keep: frozenset[int] = frozenset(),
+    ) -> None:
+        """Every entry of the indices ``low``..``high`` back to its power-on value: the
+        value in ``stored`` (0x1010), else its default; indices in ``keep`` untouched.
+        No write hook runs: the device rebuilds what depends on them itself."""
+        stored = stored or {}
+        for key, e in self._entries.items():
+            if low <= e.index <= high and e.index not in keep:
+                e.value = stored.get(key, e.default)
 
     # -- SDO-facing access (checked) --
     def read_bytes(self, index: int, subindex: int) -> bytes:

@@ -325,9 +325,12 @@ def launch(
                 raise TimeoutError(f"run did not finish within {limit:.0f} s")
             with contextlib.suppress(subprocess.TimeoutExpired):
                 ctl.wait(0.2)
-        if ctl.returncode is not None:
+        if ctl.returncode is not None and drv.poll() is None:
+            # the run is over: the controller NMT-stopped the drives and ended; the drive
+            # emulator keeps serving stopped nodes (CiA 301) until told to end
+            drv.send_signal(signal.SIGTERM)
             with contextlib.suppress(subprocess.TimeoutExpired):
-                drv.wait(10.0)  # the drives exit once NMT has stopped them all
+                drv.wait(10.0)
     except BaseException:
         # Ctrl-C or a failure of our own: the recorder goes with the run (SIGTERM finishes
         # its file cleanly), so nothing is left behind
