@@ -215,10 +215,17 @@ class DriveGroup:
         out: list[tuple[int, Frame]] = []
         for b, nodes in enumerate(self.bus_nodes):
             for n in nodes:
-                if self._hb_next[n] <= now:
+                due = self._hb_next[n]
+                if due <= now + 1e-9:
                     d = self.drives[n]
                     out.append((b, d.heartbeat()))
-                    self._hb_next[n] = now + d.od.get(0x1017) * 1e-3
+                    period = d.od.get(0x1017) * 1e-3
+                    # on the schedule, unless the edge woke late by a period or more
+                    nxt = due + period
+                    if period == 0:
+                        self._hb_next[n] = float("inf")
+                    else:
+                        self._hb_next[n] = nxt if nxt > now + 1e-9 else now + period
         self.next_heartbeat = min(self._hb_next.values())
         return out
 

@@ -18,7 +18,6 @@ import queue
 import signal
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
@@ -213,7 +212,7 @@ def exercise_as_canopen_master(
     if not finish:
         return
 
-    # --- and back down: disable voltage, then NMT stop ends the emulator ------------
+    # --- and back down: disable voltage, then NMT stop: the nodes stay alive ---------
     rpdo.start(0.01)
     network.sync.start(0.01)
     node.state = "SWITCH ON DISABLED"
@@ -223,7 +222,14 @@ def exercise_as_canopen_master(
     proc: subprocess.Popen[bytes] = drive_process["proc"]
     node2 = network.add_node(2)  # the other drive of demo2 was never started
     node2.nmt.state = "STOPPED"
-    deadline = time.monotonic() + WAIT_S
-    while proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert proc.poll() == 0, drive_process["log"].read_text()
+    # a stopped node keeps producing heartbeats (CiA 301) and the process keeps serving
+    assert node.nmt.wait_for_heartbeat(WAIT_S) == "STOPPED"
+    assert node2.nmt.wait_for_heartbeat(WAIT_S) == "STOPPED"
+    assert proc.poll() is None
+    node.nmt.state = "PRE-OPERATIONAL"  # and it obeys NMT
+    assert node.nmt.wait_for_heartbeat(WAIT_S) == "PRE-OPERATIONAL"
+    assert node.sdo[0x1000].raw == 0x00020192
+    # the process ends on a signal, with its report
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(WAIT_S)
+    assert proc.returncode == 0, drive_process["log"].read_text()
