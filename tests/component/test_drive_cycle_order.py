@@ -37,7 +37,8 @@ def one_cycle(g: DriveGroup, cw: int, torque: int, step: bool = True) -> dict[in
         g.dispatch(b, co.rpdo_id(1, n), RPDO.encode(cw, torque))
     for b in (0, 1):
         for cob, data in g.dispatch(b, co.SYNC_ID, b"")[1]:
-            out[cob - 0x180] = TPDO.decode(data)
+            if 0x181 <= cob <= 0x1FF:  # TPDO1 (not an EMCY, e.g. the error reset 0x0000)
+                out[cob - 0x180] = TPDO.decode(data)
     if step:
         g.step_pending()
     return out

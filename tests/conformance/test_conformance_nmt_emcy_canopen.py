@@ -56,7 +56,35 @@ def logged_emcy(node: canopen.BaseNode402, code: int) -> Any:
         return next(e for e in node.emcy.log if e.code == code)
 
 
-def drain(q: queue.Queue[bytes]) -> list[bytes]:
+def reset(node: canopen.BaseNode402, network: canopen.Network, command: str) -> None:
+    """NMT reset node/communication; returns on the boot-up frame (0x700 + id, 0x00)."""
+    beats = heartbeats_of(network, node.id)
+    node.nmt.state = command
+    while beats.get(timeout=WAIT_S) != b"\x00":
+        pass
+
+
+def sync_status(network: canopen.Network, statuses: queue.Queue[int]) -> int:
+    """One SYNC; the statusword of the TPDO1 it brings."""
+    drain(statuses)
+    network.sync.transmit()
+    return statuses.get(timeout=WAIT_S)
+
+
+def enable_by_pdo(node: canopen.BaseNode402, network: canopen.Network) -> queue.Queue[int]:
+    """Walk to operation enabled by RPDO controlword + SYNC; TPDO1 statuswords queue."""
+    node.setup_402_state_machine(read_pdos=True)  # reads RPDO1/TPDO1 back, subscribes
+    statuses: queue.Queue[int] = queue.Queue()
+    node.tpdo[1].add_callback(lambda m: statuses.put(m["Statusword"].raw))
+    rpdo = node.rpdo[1]
+    for cw in (0x06, 0x07, 0x0F):
+        rpdo["Controlword"].raw = cw
+        rpdo.transmit()
+        sync_status(network, statuses)
+    return statuses
+
+
+def drain(q: queue.Queue[Any]) -> list[Any]:
     out = []
     while not q.empty():
         out.append(q.get_nowait())
@@ -143,16 +171,9 @@ def test_reset_node_restores_the_dictionary_and_restarts_402(drive: dict[str, An
     # into operation enabled: NMT start, CST, the 402 walk by RPDO controlword + SYNC
     node.nmt.state = "OPERATIONAL"
     node.sdo[0x6060].raw = 10
-    node.setup_402_state_machine(read_pdos=True)  # reads RPDO1/TPDO1 back, subscribes
-    rpdo = node.rpdo[1]
-    for cw in (0x06, 0x07, 0x0F):
-        rpdo["Controlword"].raw = cw
-        rpdo.transmit()
-        network.sync.transmit()
-        assert node.tpdo[1].wait_for_reception(WAIT_S) is not None
+    statuses = enable_by_pdo(node, network)
     assert node.sdo[0x6041].raw & 0x6F == 0x27
-    node.nmt.state = "RESET"
-    node.nmt.wait_for_bootup(WAIT_S)
+    reset(node, network, "RESET")
     after = [var(node, i, s).raw for i, s, _v, _a in RESET_CASES]
     assert after == [a for _i, _s, _v, a in RESET_CASES]
     assert node.sdo[0x6072].raw == max_torque
@@ -160,24 +181,21 @@ def test_reset_node_restores_the_dictionary_and_restarts_402(drive: dict[str, An
     assert node.sdo[0x6041].raw & 0x4F == 0x40  # switch on disabled, read at once
     # NMT start alone enables nothing: still switch on disabled at the next SYNC
     node.nmt.state = "OPERATIONAL"
-    network.sync.transmit()
-    assert node.tpdo[1].wait_for_reception(WAIT_S) is not None
-    assert node.tpdo[1]["Statusword"].raw & 0x4F == 0x40
+    assert sync_status(network, statuses) & 0x4F == 0x40
 
 
 def test_store_then_reset_brings_the_stored_values_back_load_the_defaults(
     drive: dict[str, Any],
 ) -> None:
     node: canopen.BaseNode402 = drive["node"]
+    network: canopen.Network = drive["network"]
     node.sdo[0x1017].raw = 40
     node.sdo[0x1010][1].raw = SAVE_SIGNATURE
     node.sdo[0x1017].raw = 70
-    node.nmt.state = "RESET"
-    node.nmt.wait_for_bootup(WAIT_S)
+    reset(node, network, "RESET")
     assert node.sdo[0x1017].raw == 40
     node.sdo[0x1011][1].raw = LOAD_SIGNATURE
-    node.nmt.state = "RESET COMMUNICATION"
-    node.nmt.wait_for_bootup(WAIT_S)
+    reset(node, network, "RESET COMMUNICATION")
     assert node.sdo[0x1017].raw == 100
 
 
@@ -186,13 +204,7 @@ def test_fault_emcy_register_history_and_error_reset(drive: dict[str, Any]) -> N
     network: canopen.Network = drive["network"]
     node.nmt.state = "OPERATIONAL"
     node.sdo[0x6060].raw = 10
-    node.setup_402_state_machine(read_pdos=True)  # reads RPDO1/TPDO1 back, subscribes
-    rpdo = node.rpdo[1]
-    for cw in (0x06, 0x07, 0x0F):
-        rpdo["Controlword"].raw = cw
-        rpdo.transmit()
-        network.sync.transmit()
-        assert node.tpdo[1].wait_for_reception(WAIT_S) is not None
+    enable_by_pdo(node, network)
     # leaving OPERATIONAL in operation enabled: abort connection, 0x6007 = 1: fault
     node.nmt.state = "PRE-OPERATIONAL"
     emcy = logged_emcy(node, 0x8100)
