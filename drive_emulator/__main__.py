@@ -1,8 +1,10 @@
 """``python -m drive_emulator``: the emulated drives and their plant as one process.
 
 Reads the run configuration (JSON written by ``hil run``, or a TOML file plus
-overrides), opens the buses, serves until every node is NMT-stopped, a signal, or an
-idle timeout, and writes a JSON report of every drive's final state and counters.
+overrides), opens the buses, serves until a signal (SIGTERM/SIGINT) or an idle timeout
+(NMT-stopped nodes keep their heartbeat and obey NMT), or, when the run asks for it with
+``--exit-when-stopped`` (``hil run`` does), until the master has NMT-stopped every node;
+then it writes a JSON report of every drive's final state and counters.
 """
 
 from __future__ import annotations
@@ -128,6 +130,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--report", help="write the final drive report (JSON) here")
     ap.add_argument("--truth", help="write the plant's ground truth per cycle (.npz) here")
+    ap.add_argument(
+        "--exit-when-stopped",
+        action="store_true",
+        help="end once the master has NMT-stopped every node (the end of a hil run); "
+        "without it the process serves stopped nodes until SIGTERM/SIGINT or the idle timeout",
+    )
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(
@@ -152,14 +160,20 @@ def main(argv: list[str] | None = None) -> int:
             timer = schedule.campaign.get("rpdo_event_timer_ms")
             if timer:
                 for d in group.drives.values():
-                    d.od.set(0x1400, 5, int(timer))
+                    d.od.set_power_on(0x1400, 5, int(timer))  # survives NMT resets
     except (OSError, ValueError, BusConfigError) as exc:
         print(f"drive_emulator: {exc}", file=sys.stderr)
         return 2
     realtime = cfg.mode == "realtime"
     sync_timeout = cfg.sync_timeout_periods * cfg.period if realtime else cfg.lockstep_watchdog
     sync_spin = cfg.sync_spin_us * 1e-6 if realtime else 0.0
-    loop = EmulatorLoop(group, buses, sync_timeout=sync_timeout, sync_spin=sync_spin)
+    loop = EmulatorLoop(
+        group,
+        buses,
+        sync_timeout=sync_timeout,
+        sync_spin=sync_spin,
+        exit_on_stop=args.exit_when_stopped,
+    )
     rt_applied = realtime and cfg.rt_settings
     if rt_applied:
         # its own CPU (the first by default; the controller keeps the last), SCHED_FIFO,

@@ -201,6 +201,12 @@ class ObjectDictionary:
             )
         e.value = int(value)
 
+    def set_power_on(self, index: int, subindex: int, value: int) -> None:
+        """Make ``value`` this device's power-on value of an entry (the value now and the
+        one the NMT resets restore): the configuration a device comes up with."""
+        self.set(index, subindex, value)
+        self.entry(index, subindex).default = int(value)
+
     def parameters(self) -> dict[tuple[int, int], int]:
         """The values of every writable parameter (RW, not process data): what 0x1010 stores."""
         return {

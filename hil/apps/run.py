@@ -285,6 +285,9 @@ def launch(
                 str(run_dir / "drives.json"),
                 "--truth",
                 str(run_dir / "truth.npz"),
+                # this run ends with the controller's NMT stop of every node (the drives
+                # alone keep serving stopped nodes, CiA 301)
+                "--exit-when-stopped",
             ],
             stdout=drv_log,
             stderr=subprocess.STDOUT,
@@ -325,12 +328,9 @@ def launch(
                 raise TimeoutError(f"run did not finish within {limit:.0f} s")
             with contextlib.suppress(subprocess.TimeoutExpired):
                 ctl.wait(0.2)
-        if ctl.returncode is not None and drv.poll() is None:
-            # the run is over: the controller NMT-stopped the drives and ended; the drive
-            # emulator keeps serving stopped nodes (CiA 301) until told to end
-            drv.send_signal(signal.SIGTERM)
+        if ctl.returncode is not None:
             with contextlib.suppress(subprocess.TimeoutExpired):
-                drv.wait(10.0)
+                drv.wait(10.0)  # --exit-when-stopped: the drives end once NMT has stopped them all
     except BaseException:
         # Ctrl-C or a failure of our own: the recorder goes with the run (SIGTERM finishes
         # its file cleanly), so nothing is left behind
