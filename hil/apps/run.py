@@ -313,6 +313,9 @@ def launch(
                 str(run_dir / "drives.json"),
                 "--truth",
                 str(run_dir / "truth.npz"),
+                # this run ends with the controller's NMT stop of every node (the drives
+                # alone keep serving stopped nodes, CiA 301)
+                "--exit-when-stopped",
             ],
             stdout=drv_log,
             stderr=subprocess.STDOUT,
@@ -355,7 +358,7 @@ def launch(
                 ctl.wait(0.2)
         if ctl.returncode is not None:
             with contextlib.suppress(subprocess.TimeoutExpired):
-                drv.wait(10.0)  # the drives exit once NMT has stopped them all
+                drv.wait(10.0)  # --exit-when-stopped: the drives end once NMT has stopped them all
     except BaseException:
         # Ctrl-C or a failure of our own: the recorder goes with the run (SIGTERM finishes
         # its file cleanly; a Ctrl-C to the whole group may have stopped it already), and
