@@ -193,7 +193,7 @@ def test_a_lockstep_run_across_three_namespaces_equals_loopback(rig: Rig, tmp_pa
     _wait_for(lambda: (d / "ready").exists() or rec.poll() is not None, 60, "recorder ready")
     assert rec.poll() is None, (d / "recorder.log").read_text()
     drv = rig.start(
-        "drv", py, "-m", "drive_emulator", "--config", str(d / "run.json"),
+        "drv", py, "-m", "drive_emulator", "--exit-when-stopped", "--config", str(d / "run.json"),
         "--report", str(d / "drives.json"), "--truth", str(d / "truth.npz"),
         log=d / "drive_emulator.log",
     )  # fmt: skip
