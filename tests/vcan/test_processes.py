@@ -97,9 +97,10 @@ def run_pair(cfg: RunConfig, d: Path, can_log: Path | None = None) -> RunOutcome
     procs: list[subprocess.Popen[bytes]] = []
     try:
         drv = _start(
-            ["drive_emulator", "--config", str(d / "run.json"), "--report", str(d / "drives.json")],
+            ["drive_emulator", "--exit-when-stopped", "--config", str(d / "run.json"),
+             "--report", str(d / "drives.json")],
             d / "drive_emulator.log",
-        )
+        )  # fmt: skip
         procs.append(drv)
         _wait_for_line(d / "drive_emulator.log", ", ready", WAIT_S, drv)
         ctl = _start(
