@@ -31,7 +31,7 @@ import socket
 import struct
 import time
 from collections.abc import Sequence
-from typing import Protocol
+from typing import Any, Protocol
 
 import can
 
@@ -120,7 +120,22 @@ def _spin_then_block(port: FramePort, timeout_s: float, spin_s: float) -> list[F
                 return out
 
 
-class NativePort:
+class _Bursts:
+    """The burst bookkeeping the three ports share: ``_burst`` is None outside a burst,
+    else the frames (in the port's own form) queued since :meth:`begin_burst`."""
+
+    _burst: list[Any] | None
+
+    def begin_burst(self) -> None:
+        if self._burst is None:
+            self._burst = []
+
+    @property
+    def bursting(self) -> bool:
+        return self._burst is not None
+
+
+class NativePort(_Bursts):
     """A ``hil_fast`` bus: Cannelloni datagrams encoded and decoded here, one datagram
     per send or per burst, own datagrams dropped by the bus before decoding."""
 
@@ -152,19 +167,11 @@ class NativePort:
         else:
             self.bus.send_datagram(frame, 1)
 
-    def begin_burst(self) -> None:
-        if self._burst is None:
-            self._burst = []
-
     def flush(self) -> None:
         burst = self._burst
         self._burst = None
         if burst:
             self.bus.send_datagram(b"".join(burst), len(burst))
-
-    @property
-    def bursting(self) -> bool:
-        return self._burst is not None
 
     def drain(self) -> list[Frame]:
         out = self._carry
@@ -195,7 +202,7 @@ _CAN_RTR_FLAG = 0x40000000
 _CANFD_BRS = 0x01
 
 
-class SocketCanPort:
+class SocketCanPort(_Bursts):
     """A SocketCAN bus: ``struct can_frame`` / ``struct canfd_frame`` written to and read
     from python-can's raw ``AF_CAN`` socket (its kernel filters and own-message setting
     stay in force). CAN has no datagrams: a burst's frames go out back to back."""
@@ -231,10 +238,6 @@ class SocketCanPort:
         except OSError as exc:
             raise can.CanOperationError(f"socketcan: could not send 0x{can_id:X}: {exc}") from exc
 
-    def begin_burst(self) -> None:
-        if self._burst is None:
-            self._burst = []
-
     def flush(self) -> None:
         burst = self._burst
         self._burst = None
@@ -245,10 +248,6 @@ class SocketCanPort:
                     send(raw)
             except OSError as exc:
                 raise can.CanOperationError(f"socketcan: could not send a burst: {exc}") from exc
-
-    @property
-    def bursting(self) -> bool:
-        return self._burst is not None
 
     def drain(self) -> list[Frame]:
         out: list[Frame] = []
@@ -269,7 +268,7 @@ class SocketCanPort:
         return _spin_then_block(self, timeout_s, spin_s)
 
 
-class GenericPort:
+class GenericPort(_Bursts):
     """Any python-can bus, through ``can.Message`` (virtual, udp_multicast, the
     fault-injecting bus ...): correct everywhere, not fast."""
 
@@ -291,10 +290,6 @@ class GenericPort:
         else:
             self.bus.send(to_message(can_id, data, self._fd_bus))
 
-    def begin_burst(self) -> None:
-        if self._burst is None:
-            self._burst = []
-
     def flush(self) -> None:
         burst = self._burst
         self._burst = None
@@ -302,10 +297,6 @@ class GenericPort:
             send, fd = self.bus.send, self._fd_bus
             for can_id, data in burst:
                 send(to_message(can_id, data, fd))
-
-    @property
-    def bursting(self) -> bool:
-        return self._burst is not None
 
     def drain(self) -> list[Frame]:
         out: list[Frame] = []
