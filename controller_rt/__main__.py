@@ -14,7 +14,6 @@ import argparse
 import logging
 import os
 import sys
-from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +34,6 @@ from hil.core.reports import (
     TimingSummary,
     TripRecord,
     write_atomic,
-    write_status,
 )
 from hil.core.rt import RtSettings, apply_rt_settings, revert_rt_settings
 from hil.core.telemetry.loop_publish import ControllerTelemetry, make_sink
@@ -199,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
             overrun=overrun,
             telemetry=tel,
             max_stale=cfg.stale_feedback_limit,
-            on_started=None if not args.status else partial(write_status, args.status),
+            status_path=args.status or None,
         )
         if realtime and cfg.rt_settings:
             cpu = cfg.rt_cpu if cfg.rt_cpu >= 0 else (os.cpu_count() or 1) - 1

@@ -15,8 +15,8 @@ last RPDO went out). Each cycle records where its wall time went: waiting for th
 
 from __future__ import annotations
 
+import gc
 import logging
-import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -28,7 +28,8 @@ from controller_rt.deadline import DeadlineMonitor
 from controller_rt.master import Master, MasterCore, MasterError, OutFrame
 from controller_rt.pacer import CycleTimes, LockstepPacer, Pacer, RealtimePacer
 from controller_rt.supervisor import Supervisor, Trip
-from hil.core.reports import TripKind
+from hil.core.reports import TripKind, write_status
+from hil.core.sidecar import StatusSidecar
 from hil.core.telemetry.loop_publish import ControllerTelemetry
 from protocols import canopen as co
 from protocols.cia402 import (
@@ -98,6 +99,10 @@ class LoopResult:
 clock = time.monotonic_ns
 
 
+def _discard(frames: Sequence[OutFrame]) -> None:
+    """A ``send`` that drops the frames (the warm-up's)."""
+
+
 class CycleStep:
     """One tracking cycle from TPDO_k to RPDO_k, the same in both modes.
 
@@ -148,16 +153,63 @@ class CycleStep:
 
     def __call__(self, k: int, times: CycleTimes) -> Trip | None:
         """Run cycle ``k`` whose SYNC and TPDOs ``times`` describes; a Trip ends the run."""
+        fb = self.core.fb  # the feedback of TPDO_k (stale axes keep their last values)
+        return self._run(
+            k,
+            times,
+            fb.q,
+            fb.qdot,
+            fb.statusword,
+            self.core.state_list,
+            self.injected_ns(k),
+            self.send,
+            self.telemetry,
+        )
+
+    def warm_up(self, q0: np.ndarray, rounds: int = 3) -> None:
+        """Run every part of a cycle ``rounds`` times on the reference's first point and
+        enabled drives, before the first SYNC, then reset what it touched (controller,
+        supervisor, monitor, run log). First calls load caches and compiled code (SMC's
+        forward kinematics: numba; numpy's first ufunc calls; the supervisor's and the
+        PDO encoder's first paths: 100-600 µs of cycle 0 here), which must not happen
+        between two SYNCs once the drives supervise their cadence. Nothing is sent and
+        nothing published."""
+        n = len(self.core.nodes)
+        q = np.array(q0, dtype=float)
+        zeros = np.zeros(n)
+        words = np.zeros(n, dtype=np.int64)
+        states = [State.OPERATION_ENABLED] * n
+        t = CycleTimes(0, 0, 0)
+        for _ in range(rounds):
+            self._run(1, t, q, zeros, words, states, 0, _discard, None)
+        self.controller.reset()
+        self.supervisor.reset()
+        self.monitor.reset()
+        lg = self.log
+        lg.cycles = 0
+        for a in (lg.q, lg.qdot, lg.torque, lg.statusword, lg.compute_ns, lg.send_ns):
+            a[1] = 0
+
+    def _run(
+        self,
+        k: int,
+        times: CycleTimes,
+        q: np.ndarray,
+        qdot: np.ndarray,
+        statusword: np.ndarray,
+        states: Sequence[State],
+        injected: int,
+        send: Callable[[Sequence[OutFrame]], None],
+        telemetry: ControllerTelemetry | None,
+    ) -> Trip | None:
         core, lg, limit = self.core, self.log, self.core.max_torque
         c0 = clock()
-        fb = core.fb  # the feedback of TPDO_k (stale axes keep their last values)
-        lg.q[k] = fb.q
-        lg.qdot[k] = fb.qdot
-        lg.statusword[k] = fb.statusword
-        torque = self.controller.update(k, fb.q, fb.qdot)
-        e = np.subtract(self.ref.q[k], fb.q, out=self._e)
-        trip = self.supervisor.check(k, e, torque, core.state_list, limit)
-        injected = self.injected_ns(k)
+        lg.q[k] = q
+        lg.qdot[k] = qdot
+        lg.statusword[k] = statusword
+        torque = self.controller.update(k, q, qdot)
+        e = np.subtract(self.ref.q[k], q, out=self._e)
+        trip = self.supervisor.check(k, e, torque, states, limit)
         if injected:
             self.pacer.spend(injected)
         b = clock()
@@ -169,12 +221,12 @@ class CycleStep:
         neg = np.negative(limit, out=self._neg_limit)
         np.clip(torque, neg, limit, out=torque)
         lg.torque[k] = torque
-        self.send(core.rpdo_frames(self.words, torque))
+        send(core.rpdo_frames(self.words, torque))
         end = clock()
         lg.send_ns[k] = end - b
         mon = self.monitor
         self.pacer.record(mon, k, times, compute, end, injected)
-        if self.telemetry is not None:
+        if telemetry is not None:
             self._publish(k, times, torque, compute, end)
         if mon.trip is not None:
             msg = f"deadline policy: {mon.trip}"
@@ -218,7 +270,8 @@ class CyclicLoop:
         busy_tail_ns: realtime: busy-wait before each deadline.
         max_stale: realtime: cycles in a row on stale feedback before the trip.
         overrun: (first cycle, cycles, extra ns) of an injected compute overrun.
-        on_started: called with the SYNC index the cyclic phase starts at (once).
+        status_path: write ``status.json`` there when the cyclic phase starts (with the
+            SYNC index it starts at; in realtime through :class:`hil.core.sidecar.StatusSidecar`).
     """
 
     def __init__(
@@ -238,19 +291,15 @@ class CyclicLoop:
         max_stale: int = 3,
         overrun: tuple[int, int, int] | None = None,
         telemetry: ControllerTelemetry | None = None,
-        on_started: Callable[[int], None] | None = None,
+        status_path: str | None = None,
     ) -> None:
         self.m = master
         self.controller = controller
         self.ref = ref
-        self._last_sync_ns = 0  # when the enable phase's last SYNC went out
-        self._announce_cycles = 0
-        self._announce_go = threading.Event()
-        self._announcer: threading.Thread | None = None
         self.period = period
         self.supervisor = supervisor
-        # called once with the SYNC index the cyclic phase starts at (after enabling)
-        self.on_started = on_started
+        self.status_path = status_path
+        self._sidecar: StatusSidecar | None = None
         n = len(master.nodes)
         self.hold = np.zeros(n) if hold_torque is None else np.asarray(hold_torque, float)
         self.max_enable = max_enable_cycles
@@ -293,17 +342,18 @@ class CyclicLoop:
         return self.pacer.stale_cycles if isinstance(self.pacer, RealtimePacer) else 0
 
     def run(self) -> LoopResult:
-        """Enable, track the reference to its end (or a trip), stop."""
+        """Prepare, enable, track the reference to its end (or a trip), stop."""
         m = self.m
         t0 = time.perf_counter()
-        self._warm_up()
-        self._start_announcer()
-        enable_cycles = self.enable()
-        self._announce(enable_cycles)
-        self._start_tracking(enable_cycles)
-        k, trip = self.track()
-        if self._announcer is not None:
-            self._announcer.join()
+        self._prepare()
+        try:
+            self.pacer.begin()
+            enable_cycles = self.enable()
+            self._start_tracking(enable_cycles)
+            k, trip = self.track()
+        finally:
+            if self._sidecar is not None:
+                self._sidecar.close()
         if trip is not None:
             self._report_trip(enable_cycles + k, trip)
         stop_cycles = self.stop(quick=trip is not None)
@@ -312,11 +362,30 @@ class CyclicLoop:
         emcy = list(m.counters.emcy)
         return LoopResult(self.log, trip, enable_cycles, stop_cycles, final, wall, emcy)
 
+    def _prepare(self) -> None:
+        """Everything the transition to the tracking phase would otherwise do between two
+        SYNCs, done before the first: the cycle warmed up (:meth:`CycleStep.warm_up`),
+        the controller, supervisor and monitor reset, the telemetry's gain names set, in
+        realtime the status helper started; then the objects alive now are frozen out of
+        the garbage collector's full collections (``gc.freeze()``: a full collection
+        over the start-up's objects took up to 0.6 ms of a cycle here)."""
+        ctl = self.controller
+        self.step.warm_up(self.ref.q[0])  # resets controller, supervisor and monitor
+        tel = self.telemetry
+        if tel is not None:
+            diag = ctl.diagnostics()
+            tel.gain_names = [f"{key}{i}" for key, v in diag.items() for i in range(np.size(v))]
+        if self.realtime:
+            self._sidecar = StatusSidecar(self.status_path, "controller_rt INFO: ")
+        gc.collect()
+        gc.freeze()
+
     # -- enable phase ----------------------------------------------------------------
     def _exchange(self) -> None:
-        """One unpaced cycle's SYNC and TPDOs (enable phase); no answer is an error."""
+        """One enable cycle's SYNC (in realtime on the pacer's grid) and TPDOs; no answer
+        is an error."""
         m = self.m
-        self._last_sync_ns = time.monotonic_ns()
+        self.pacer.enable_slot()
         m.sync()
         if not m.collect():
             raise MasterError(
@@ -346,58 +415,20 @@ class CyclicLoop:
         )
 
     # -- tracking phase --------------------------------------------------------------
-    def _announce(self, enable_cycles: int) -> None:
-        """Log that the cyclic phase starts and call ``on_started``. In realtime this is
-        handed to the thread :meth:`_start_announcer` started before the first SYNC: the
-        log line and the status file took 0.4 and 0.8 ms here, and starting a thread at
-        the transition 0.7-1.0 ms, each more than the slack before SYNC_1 (the drives time
-        out a SYNC 1.5 periods late)."""
-        self._announce_cycles = enable_cycles
-        if self._announcer is None:
-            self._announce_now()
-        else:
-            self._announce_go.set()
-
-    def _announce_now(self) -> None:
-        n = self._announce_cycles
-        log.info("all drives operation enabled after %d cycles: cyclic loop started", n)
-        if self.on_started is not None:
-            self.on_started(n)
-
-    def _start_announcer(self) -> None:
-        """Realtime: a thread that waits for the transition, announces it, and ends."""
-        self._announce_go = threading.Event()
-        self._announcer = None
-        if isinstance(self.pacer, LockstepPacer):
-            return
-
-        def wait_and_announce() -> None:
-            if self._announce_go.wait():
-                self._announce_now()
-
-        self._announcer = threading.Thread(target=wait_and_announce, name="announce", daemon=True)
-        self._announcer.start()
-
-    def _warm_up(self) -> None:
-        """One controller call on the reference's first point, before the first SYNC: the
-        first call loads caches and compiled code (SMC's forward kinematics: numba), which
-        must not happen between two SYNCs once the drives supervise their cadence."""
-        q0 = np.array(self.ref.q[0], dtype=float)
-        self.controller.update(0, q0, np.zeros_like(q0))
-        self.controller.reset()
-
     def _start_tracking(self, enable_cycles: int) -> None:
-        """Warm the controller up, then give it, the supervisor and the monitor a clean
-        state; announce the run on the telemetry."""
-        ctl = self.controller
-        ctl.reset()
-        self.supervisor.reset()
-        self.monitor.reset()
+        """The transition, between the last enable SYNC and SYNC_1: announce the cyclic
+        phase (log line and status file: inline in lockstep, handed to the status helper
+        in realtime) and on the telemetry."""
         self.step.first_sync = enable_cycles
+        msg = f"all drives operation enabled after {enable_cycles} cycles: cyclic loop started"
+        if self._sidecar is not None:
+            self._sidecar.announce(enable_cycles, msg)
+        else:
+            log.info(msg)
+            if self.status_path:
+                write_status(self.status_path, enable_cycles)
         tel = self.telemetry
         if tel is not None:
-            diag = ctl.diagnostics()
-            tel.gain_names = [f"{key}{i}" for key, v in diag.items() for i in range(np.size(v))]
             tel.event(
                 enable_cycles * self.step.period_ns,
                 "RUN_START",
@@ -412,7 +443,7 @@ class CyclicLoop:
         Cycle 0 sends no SYNC of its own: its command answers the last enable TPDO.
         """
         pacer, step, n = self.pacer, self.step, len(self.ref)
-        times = pacer.first_cycle(self._last_sync_ns)
+        times = pacer.first_cycle()
         k = 0
         while k < n:
             if k > 0:

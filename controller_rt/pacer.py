@@ -9,11 +9,14 @@ built; the loop's cycle (``controller_rt.loop.CyclicLoop``) is the same for both
   SYNC_{k+1} leave as one burst (one datagram per bus on ``hil_fast``). Missing TPDOs after
   ``reply_timeout`` trip; an injected controller overrun is *modelled* (handed to the
   deadline monitor, never spent), and the monitor judges that modelled compute time only.
-- :class:`RealtimePacer`: SYNC_k at the absolute ``CLOCK_MONOTONIC`` deadline t0 + kT
-  (:class:`hil.core.rt.AbsoluteClock`); TPDOs missing when the command must be
-  computed leave that axis's previous feedback in use (counted; more than ``max_stale``
-  cycles in a row trip); late cycles are skipped, never caught up; an injected overrun is
-  spent as a busy wait, and the monitor judges the measured times.
+- :class:`RealtimePacer`: every SYNC, the enable phase's included, at an absolute
+  ``CLOCK_MONOTONIC`` deadline t0 + kT of one grid (:class:`hil.core.rt.AbsoluteClock`),
+  so the drives see one steady cadence across the enable→tracking transition; TPDOs
+  missing when the command must be computed leave that axis's previous feedback in use
+  (counted; more than ``max_stale`` cycles in a row trip); a SYNC less than half a period
+  late goes out at once (the drives forgive up to 1.5 periods between SYNCs, never two),
+  later ones are skipped, never caught up; an injected overrun is spent as a busy wait,
+  and the monitor judges the measured times.
 
 Both hand back the per-cycle figures in the same shape (:class:`CycleTimes`,
 :class:`TimingFigures`), so the loop records and publishes them without asking which
@@ -62,10 +65,17 @@ class Pacer(Protocol):
 
     judge: Judge
 
-    def first_cycle(self, last_sync_ns: int) -> CycleTimes:
+    def begin(self) -> None:
+        """Start the SYNC cadence, before the enable phase's first SYNC."""
+        ...
+
+    def enable_slot(self) -> None:
+        """Wait until the enable phase's next SYNC is due."""
+        ...
+
+    def first_cycle(self) -> CycleTimes:
         """Start the tracking phase; cycle 0 answers the last enable TPDO, so it sends no
-        SYNC of its own. ``last_sync_ns`` is when the enable phase's last SYNC went out:
-        the SYNC cadence the drives supervise continues from it."""
+        SYNC of its own: its times are that enable SYNC's."""
         ...
 
     def open_cycle(self, k: int, m: Master) -> CycleTimes | Trip:
@@ -109,7 +119,13 @@ class LockstepPacer:
         self.period_ns = period_ns
         self.period = period_ns * 1e-9
 
-    def first_cycle(self, last_sync_ns: int) -> CycleTimes:
+    def begin(self) -> None:
+        """Nothing: lockstep SYNCs go out as soon as the previous cycle is done."""
+
+    def enable_slot(self) -> None:
+        """Nothing: lockstep SYNCs go out as soon as the previous cycle is done."""
+
+    def first_cycle(self) -> CycleTimes:
         a = clock()
         return CycleTimes(a, a, a)
 
@@ -155,28 +171,41 @@ class RealtimePacer:
 
     judge = Judge.MEASURED
 
-    def __init__(self, period_ns: int, busy_tail_ns: int = 50_000, max_stale: int = 3) -> None:
+    def __init__(
+        self,
+        period_ns: int,
+        busy_tail_ns: int = 50_000,
+        max_stale: int = 3,
+        late_ns: int | None = None,
+    ) -> None:
         self.period_ns = period_ns
         self.period = period_ns * 1e-9
         self.clock = AbsoluteClock(period_ns, busy_tail_ns)
         self.max_stale = max_stale
         self.reserve_ns = min(period_ns // 3, 150_000)  # left for compute and send
-        self.deadline = 0
-        self._anchor = 0  # when SYNC_1 is due (first_cycle)
+        # a SYNC this late still goes out (at once) instead of being skipped: the drives
+        # time out 1.5 periods after the previous SYNC, a skip makes the gap 2 periods
+        self.late_ns = period_ns // 2 if late_ns is None else late_ns
+        self.deadline = 0  # when the next SYNC is due
+        self._enable_times = CycleTimes(0, 0, 0)  # the last enable SYNC's
+        self._begun = False
         self.stale_cycles = 0  # cycles run on stale feedback, in all
         self._stale_run = 0
 
-    def first_cycle(self, last_sync_ns: int) -> CycleTimes:
-        # SYNC_1 is due one period after the enable phase's last SYNC, not a period after
-        # the tracking set-up: the drives' SYNC timeout (1.5 periods) runs across the
-        # transition, and starting the grid later put SYNC_1 two periods after that SYNC.
-        # If the transition and cycle 0's compute end after that, SYNC_1 goes out at once
-        # and the grid is anchored there (next_cycle), rather than skipping to the next
-        # grid point, which would put it beyond the timeout.
-        self._anchor = last_sync_ns + self.period_ns
-        a = clock()
-        self.deadline = a
-        return CycleTimes(a, a, a)
+    def begin(self) -> None:
+        self.deadline = self.clock.start()
+        self._begun = False
+
+    def enable_slot(self) -> None:
+        if self._begun:  # the previous enable SYNC's slot is over
+            self.deadline, _ = self.clock.next_deadline(clock(), self.late_ns)
+        self._begun = True
+        deadline = self.deadline
+        wake = self.clock.wait_until(deadline)
+        self._enable_times = CycleTimes(deadline, wake, clock())
+
+    def first_cycle(self) -> CycleTimes:
+        return self._enable_times
 
     def open_cycle(self, k: int, m: Master) -> CycleTimes | Trip:
         deadline = self.deadline
@@ -220,12 +249,8 @@ class RealtimePacer:
         return TimingFigures(t.wake - t.deadline, compute_ns, end - t.start, due - end, end > due)
 
     def next_cycle(self, k: int, mon: DeadlineMonitor) -> int:
-        if k == 0:  # SYNC_1: one period after the enable phase's last SYNC, or now if later
-            self.deadline = max(self._anchor, clock())
-            self.clock.start(now_ns=self.deadline, offset_ns=0)
-            return 1
+        self.deadline, skipped = self.clock.next_deadline(clock(), self.late_ns)
         k += 1
-        self.deadline, skipped = self.clock.next_deadline(clock())
         if skipped:
             mon.note_skipped(k, skipped)
             k += skipped  # skip, never catch up: the reference follows the clock

@@ -162,24 +162,27 @@ class AbsoluteClock:
             now = time.monotonic_ns()
         return now
 
-    def next_deadline(self, now_ns: int) -> tuple[int, int]:
+    def next_deadline(self, now_ns: int, late_ns: int = 0) -> tuple[int, int]:
         """Advance to the next deadline that is not in the past (skip, never catch up).
 
         Normally the next deadline is one period after the current one. If ``now_ns`` is
         already past it, the cycles whose deadlines have passed are skipped: the result is
         the first deadline on the same grid that is ≥ ``now_ns``. A deadline equal to
-        ``now_ns`` is not skipped.
+        ``now_ns`` is not skipped. With ``late_ns`` > 0 a deadline passed by at most
+        ``late_ns`` is kept (the caller acts on it late, at once) instead of being
+        skipped: the realtime pacer sends a SYNC up to a period late rather than leave a
+        two-period gap, which the drives' 1.5-period SYNC timeout would not forgive.
 
         Real-time safe (integer arithmetic only).
 
         Returns:
             ``(deadline_ns, skipped)``: the new deadline and the number of deadlines
-            skipped (0 when on time).
+            skipped (0 when on time or late by at most ``late_ns``).
         """
         nxt = self.deadline_ns + self.period_ns
         skipped = 0
-        if nxt < now_ns:
-            skipped = -((nxt - now_ns) // self.period_ns)  # ceil((now − nxt) / period)
+        if nxt + late_ns < now_ns:
+            skipped = -((nxt + late_ns - now_ns) // self.period_ns)
             nxt += skipped * self.period_ns
         self.deadline_ns = nxt
         self.skipped_total += skipped

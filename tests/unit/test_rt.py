@@ -46,6 +46,23 @@ def test_next_deadline_skips_whole_periods(now, expected, skipped):
     assert (clock.deadline_ns - 1_000_000) % T == 0
 
 
+@pytest.mark.parametrize(
+    ("now", "expected", "skipped"),
+    [
+        (1_500_001, 1_500_000, 0),  # late by 1 ns: kept, acted on at once
+        (1_800_000, 1_500_000, 0),  # late by 300 µs, within the 400 µs allowed
+        (1_900_000, 1_500_000, 0),  # late by exactly the allowance: still kept
+        (1_900_001, 2_000_000, 1),  # beyond it: skipped to the next grid point
+        (2_400_001, 2_500_000, 2),  # 2.0 ms passed by more than 400 µs
+    ],
+)
+def test_next_deadline_keeps_a_deadline_missed_by_less_than_late_ns(now, expected, skipped):
+    clock = AbsoluteClock(T)
+    clock.start(now_ns=0, offset_ns=1_000_000)
+    assert clock.next_deadline(now, late_ns=400_000) == (expected, skipped)
+    assert (clock.deadline_ns - 1_000_000) % T == 0
+
+
 def test_skipped_total_accumulates_and_start_resets_it():
     clock = AbsoluteClock(T)
     clock.start(now_ns=0)  # deadline 500 µs
