@@ -159,6 +159,7 @@ def main(argv: list[str] | None = None) -> int:
         master_node=cfg.master_node,
         reply_timeout=cfg.reply_timeout,
         reply_spin=cfg.reply_spin_us * 1e-6,
+        busy_poll=cfg.busy_poll,
     )
     try:
         master.wait_bootup()

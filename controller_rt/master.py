@@ -366,6 +366,7 @@ class Master:
         reply_timeout: float = 2.0,
         heartbeat_period: float = 0.1,
         reply_spin: float = 150e-6,
+        busy_poll: str = "auto",
     ) -> None:
         self.core = MasterCore(bus_nodes, k_alpha, fd, master_node)
         self.buses = list(buses)
@@ -376,7 +377,7 @@ class Master:
         self.reply_timeout = reply_timeout
         self.heartbeat_period = heartbeat_period
         self.reply_spin = reply_spin
-        self._spin_gate = SpinGate()
+        self._spin_gate = SpinGate(mode=busy_poll)
         self._next_hb = 0.0
         self.ports = [open_port(b) for b in self.buses]
         self._burst = False

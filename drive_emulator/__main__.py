@@ -178,6 +178,8 @@ def main(argv: list[str] | None = None) -> int:
         buses,
         sync_timeout=sync_timeout,
         sync_spin=sync_spin,
+        answer_spin=0.0 if realtime else cfg.lockstep_spin_us * 1e-6,
+        busy_poll=cfg.busy_poll,
         exit_on_stop=args.exit_when_stopped,
     )
     rt_applied = realtime and cfg.rt_settings

@@ -13,8 +13,11 @@ each (:func:`hil.core.transport.port.open_port`, docs/design.md §10), runs the 
 supervision (SYNC watchdog, heartbeat production and consumption) and sends the answers
 to what it received at once as one burst per bus (a bus's TPDOs of one SYNC leave as
 one datagram on ``hil_fast``). In realtime it busy-polls for SYNC from ``sync_spin``
-before it is due (the period is the drives' 0x1006) instead of sleeping through it, unless
-the machine is oversubscribed (:class:`hil.core.transport.port.SpinGate`).
+before it is due (the period is the drives' 0x1006) instead of sleeping through it; in
+lockstep it busy-polls for ``answer_spin`` after answering a SYNC, when the master's next
+burst (RPDO_k and SYNC_{k+1}) is due once its compute is done (a sleeping receiver costs the
+sender's ``sendto`` and its own wake-up tens of µs each on a VM). Neither spins when the
+machine is oversubscribed (:class:`hil.core.transport.port.SpinGate`).
 
 Each received frame is routed once: :class:`DriveGroup` builds at start-up a table keyed by
 (bus, COB-ID) (docs/design.md §1.2) that names what the frame is and which drive consumes
@@ -486,11 +489,17 @@ class EmulatorLoop:
         startup_timeout: float = 300.0,
         exit_on_stop: bool = False,
         sync_spin: float = 0.0,  # s before a SYNC is due to busy-poll for it; 0 = sleep
+        answer_spin: float = 0.0,  # s to busy-poll after answering a SYNC (lockstep); 0 = sleep
+        busy_poll: str = "auto",  # SpinGate mode: auto (off when oversubscribed), on, off
     ) -> None:
         if len(buses) != len(group.bus_nodes):
             raise ValueError(f"{len(buses)} buses for {len(group.bus_nodes)} node groups")
         if not 0.0 <= sync_spin < 1.0:
             raise ValueError(f"sync_spin {sync_spin!r} s: allowed 0 <= sync_spin < 1")
+        if not 0.0 <= answer_spin < 1.0:
+            raise ValueError(f"answer_spin {answer_spin!r} s: allowed 0 <= answer_spin < 1")
+        self.answer_spin = answer_spin
+        self.busy_poll = busy_poll
         self.group = group
         self.buses = list(buses)
         self.ports = [open_port(b) for b in self.buses]
@@ -540,14 +549,19 @@ class EmulatorLoop:
         last_frame = now
         heard = False
         spin = self.sync_spin
-        gate = SpinGate()
+        gate = SpinGate(mode=self.busy_poll)
         first_node = next(iter(g.drives))
         sync_due = float("inf")  # when the next SYNC is due (spin only), monotonic s
+        answer = self.answer_spin
+        poll_until = 0.0  # lockstep: busy-poll until then (answer_spin after a SYNC)
         while not self._stop:
             now = time.monotonic()
             timeout = max(0.0, min(g.next_heartbeat - now, 0.05))
             spin_s = 0.0
-            if spin > 0 and sync_due < now + timeout + spin and gate.open():
+            if now < poll_until and gate.open():
+                spin_s = poll_until - now
+                timeout = max(timeout, spin_s)
+            elif spin > 0 and sync_due < now + timeout + spin and gate.open():
                 if now >= sync_due - spin:  # in the window around the due SYNC: poll
                     spin_s = max(0.0, sync_due + spin - now)
                     timeout = max(timeout, spin_s)
@@ -563,6 +577,7 @@ class EmulatorLoop:
                     if route is Route.SYNC:
                         last_sync[b] = last_frame
                         sync_lost[b] = False
+                        poll_until = last_frame + answer
                         if spin > 0:
                             period = g.drives[first_node].od.get(0x1006) * 1e-6
                             sync_due = last_frame + period if period > 0 else float("inf")

@@ -18,6 +18,9 @@ from typing import Any
 
 from hil.core.validate import ValidationError, boolean
 
+# busy_poll: the SpinGate modes of hil.core.transport.port (kept here: config imports no bus)
+BUSY_POLL_MODES = ("auto", "on", "off")
+
 MODES = ("lockstep", "realtime")
 TELEMETRY_MODES = ("peer", "client")
 _ENDPOINT = re.compile(r"^tcp/(\[[0-9a-fA-F:]+\]|[A-Za-z0-9_.-]+):\d{1,5}$")
@@ -77,6 +80,8 @@ class RunConfig:
     sync_timeout_periods: float = 1.5  # realtime: drives' SYNC timeout (docs/design.md §1.5)
     reply_spin_us: int = 150  # master: busy-poll this long for the TPDOs after SYNC, then sleep
     sync_spin_us: int = 100  # realtime: the emulator busy-polls from this long before SYNC is due
+    lockstep_spin_us: int = 300  # lockstep: the emulator busy-polls this long after a SYNC
+    busy_poll: str = "auto"  # the spins above: auto (off when load >= CPUs), on, off
     inject_overrun: str = ""  # fault injection "CYCLE:COUNT:EXTRA_US": compute made late
     faults: str = ""  # fault schedule: a TOML file, or "default" for the default campaign
     fault: str = ""  # the one entry of the schedule to inject ("" = every entry)
@@ -184,9 +189,11 @@ def validate(cfg: RunConfig) -> RunConfig:
         raise ConfigError("sync_timeout_periods", cfg.sync_timeout_periods, "> 1 period")
     if not 0 <= cfg.busy_tail_us < 1e6 / cfg.rate_hz:
         raise ConfigError("busy_tail_us", cfg.busy_tail_us, "0 .. one period in µs")
-    for name in ("reply_spin_us", "sync_spin_us"):
+    for name in ("reply_spin_us", "sync_spin_us", "lockstep_spin_us"):
         if not 0 <= getattr(cfg, name) < 1e6 / cfg.rate_hz:
             raise ConfigError(name, getattr(cfg, name), "0 (sleep at once) .. one period in µs")
+    if cfg.busy_poll not in BUSY_POLL_MODES:
+        raise ConfigError("busy_poll", cfg.busy_poll, " or ".join(BUSY_POLL_MODES))
     if cfg.inject_overrun:
         overrun_spec(cfg)
     if cfg.brake_delay < 0:

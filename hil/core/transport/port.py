@@ -36,6 +36,7 @@ from typing import Any, Protocol
 import can
 
 from hil.core.bus import to_message
+from hil.core.config import BUSY_POLL_MODES
 from hil.core.transport.fast_bus import FastUdpBus
 from hil.core.transport.frames import fd_padded_length, is_fd_frame
 from protocols import cannelloni as cn
@@ -66,15 +67,23 @@ class FramePort(Protocol):
 
 
 class SpinGate:
-    """Whether busy-polling pays on this machine now: not when the runnable tasks
-    outnumber the CPUs this process may use (1-minute load average, read at most once a
-    second). On an oversubscribed machine a spinning receiver takes the CPU its peer needs
-    to answer, and a sleeper is woken sooner than a spinner gets its turn back."""
+    """Whether busy-polling pays on this machine now.
 
-    def __init__(self, period_s: float = 1.0) -> None:
+    ``mode`` "auto": not when the runnable tasks outnumber the CPUs this process may use
+    (1-minute load average, read at most once a second). On an oversubscribed machine a
+    spinning receiver takes the CPU its peer needs to answer, and a sleeper is woken
+    sooner than a spinner gets its turn back. The load average also counts background
+    work at low priority (``nice 19``) that a spinner would not wait for: on a machine
+    kept busy that way, "on" spins anyway. "off" never spins (config ``busy_poll``,
+    docs/design.md §5.1)."""
+
+    def __init__(self, period_s: float = 1.0, mode: str = "auto") -> None:
+        if mode not in BUSY_POLL_MODES:
+            raise ValueError(f"busy_poll {mode!r}: one of {', '.join(BUSY_POLL_MODES)}")
+        self.mode = mode
         self.period_s = period_s
-        self._next = 0.0
-        self._open = True
+        self._next = 0.0 if mode == "auto" else float("inf")
+        self._open = mode != "off"
         try:
             self.cpus = len(os.sched_getaffinity(0))
         except (AttributeError, OSError):
