@@ -1,0 +1,105 @@
+#!/usr/bin/env python3
+"""Benchmark: how often this machine takes a CPU away from a thread that never sleeps.
+
+A realtime run at 2 kHz lives within the drives' SYNC timeout: 1.5 periods between two
+SYNCs (docs/design.md §1.5), so a controller stalled for more than about a quarter of a
+period (250 µs at 2 kHz) just before a SYNC is due sends it too late and the drives fault,
+whatever the software does. This measures the stalls the machine itself imposes (the
+kind of figure ``cyclictest`` gives): one process per CPU, each pinned to its CPU and, if
+allowed, at ``SCHED_FIFO`` priority 80, reads ``CLOCK_MONOTONIC`` in a tight loop and
+counts the gaps between two reads longer than 50, 250, 500 and 1000 µs. Every few ms
+each process sleeps 0.5 ms so that the kernel's real-time throttling (95 % of a second
+by default) never triggers; those sleeps are not counted. It also prints the steal time
+(time the hypervisor ran something else on our vCPU) from ``/proc/stat`` over the run.
+
+Prints per CPU the counts, the rate per second and the maximum, with ``uptime``. No
+pass/fail: compare figures measured one after the other on the same machine.
+
+    python3 tools/bench_hiccups.py [--seconds 20] [--cpus 0,1] [--no-fifo]
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import os
+import subprocess
+import sys
+import time
+
+THRESHOLDS_US = (50, 250, 500, 1000)
+
+
+def _steal_ticks(cpu: int) -> int:
+    with open("/proc/stat") as fh:
+        for line in fh:
+            if line.startswith(f"cpu{cpu} "):
+                return int(line.split()[8])
+    return 0
+
+
+def _probe(cpu: int, seconds: float, fifo: bool, out: mp.Queue) -> None:  # type: ignore[type-arg]
+    os.sched_setaffinity(0, {cpu})
+    policy = "SCHED_OTHER"
+    if fifo:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(80))
+            policy = "SCHED_FIFO 80"
+        except PermissionError:
+            policy = "SCHED_OTHER (SCHED_FIFO refused)"
+    clock = time.monotonic_ns
+    counts = [0] * len(THRESHOLDS_US)
+    worst = 0
+    steal0 = _steal_ticks(cpu)
+    last = clock()
+    end = last + int(seconds * 1e9)
+    n = 0
+    while last < end:
+        now = clock()
+        gap = now - last
+        if gap > 50_000:
+            us = gap // 1000
+            worst = max(worst, us)
+            for i, th in enumerate(THRESHOLDS_US):
+                if us > th:
+                    counts[i] += 1
+        last = now
+        n += 1
+        if n % 20_000 == 0:  # a short sleep: stay clear of real-time throttling
+            time.sleep(0.0005)
+            last = clock()
+    ticks = os.sysconf("SC_CLK_TCK")
+    out.put((cpu, policy, counts, worst, (_steal_ticks(cpu) - steal0) / ticks))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument(
+        "--cpus", default="", help="comma-separated CPUs (default: every CPU this process may use)"
+    )
+    ap.add_argument("--no-fifo", action="store_true", help="stay SCHED_OTHER")
+    args = ap.parse_args()
+    cpus = [int(c) for c in args.cpus.split(",") if c] or sorted(os.sched_getaffinity(0))
+    print(subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
+    q: mp.Queue = mp.Queue()  # type: ignore[type-arg]
+    procs = [mp.Process(target=_probe, args=(c, args.seconds, not args.no_fifo, q)) for c in cpus]
+    for p in procs:
+        p.start()
+    rows = sorted(q.get() for _ in procs)
+    for p in procs:
+        p.join()
+    s = args.seconds
+    heads = "  ".join(f">{t} µs" for t in THRESHOLDS_US)
+    print(f"gaps in a busy loop over {s:.0f} s per CPU (count, per second): {heads}")
+    for cpu, policy, counts, worst, steal in rows:
+        cells = "  ".join(f"{c} ({c / s:.1f}/s)" for c in counts)
+        print(f"  cpu{cpu} [{policy}]: {cells}; max {worst} µs; steal {steal:.2f} s")
+    print(subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
