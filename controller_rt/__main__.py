@@ -199,6 +199,7 @@ def main(argv: list[str] | None = None) -> int:
             telemetry=tel,
             max_stale=cfg.stale_feedback_limit,
             status_path=args.status or None,
+            settle_cycles=cfg.settle_cycles if realtime else 0,
         )
         if realtime and cfg.rt_settings:
             cpu = cfg.rt_cpu if cfg.rt_cpu >= 0 else (os.cpu_count() or 1) - 1

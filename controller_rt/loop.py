@@ -197,7 +197,7 @@ class CycleStep:
         q: np.ndarray,
         qdot: np.ndarray,
         statusword: np.ndarray,
-        states: Sequence[State],
+        states: list[State],
         injected: int,
         send: Callable[[Sequence[OutFrame]], None],
         telemetry: ControllerTelemetry | None,
@@ -272,6 +272,7 @@ class CyclicLoop:
         overrun: (first cycle, cycles, extra ns) of an injected compute overrun.
         status_path: write ``status.json`` there when the cyclic phase starts (with the
             SYNC index it starts at; in realtime through :class:`hil.core.sidecar.StatusSidecar`).
+        settle_cycles: cycles the drives are held in Operation Enabled before cycle 0.
     """
 
     def __init__(
@@ -292,8 +293,13 @@ class CyclicLoop:
         overrun: tuple[int, int, int] | None = None,
         telemetry: ControllerTelemetry | None = None,
         status_path: str | None = None,
+        settle_cycles: int = 0,
     ) -> None:
         self.m = master
+        if settle_cycles < 0:
+            raise ValueError(f"settle_cycles {settle_cycles}: must be >= 0")
+        self.settle_cycles = settle_cycles
+        self._enabled_words = [CW_ENABLE_OPERATION] * len(master.nodes)
         self.controller = controller
         self.ref = ref
         self.period = period
@@ -395,13 +401,23 @@ class CyclicLoop:
         m.heartbeat()
 
     def enable(self) -> int:
-        """Bring every drive to Operation Enabled through the 402 state machine."""
+        """Bring every drive to Operation Enabled through the 402 state machine, then hold
+        them there ``settle_cycles`` cycles at the hold torque (realtime: every path of a
+        tracking cycle on both sides, the drives' torque path and the released brake's
+        plant among them, has run before cycle 0; those first runs cost up to a few hundred
+        µs each here); returns the SYNC index cycle 0 answers."""
         m = self.m
-        for k in range(self.max_enable):
+        settled = 0
+        for k in range(self.max_enable + self.settle_cycles):
             self._exchange()
             states = m.states()
             if all(s is State.OPERATION_ENABLED for s in states):
-                return k
+                if settled >= self.settle_cycles:
+                    return k
+                settled += 1
+                m.send_rpdos(self._enabled_words, self.hold)
+                continue
+            settled = 0
             words = []
             for s in states:
                 if s is State.FAULT:  # fault reset needs a rising edge of bit 7

@@ -19,6 +19,7 @@ import numpy as np
 from drive_emulator.emulator import SENSOR_FAULTS, DriveGroup, EmulatorLoop, PlantEvent, SensorFault
 from drive_emulator.plants.base import Plant
 from drive_emulator.plants.registry import make_plant
+from drive_emulator.warmup import warm_up
 from hil.core import config as hcfg
 from hil.core.bus import BusConfigError, make_bus, parse_bus_spec
 from hil.core.faults.bus import injection_log, wrap_buses
@@ -171,6 +172,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"drive_emulator: {exc}", file=sys.stderr)
         return 2
     realtime = cfg.mode == "realtime"
+    if realtime:  # the first run of each cycle path, off the drives' SYNC supervision
+        log.info("cycle warmed up in %.2f s", warm_up(lambda: build_group(cfg), cfg.fd))
     sync_timeout = cfg.sync_timeout_periods * cfg.period if realtime else cfg.lockstep_watchdog
     sync_spin = cfg.sync_spin_us * 1e-6 if realtime else 0.0
     loop = EmulatorLoop(

@@ -12,10 +12,16 @@ each process sleeps 0.5 ms so that the kernel's real-time throttling (95 % of a 
 by default) never triggers; those sleeps are not counted. It also prints the steal time
 (time the hypervisor ran something else on our vCPU) from ``/proc/stat`` over the run.
 
+``--sleep`` measures the other half, what ``cyclictest`` measures: each process sleeps to
+absolute deadlines 500 µs apart (``clock_nanosleep``, :class:`hil.core.rt.AbsoluteClock`
+with no busy tail) and records how late it wakes: p50/p99/p99.9/max and the count of
+wake-ups later than 250 µs. On a VM a sleeping vCPU is halted, and waking it is the
+hypervisor's business.
+
 Prints per CPU the counts, the rate per second and the maximum, with ``uptime``. No
 pass/fail: compare figures measured one after the other on the same machine.
 
-    python3 tools/bench_hiccups.py [--seconds 20] [--cpus 0,1] [--no-fifo]
+    python3 tools/bench_hiccups.py [--seconds 20] [--cpus 0,1] [--no-fifo] [--sleep]
 """
 
 from __future__ import annotations
@@ -72,6 +78,34 @@ def _probe(cpu: int, seconds: float, fifo: bool, out: mp.Queue) -> None:  # type
     out.put((cpu, policy, counts, worst, (_steal_ticks(cpu) - steal0) / ticks))
 
 
+def _sleeper(cpu: int, seconds: float, fifo: bool, out: mp.Queue) -> None:  # type: ignore[type-arg]
+    import numpy as np
+
+    from hil.core.rt import AbsoluteClock
+
+    os.sched_setaffinity(0, {cpu})
+    policy = "SCHED_OTHER"
+    if fifo:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(80))
+            policy = "SCHED_FIFO 80"
+        except PermissionError:
+            policy = "SCHED_OTHER (SCHED_FIFO refused)"
+    period = 500_000
+    clock = AbsoluteClock(period, busy_tail_ns=0)
+    n = int(seconds * 1e9 // period)
+    late = np.zeros(n, dtype=np.int64)
+    deadline = clock.start()
+    for i in range(n):
+        late[i] = clock.wait_until(deadline) - deadline
+        deadline, _ = clock.next_deadline(time.monotonic_ns())
+    us = late / 1e3
+    p50, p99, p999 = np.percentile(us, [50, 99, 99.9])
+    out.put(
+        (cpu, policy, float(p50), float(p99), float(p999), float(us.max()), int((us > 250).sum()))
+    )
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -81,17 +115,28 @@ def main() -> int:
         "--cpus", default="", help="comma-separated CPUs (default: every CPU this process may use)"
     )
     ap.add_argument("--no-fifo", action="store_true", help="stay SCHED_OTHER")
+    ap.add_argument("--sleep", action="store_true", help="wake-up lateness of a 2 kHz sleeper")
     args = ap.parse_args()
     cpus = [int(c) for c in args.cpus.split(",") if c] or sorted(os.sched_getaffinity(0))
     print(subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
     q: mp.Queue = mp.Queue()  # type: ignore[type-arg]
-    procs = [mp.Process(target=_probe, args=(c, args.seconds, not args.no_fifo, q)) for c in cpus]
+    target = _sleeper if args.sleep else _probe
+    procs = [mp.Process(target=target, args=(c, args.seconds, not args.no_fifo, q)) for c in cpus]
     for p in procs:
         p.start()
     rows = sorted(q.get() for _ in procs)
     for p in procs:
         p.join()
     s = args.seconds
+    if args.sleep:
+        print(f"wake-up lateness of a sleeper on 500 µs deadlines over {s:.0f} s per CPU (µs):")
+        for cpu, policy, p50, p99, p999, worst, over in rows:
+            print(
+                f"  cpu{cpu} [{policy}]: p50 {p50:.0f}  p99 {p99:.0f}  p99.9 {p999:.0f}  "
+                f"max {worst:.0f}; {over} wake-ups > 250 µs late ({over / s:.1f}/s)"
+            )
+        print(subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
+        return 0
     heads = "  ".join(f">{t} µs" for t in THRESHOLDS_US)
     print(f"gaps in a busy loop over {s:.0f} s per CPU (count, per second): {heads}")
     for cpu, policy, counts, worst, steal in rows:

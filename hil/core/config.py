@@ -82,6 +82,7 @@ class RunConfig:
     sync_spin_us: int = 100  # realtime: the emulator busy-polls from this long before SYNC is due
     lockstep_spin_us: int = 300  # lockstep: the emulator busy-polls this long after a SYNC
     busy_poll: str = "auto"  # the spins above: auto (off when load >= CPUs), on, off
+    settle_cycles: int = 200  # realtime: cycles held in Operation Enabled before tracking
     inject_overrun: str = ""  # fault injection "CYCLE:COUNT:EXTRA_US": compute made late
     faults: str = ""  # fault schedule: a TOML file, or "default" for the default campaign
     fault: str = ""  # the one entry of the schedule to inject ("" = every entry)
@@ -192,6 +193,8 @@ def validate(cfg: RunConfig) -> RunConfig:
     for name in ("reply_spin_us", "sync_spin_us", "lockstep_spin_us"):
         if not 0 <= getattr(cfg, name) < 1e6 / cfg.rate_hz:
             raise ConfigError(name, getattr(cfg, name), "0 (sleep at once) .. one period in µs")
+    if cfg.settle_cycles < 0:
+        raise ConfigError("settle_cycles", cfg.settle_cycles, ">= 0 cycles")
     if cfg.busy_poll not in BUSY_POLL_MODES:
         raise ConfigError("busy_poll", cfg.busy_poll, " or ".join(BUSY_POLL_MODES))
     if cfg.inject_overrun:
