@@ -49,6 +49,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from hil.core.rt import resident_zeros
 from hil.core.timing import distribution, longest_run
 
 log = logging.getLogger(__name__)
@@ -212,13 +213,13 @@ class DeadlineMonitor:
         else:
             self._what = "command"
         c = self.capacity
-        self.cycle = np.zeros(c, dtype=np.int64)
-        self.deadline_ns = np.zeros(c, dtype=np.int64)
-        self.wake_latency_ns = np.zeros(c, dtype=np.int64)
-        self.compute_ns = np.zeros(c, dtype=np.int64)
-        self.end_to_end_ns = np.zeros(c, dtype=np.int64)
-        self.slack_ns = np.zeros(c, dtype=np.int64)
-        self.missed = np.zeros(c, dtype=bool)
+        self.cycle = resident_zeros(c, dtype=np.int64)
+        self.deadline_ns = resident_zeros(c, dtype=np.int64)
+        self.wake_latency_ns = resident_zeros(c, dtype=np.int64)
+        self.compute_ns = resident_zeros(c, dtype=np.int64)
+        self.end_to_end_ns = resident_zeros(c, dtype=np.int64)
+        self.slack_ns = resident_zeros(c, dtype=np.int64)
+        self.missed = resident_zeros(c, dtype=bool)
         # record() writes through memoryviews of the same buffers: a memoryview item
         # store costs about 0.4× a numpy scalar store (measured here), and record() runs
         # inside the cycle

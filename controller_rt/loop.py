@@ -29,6 +29,7 @@ from controller_rt.master import Master, MasterCore, MasterError, OutFrame
 from controller_rt.pacer import CycleTimes, LockstepPacer, Pacer, RealtimePacer
 from controller_rt.supervisor import Supervisor, Trip
 from hil.core.reports import TripKind, write_status
+from hil.core.rt import resident_zeros
 from hil.core.sidecar import StatusSidecar
 from hil.core.telemetry.loop_publish import ControllerTelemetry
 from protocols import canopen as co
@@ -75,13 +76,13 @@ class RunLog:
         return cls(
             t=ref.t.copy(),
             q_d=ref.q.copy(),
-            q=np.zeros((n, n_axes)),
-            qdot=np.zeros((n, n_axes)),
-            torque=np.zeros((n, n_axes)),
-            statusword=np.zeros((n, n_axes), dtype=np.int64),
-            wait_ns=np.zeros(n, dtype=np.int64),
-            compute_ns=np.zeros(n, dtype=np.int64),
-            send_ns=np.zeros(n, dtype=np.int64),
+            q=resident_zeros((n, n_axes)),
+            qdot=resident_zeros((n, n_axes)),
+            torque=resident_zeros((n, n_axes)),
+            statusword=resident_zeros((n, n_axes), dtype=np.int64),
+            wait_ns=resident_zeros(n, dtype=np.int64),
+            compute_ns=resident_zeros(n, dtype=np.int64),
+            send_ns=resident_zeros(n, dtype=np.int64),
         )
 
 

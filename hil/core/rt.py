@@ -32,6 +32,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
+
 log = logging.getLogger(__name__)
 
 NS_PER_S = 1_000_000_000
@@ -187,6 +189,17 @@ class AbsoluteClock:
         self.deadline_ns = nxt
         self.skipped_total += skipped
         return nxt, skipped
+
+
+def resident_zeros(shape: int | tuple[int, ...], dtype: type | str = float) -> np.ndarray:
+    """``np.zeros`` whose pages are all in memory now: ``np.zeros`` maps zero pages lazily,
+    so a per-cycle record of a long run (the controller's run log, the deadline monitor)
+    grew the process's resident memory by ~200 B per cycle as the cycles wrote it, and
+    each first touch of a page is a page fault inside a cycle. Written once here, the
+    memory is flat from the start at the size the run needs."""
+    a = np.zeros(shape, dtype=dtype)
+    a.fill(0)  # a write faults every page in (reading a lazily mapped zero page does not)
+    return a
 
 
 @dataclass(frozen=True)

@@ -137,3 +137,14 @@ def test_mismatched_joint_arrays_are_refused():
     enc = ControllerSampleEncoder()
     with pytest.raises(ValueError, match="q_d 3, q 2"):
         enc.fill(0, np.zeros(3), np.zeros(2), np.zeros(3), np.zeros(3), np.zeros(3), None, None)
+
+
+def test_drive_samples_carry_each_state_name_though_it_is_assigned_only_on_change():
+    sink = MemorySink()
+    dt = DriveTelemetry(sink, [1])
+    states = ["SWITCH_ON_DISABLED"] * 3 + ["OPERATION_ENABLED"] * 4 + ["FAULT", "FAULT"]
+    for k, st in enumerate(states):
+        dt.drive(k * 500_000, 1, 0x27, 10, 0.5, 0.1, 0.0, 0, st == "FAULT", st)
+    got = [m.state for m in sink.messages("drive/1")]
+    assert got == states
+    assert [m.fault for m in sink.messages("drive/1")] == [st == "FAULT" for st in states]

@@ -108,6 +108,11 @@ class DriveTelemetry(_Events):
     def __init__(self, sink: TelemetrySink, nodes: Sequence[int]) -> None:
         super().__init__(sink)
         self._d = {n: DriveState(node_id=n) for n in nodes}
+        # the state name last written into each reused message: a string field of a upb
+        # message keeps every value ever assigned in the message's arena until the
+        # message dies (the emulator grew ~250 B per cycle, 6 drives, as it set the same
+        # name every cycle), so it is assigned only when it changes
+        self._state = {n: "" for n in nodes}
         self._topic = {n: f"drive/{n}" for n in nodes}
         self._p = PlantTruthEncoder()
         self._enabled = not isinstance(sink, NullSink)
@@ -135,7 +140,9 @@ class DriveTelemetry(_Events):
         d.velocity = velocity
         d.emcy_code = emcy
         d.fault = fault
-        d.state = state
+        if state != self._state[node]:
+            self._state[node] = state
+            d.state = state
         self.sink.publish(self._topic[node], d, t_ns)
 
     def truth(
