@@ -84,9 +84,10 @@ def test_a_lockstep_run_prints_the_deadline_line(udp_spec: BusSpec, tmp_path: Pa
 
 @pytest.mark.slow
 @pytest.mark.xfail(
-    reason="on a loaded 2-core machine the drives' SYNC timeout (EMCY 0x8100) still stops "
-    "realtime runs during enable until the batched transport and the drive side's reply "
-    "window are in; passes (XPASS) where they are",
+    reason="the machine bounds it, not the code: on a 2-vCPU VM a SCHED_FIFO sleeper wakes "
+    "more than 250 µs late about once a second (tools/bench_hiccups.py --sleep), and each "
+    "such wake-up before a SYNC makes the drives' 1.5-period SYNC timeout (EMCY 0x8100) "
+    "stop the run; passes (XPASS) on a machine without those stalls",
     strict=False,
 )
 def test_a_short_realtime_run_completes_without_sync_timeouts(
