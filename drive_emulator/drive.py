@@ -47,8 +47,14 @@ from protocols.drive_od import (
     build_drive_od,
     map_from_od,
 )
-from protocols.od import AbortCode, Entry, SdoAbortError
-from protocols.pdo import PdoLengthError, PdoMap
+from protocols.od import AbortCode, Access, Entry, SdoAbortError
+from protocols.pdo import (
+    MapEntry,
+    PdoLengthError,
+    PdoMap,
+    TpdoTrigger,
+    transmission_type_allowed,
+)
 from protocols.sdo import SdoServer
 from protocols.units import COUNTS_PER_REV, permille_from_torque, torque_from_permille
 
@@ -175,11 +181,14 @@ class EmulatedDrive:
         self._rated = units.rated_torque
         self._status_base = statusword(self.state, 0)
         self._held: tuple[int, State] | None = None  # (controlword, state) that changes nothing
-        self._rebuild_maps()
-        self.od.on_write(0x1600, self._on_mapping_write)
-        self.od.on_write(0x1A00, self._on_mapping_write)
-        if not fd:
-            self.od.on_write(0x1A01, self._on_mapping_write)
+        self._period = period
+        # called with the drive when a COB-ID it receives or sends on changes (0x1400:1,
+        # 0x18xx:1, 0x1014, a reset): the group rebuilds its dispatch table
+        self.on_cob_change: Callable[[EmulatedDrive], None] | None = None
+        self.sync_counter = 0  # the counter of the last SYNC (set by the group if needed)
+        # (q, qdot) of this drive's axis now, for SDO reads of 0x6064/0x606C (the group)
+        self.sample_axis: Callable[[], tuple[float, float]] | None = None
+        self._register_pdo_sdo_hooks()
         self.od.on_write(0x6040, self._on_controlword_sdo)
         self.od.on_write(0x6060, self._on_mode_write)
         self.od.on_write(0x1003, self._on_error_history_write)
@@ -199,48 +208,174 @@ class EmulatedDrive:
         self._last_emcy_t: float | None = None
         self._e_emcy_cob, self._e_emcy_inhibit = od.entry(0x1014, 0), od.entry(0x1015, 0)
         self._emcy_cob_word = self._e_emcy_cob.value
+        self._rebuild_maps()
         self._enter(State.SWITCH_ON_DISABLED, 1)  # transition 0 then 1 at power-on
 
     # -- configuration -------------------------------------------------------------
+    def _register_pdo_sdo_hooks(self) -> None:
+        """The PDO configuration's write rules, and the read hooks that make an SDO read
+        show the drive's current state (docs/design.md §1.1)."""
+        od = self.od
+        od.on_write(0x1400, self._on_pdo_comm_write)
+        od.on_write(0x1600, self._on_mapping_write)
+        for i in range(1 if self.fd else 2):
+            od.on_write(0x1800 + i, self._on_pdo_comm_write)
+            od.on_write(0x1A00 + i, self._on_mapping_write)
+        od.on_write(0x1019, self._on_sync_counter_write)
+        od.on_read(0x6041, self._read_statusword)
+        for index in (0x6064, 0x606C):
+            od.on_read(index, self._read_axis)
+        od.on_read(0x6077, self._read_torque)
+
     def _rebuild_maps(self) -> None:
-        self.rpdo_map: PdoMap = map_from_od(self.od, 0x1600)
-        self.tpdo_maps: list[PdoMap] = [map_from_od(self.od, 0x1A00)]
+        """The PDOs as 0x1400/0x1600 and 0x18xx/0x1Axx now say, resolved once per
+        configuration write (docs/design.md §11): the RPDO's COB-ID (None while invalid),
+        and per valid TPDO its COB-ID, map, OD entries and trigger. When every valid TPDO
+        goes out on every SYNC (type 1, the default) :attr:`_tpdo_plan` is the plain list
+        the SYNC path encodes; otherwise it is None and :attr:`_tpdo_triggered` decides."""
+        od = self.od
+        self.rpdo_map: PdoMap = map_from_od(od, 0x1600)
+        self.tpdo_maps: list[PdoMap] = [map_from_od(od, 0x1A00)]
         if not self.fd:
-            self.tpdo_maps.append(map_from_od(self.od, 0x1A01))
-        self.rpdo_cob = self.od.get(0x1400, 1) & 0x7FF
-        self.tpdo_cobs = [self.od.get(0x1800 + i, 1) & 0x7FF for i in range(len(self.tpdo_maps))]
+            self.tpdo_maps.append(map_from_od(od, 0x1A01))
+        comm = [0x1400] + [0x1800 + i for i in range(len(self.tpdo_maps))]
+        self._cob_words = {i: od.get(i, 1) for i in comm}
+        word = self._cob_words[0x1400]
+        self.rpdo_cob: int | None = None if word & co.COB_INVALID else word & 0x7FF
+        counting = od.get(0x1019) > 0  # the SYNC carries a counter: start values apply
+        plan = []
+        triggered = []
+        for i, pdo in enumerate(self.tpdo_maps):
+            word = self._cob_words[0x1800 + i]
+            if word & co.COB_INVALID:
+                continue  # an invalid TPDO is not sent
+            entries = tuple(od.entry(x, s) for x, s in pdo.objects)
+            ttype = od.get(0x1800 + i, 2)
+            start = od.get(0x1800 + i, 6) if counting else 0
+            plan.append((word & 0x7FF, pdo, entries))
+            trigger = TpdoTrigger(ttype, od.get(0x1800 + i, 3), od.get(0x1800 + i, 5), start)
+            triggered.append((word & 0x7FF, pdo, entries, trigger))
+        self.tpdo_cobs = [cob for cob, _p, _e in plan]
+        every_sync = all(t.ttype == 1 and not t.waiting for *_x, t in triggered)
+        self._tpdo_plan: tuple[tuple[int, PdoMap, tuple[Entry, ...]], ...] | None = (
+            tuple(plan) if every_sync else None
+        )
+        self._tpdo_triggered = tuple(triggered)
+        self._event_tpdos = tuple(x for x in triggered if x[3].event_driven)
+        self.uses_sync_counter = any(t.waiting for *_x, t in triggered)
         # per RPDO object what to do with its value, in mapping order
         self._rpdo_slots = tuple(
             {0x6040: _RPDO_CW, 0x6071: _RPDO_TORQUE, 0x60B2: _RPDO_OFFSET}.get(idx, _RPDO_OTHER)
             for idx, _sub in self.rpdo_map.objects
         )
-        # per TPDO (COB-ID, its map, the OD entries it carries), resolved once per mapping;
-        # the PdoMap stays the one source of the layout (its precompiled struct packs)
-        self._tpdo_plan = tuple(
-            (cob, pdo, tuple(self.od.entry(i, s) for i, s in pdo.objects))
-            for cob, pdo in zip(self.tpdo_cobs, self.tpdo_maps, strict=True)
-        )
+        if self.on_cob_change is not None:
+            self.on_cob_change(self)
+
+    def cob_ids(self) -> tuple[int | None, list[int], int | None]:
+        """(RPDO COB-ID or None, the valid TPDOs' COB-IDs, EMCY COB-ID or None): what
+        the dispatch table routes (docs/design.md §1.2)."""
+        emcy = None if self._emcy_cob_word & co.COB_INVALID else self._emcy_cob_word & 0x7FF
+        return self.rpdo_cob, list(self.tpdo_cobs), emcy
+
+    def _reset_triggers(self) -> None:
+        for *_x, trigger in self._tpdo_triggered:
+            trigger.reset()
+
+    def _pdo_valid(self, comm_index: int) -> bool:
+        return not self.od.get(comm_index, 1) & co.COB_INVALID
+
+    def _on_pdo_comm_write(self, entry: Entry, value: int) -> None:
+        """0x1400 / 0x18xx written: the CiA 301 rules (aborts 0x06090030), then rebuild."""
+        index, sub = entry.index, entry.subindex
+        if sub == 1:
+            why = co.cob_id_write_error(self._cob_words[index], value)
+            if why is None and not value & co.COB_INVALID:
+                if value & 0x7FF == co.SYNC_ID:
+                    why = "CAN-ID 0x080 is the SYNC's"
+                elif self.od.get(index + 0x200, 0) == 0:
+                    why = f"nothing mapped in 0x{index + 0x200:04X}: map objects first"
+            if why is not None:
+                raise SdoAbortError(AbortCode.VALUE_RANGE, index, sub, why)
+        elif sub == 2 and not transmission_type_allowed(value):
+            raise SdoAbortError(
+                AbortCode.VALUE_RANGE, index, sub, f"transmission type {value} is reserved"
+            )
+        elif sub in (3, 6) and self._pdo_valid(index):
+            raise SdoAbortError(
+                AbortCode.VALUE_RANGE, index, sub, "changes only while the PDO is invalid"
+            )
+        elif sub == 6 and value > 240:
+            raise SdoAbortError(AbortCode.VALUE_RANGE, index, sub, f"{value} > 240")
+        self._rebuild_maps()
+
+    def _on_sync_counter_write(self, entry: Entry, value: int) -> None:
+        if self.od.get(0x1006) != 0:
+            raise SdoAbortError(AbortCode.DEVICE_STATE, 0x1019, 0, "changes only while 0x1006 is 0")
+        if value == 1 or value > 240:
+            raise SdoAbortError(AbortCode.VALUE_RANGE, 0x1019, 0, f"{value}: 0 or 2..240")
+        self._rebuild_maps()
 
     def _on_mapping_write(self, entry: Entry, value: int) -> None:
-        if entry.subindex != 0 or value == 0:
-            return  # CiA 301: entries are edited while sub 0 is 0, then sub 0 is set
-        words = [self.od.get(entry.index, i + 1) for i in range(value)]
+        """0x16xx / 0x1Axx written, by the CiA 301 procedure only: with the PDO invalid
+        (0x06010000 otherwise), entries while sub 0 is 0 (0x06010000), each one an object
+        this direction may map (0x06040041); then sub 0 := n checks the whole map."""
+        index, sub = entry.index, entry.subindex
+        comm = index - 0x200
+        rpdo = index < 0x1800
+        if self._pdo_valid(comm):
+            raise SdoAbortError(
+                AbortCode.UNSUPPORTED_ACCESS, index, sub, f"0x{comm:04X}:1 is valid"
+            )
+        if sub != 0:
+            if self.od.get(index, 0) != 0:
+                raise SdoAbortError(AbortCode.UNSUPPORTED_ACCESS, index, sub, "sub 0 is not 0")
+            self._check_mappable(index, sub, value, rpdo)
+            return
+        if value > 8:
+            raise SdoAbortError(AbortCode.PDO_LENGTH_EXCEEDED, index, 0, f"{value} entries > 8")
+        words = [self.od.get(index, i + 1) for i in range(value)]
+        for i, w in enumerate(words):
+            self._check_mappable(index, i + 1, w, rpdo)
         dtypes = {(e.index, e.subindex): e.dtype for e in self.od}
-        for w in words:
-            idx, sub = (w >> 16) & 0xFFFF, (w >> 8) & 0xFF
-            if idx >= 0x1000 and (
-                (idx, sub) not in self.od or not self.od.entry(idx, sub).pdo_mappable
-            ):
-                raise SdoAbortError(AbortCode.CANNOT_MAP, entry.index, 0, f"0x{idx:04X}:{sub:02X}")
         try:
             pdo = PdoMap.from_words(words, dtypes)
         except (KeyError, ValueError) as exc:
-            raise SdoAbortError(
-                AbortCode.GENERAL_INCOMPATIBILITY, entry.index, 0, str(exc)
-            ) from None
+            raise SdoAbortError(AbortCode.GENERAL_INCOMPATIBILITY, index, 0, str(exc)) from None
         if pdo.size > (64 if self.fd else 8):
-            raise SdoAbortError(AbortCode.PDO_LENGTH_EXCEEDED, entry.index, 0, f"{pdo.size} B")
+            raise SdoAbortError(AbortCode.PDO_LENGTH_EXCEEDED, index, 0, f"{pdo.size} B")
         self._rebuild_maps()
+
+    def _check_mappable(self, index: int, sub: int, word: int, rpdo: bool) -> None:
+        m = MapEntry.decode(word)
+        if word == 0 or m.is_dummy:
+            return  # an entry cleared, or a dummy (a gap in the frame)
+        e = self.od.entry(m.index, m.subindex) if (m.index, m.subindex) in self.od else None
+        ok = e is not None and e.pdo_mappable
+        if e is not None and ok:
+            ok = e.access in ((Access.RW, Access.WO) if rpdo else (Access.RW, Access.RO))
+        if not ok:
+            raise SdoAbortError(
+                AbortCode.CANNOT_MAP, index, sub, f"0x{m.index:04X}:{m.subindex:02X}"
+            )
+
+    def _read_statusword(self, entry: Entry) -> None:
+        """0x6041 now: the state as it is (a fault signalled a moment ago included); the
+        SYNC-computed flags only while the drive is in a torque state."""
+        flags = self._flags if self.state in TORQUE_STATES else self._flags & _REMOTE
+        entry.value = (self._status_base | flags) & 0xFFFF
+
+    def _read_axis(self, entry: Entry) -> None:
+        """0x6064 / 0x606C now: the axis as the plant has it at this moment (the group's
+        :attr:`sample_axis`), not as it was at the last SYNC."""
+        if self.sample_axis is None:
+            return
+        q, qdot = self.sample_axis()
+        self._e_pos.value = self.units.position_counts(q)
+        vel = round(qdot * self._counts_per_m)
+        self._e_vel.value = max(-_I32, min(_I32 - 1, vel))
+
+    def _read_torque(self, entry: Entry) -> None:
+        entry.value = self.units.torque_permille(self._applied_torque)
 
     def _on_mode_write(self, entry: Entry, value: int) -> None:
         if value not in (0, int(Mode.CST)):
@@ -280,21 +415,12 @@ class EmulatedDrive:
         self._stored = {}  # the defaults come back at the next reset (CiA 301)
 
     def _on_emcy_cob_write(self, entry: Entry, value: int) -> None:
-        old = self._emcy_cob_word
-        if value & (1 << 29) or value & 0x1FFFF800:
-            raise SdoAbortError(
-                AbortCode.VALUE_RANGE, 0x1014, 0, f"0x{value:08X}: 11-bit CAN-IDs only"
-            )
-        can_id = value & 0x7FF
-        if not value & (1 << 31) and co.is_restricted_id(can_id):
-            raise SdoAbortError(
-                AbortCode.VALUE_RANGE, 0x1014, 0, f"CAN-ID 0x{can_id:03X} is restricted"
-            )
-        if not old & (1 << 31) and not value & (1 << 31) and can_id != old & 0x7FF:
-            raise SdoAbortError(
-                AbortCode.VALUE_RANGE, 0x1014, 0, "the CAN-ID changes only while bit 31 is set"
-            )
+        why = co.cob_id_write_error(self._emcy_cob_word, value)
+        if why is not None:
+            raise SdoAbortError(AbortCode.VALUE_RANGE, 0x1014, 0, why)
         self._emcy_cob_word = value
+        if self.on_cob_change is not None:
+            self.on_cob_change(self)
 
     def _on_consumer_write(self, entry: Entry, value: int) -> None:
         node, ms = (value >> 16) & 0xFF, value & 0xFFFF
@@ -519,6 +645,8 @@ class EmulatedDrive:
                 self._reset(node=False)
         if command in (co.NmtCommand.RESET_NODE, co.NmtCommand.RESET_COMMUNICATION):
             out.append((co.heartbeat_id(self.node), co.encode_heartbeat(co.NmtState.BOOTUP)))
+        if self.nmt is _OPERATIONAL and before is not _OPERATIONAL:
+            self._reset_triggers()  # TPDO schedules start afresh in OPERATIONAL (CiA 301)
         return out
 
     def on_sdo(self, data: bytes) -> list[Frame]:
@@ -532,6 +660,19 @@ class EmulatedDrive:
         if self._outbox:  # e.g. the EMCY 0x0000 of a fault reset written by SDO
             out += self._outbox
             self._outbox = []
+        if self._event_tpdos and self.nmt is _OPERATIONAL:
+            out += self._changed_event_tpdos()
+        return out
+
+    def _changed_event_tpdos(self) -> list[Frame]:
+        """The event-driven TPDOs (254/255) whose content an SDO write just changed (a
+        controlword written by SDO changes the statusword), inhibit time permitting."""
+        self._read_statusword(self._e_status)
+        out = []
+        for cob, pdo, entries, trigger in self._event_tpdos:
+            payload = pdo.encode(*[e.value for e in entries])
+            if trigger.on_event(self.t, payload):
+                out.append((cob, payload))
         return out
 
     def on_rpdo(self, data: bytes) -> list[Frame]:
@@ -560,8 +701,8 @@ class EmulatedDrive:
     def check_rpdo_timeout(self, t: float) -> list[Frame]:
         """RPDO event timer 0x1400:5 (ms) in emulated time; 0 disables it."""
         timer_ms = self._e_rpdo_timer.value
-        if timer_ms == 0 or self.nmt is not _OPERATIONAL:
-            return []
+        if timer_ms == 0 or self.nmt is not _OPERATIONAL or self.rpdo_cob is None:
+            return []  # (an invalid RPDO is not expected)
         if self.state is not _OP_ENABLED:
             return []
         if t - self._last_rpdo_time > timer_ms * 1e-3 + 1e-12:
@@ -603,7 +744,7 @@ class EmulatedDrive:
         last = self._last_counts
         if last is not None:
             # the drive's own velocity estimate: encoder difference over the period
-            dt = self._e_period.value * 1e-6
+            dt = self._e_period.value * 1e-6 or self._period  # 0x1006 = 0: no SYNC period
             diff = ((counts - last + _I32) % _U32) - _I32
             self._velocity_counts = round(diff / dt)
         self._last_counts = counts
@@ -656,10 +797,21 @@ class EmulatedDrive:
         tq = round(self._applied_torque / self._rated * 1e3)
         self._e_torque.value = -32768 if tq < -32768 else (32767 if tq > 32767 else tq)
         plan = self._tpdo_plan
+        if plan is None:  # a TPDO that does not go out on every SYNC: its trigger decides
+            return self._triggered_tpdos()
         if len(plan) == 1:
             cob, pdo, entries = plan[0]
             return [(cob, pdo.encode(*[e.value for e in entries]))]
         return [(cob, pdo.encode(*[e.value for e in entries])) for cob, pdo, entries in plan]
+
+    def _triggered_tpdos(self) -> list[Frame]:
+        t, counter = self.t, self.sync_counter
+        out = []
+        for cob, pdo, entries, trigger in self._tpdo_triggered:
+            payload = pdo.encode(*[e.value for e in entries])
+            if trigger.on_sync(counter, t, payload):
+                out.append((cob, payload))
+        return out
 
     # -- outputs for the plant -------------------------------------------------------
     @property

@@ -29,6 +29,7 @@ import signal
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import can
 import numpy as np
@@ -59,6 +60,9 @@ class SensorFault:
     t: float
 
 
+_UNKNOWN: tuple[None, Any] = (None, None)
+
+
 class Route(enum.Enum):
     """What a received frame is to the drive group (one entry of the dispatch table)."""
 
@@ -66,6 +70,7 @@ class Route(enum.Enum):
     NMT = "nmt"  # module control, to the targeted drives of the bus
     ECHO = "echo"  # a frame this process sent, heard back on multicast
     RPDO = "rpdo"  # RPDO1 of one drive: latched until the next SYNC
+    RPDO_SHARED = "rpdo_shared"  # one frame several drives' RPDO1s listen to (dummy gaps)
     SDO = "sdo"  # SDO request to one drive
     MASTER_HEARTBEAT = "master_heartbeat"  # consumed by the loop's supervision
 
@@ -149,7 +154,14 @@ class DriveGroup:
         self._all_drives = [(d, self.axis_of[n]) for n, d in self.drives.items()]
         self._torques = np.zeros(plant.n_axes)
         self._brake = np.zeros(plant.n_axes, dtype=bool)
+        self._nodes = nodes
         self._routes = self._dispatch_table(nodes)
+        # set when a COB-ID changed (0x1400:1, 0x18xx:1, 0x1014): the I/O edge renews
+        # its kernel receive filters
+        self.routes_changed = False
+        for n, d in self.drives.items():
+            d.on_cob_change = self._cob_changed
+            d.sample_axis = self._axis_sampler(self.axis_of[n])
         # heartbeat production (wall clock, driven by the I/O edge): when each node's next
         # heartbeat is due; a node whose 0x1017 changed (or that reset) is rescheduled
         # at the next call of :meth:`heartbeats`, 0 disabling it (CiA 301)
@@ -165,14 +177,15 @@ class DriveGroup:
             for g in self.bus_nodes
         ]
 
-    def _dispatch_table(
-        self, nodes: Sequence[int]
-    ) -> dict[tuple[int, int], tuple[Route, EmulatedDrive | None]]:
-        """(bus, COB-ID) -> (what the frame is, the drive that consumes it), built once.
+    def _dispatch_table(self, nodes: Sequence[int]) -> dict[tuple[int, int], tuple[Route, Any]]:
+        """(bus, COB-ID) -> (what the frame is, the drive(s) that consume it), built at
+        start-up and again whenever a drive's COB-IDs change (docs/design.md §1.2).
 
-        SYNC and NMT come first, then the COB-IDs this process produces itself (heard back
-        on multicast: echoes, never "unknown"), then each drive's RPDO1 and SDO request
-        on its own bus, then the master's heartbeat. Anything else is unknown.
+        SYNC and NMT come first, then each drive's RPDO1 on its configured COB-ID while
+        it is valid (one drive, or a tuple of them sharing the frame) and its SDO request,
+        then the COB-IDs this process produces itself (its valid TPDOs and EMCY, SDO
+        answers, heartbeats: heard back on multicast they are echoes, never "unknown"),
+        then the master's heartbeat. Anything else is unknown.
         """
         if self.master_node in nodes:
             raise ValueError(
@@ -180,19 +193,47 @@ class DriveGroup:
             )
         own = set()
         for n in nodes:
-            own |= {co.emcy_id(n), co.sdo_tx_id(n), co.heartbeat_id(n)}
-            own |= {co.tpdo_id(i, n) for i in (1, 2, 3, 4)}
-        table: dict[tuple[int, int], tuple[Route, EmulatedDrive | None]] = {}
+            _rpdo, tpdos, emcy = self.drives[n].cob_ids()
+            own |= {co.sdo_tx_id(n), co.heartbeat_id(n), *tpdos}
+            if emcy is not None:
+                own.add(emcy)
+        table: dict[tuple[int, int], tuple[Route, Any]] = {}
+        counting: list[list[EmulatedDrive]] = []
         for b, bus_nodes in enumerate(self.bus_nodes):
             table[(b, co.SYNC_ID)] = (Route.SYNC, None)
             table[(b, co.NMT_ID)] = (Route.NMT, None)
+            rpdo_of: dict[int, list[EmulatedDrive]] = {}
+            for n in bus_nodes:
+                d = self.drives[n]
+                if d.rpdo_cob is not None:
+                    rpdo_of.setdefault(d.rpdo_cob, []).append(d)
+                table.setdefault((b, co.sdo_rx_id(n)), (Route.SDO, d))
+            for cob, ds in rpdo_of.items():
+                route = (Route.RPDO, ds[0]) if len(ds) == 1 else (Route.RPDO_SHARED, tuple(ds))
+                table.setdefault((b, cob), route)
             for cob in own:
                 table.setdefault((b, cob), (Route.ECHO, None))
-            for n in bus_nodes:
-                table.setdefault((b, co.rpdo_id(1, n)), (Route.RPDO, self.drives[n]))
-                table.setdefault((b, co.sdo_rx_id(n)), (Route.SDO, self.drives[n]))
             table.setdefault((b, co.heartbeat_id(self.master_node)), (Route.MASTER_HEARTBEAT, None))
+            counting.append([self.drives[n] for n in bus_nodes if self.drives[n].uses_sync_counter])
+        # per bus the drives whose TPDO schedule needs the SYNC counter (usually none)
+        self._counting = counting
         return table
+
+    def _cob_changed(self, drive: EmulatedDrive) -> None:
+        self._routes = self._dispatch_table(self._nodes)
+        self.routes_changed = True
+
+    def _axis_sampler(self, axis: int) -> Callable[[], tuple[float, float]]:
+        """(q, qdot) of ``axis`` now: this cycle's sample until the plant steps, then the
+        plant as it is (an SDO read of 0x6064/0x606C between SYNCs)."""
+
+        def sample() -> tuple[float, float]:
+            if self._sample is not None:
+                return self._sample[0][axis], self._sample[1][axis]
+            s = self.plant.measure()
+            return float(s.q[axis]), float(s.qdot[axis])
+
+        return sample
 
     @property
     def t(self) -> float:
@@ -233,7 +274,8 @@ class DriveGroup:
         """Kernel receive filters for a bus: only the COB-IDs its drives consume."""
         ids = {co.NMT_ID, co.SYNC_ID, co.heartbeat_id(self.master_node)}
         for n in self.bus_nodes[bus_index]:
-            ids |= {co.rpdo_id(1, n), co.sdo_rx_id(n)}
+            rpdo = self.drives[n].rpdo_cob
+            ids |= {co.sdo_rx_id(n)} if rpdo is None else {rpdo, co.sdo_rx_id(n)}
         return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(ids)]
 
     def handle(self, bus_index: int, can_id: int, data: bytes) -> list[Frame]:
@@ -250,22 +292,24 @@ class DriveGroup:
         frames to send on ``bus_index`` in answer)."""
         if self.step_due:  # the edge did not step after the send: step before anything else
             self.step_pending()
-        route, drive = self._routes.get((bus_index, can_id), (None, None))
+        route, drive = self._routes.get((bus_index, can_id), _UNKNOWN)
         if route is Route.SYNC:
-            return route, self._on_sync(bus_index)
+            return route, self._on_sync(bus_index, data)
         if route is Route.RPDO:
-            assert drive is not None
-            if can_id == drive.rpdo_cob:  # 0x1400:1 may have moved it
-                return route, drive.on_rpdo(data)
-        elif route is Route.SDO:
-            assert drive is not None
+            return route, drive.on_rpdo(data)
+        if route is Route.SDO:
             return route, drive.on_sdo(data)
-        elif route is Route.NMT:
+        if route is Route.RPDO_SHARED:
+            shared: list[Frame] = []
+            for d in drive:
+                shared += d.on_rpdo(data)
+            return route, shared
+        if route is Route.NMT:
             return route, self._on_nmt(bus_index, data)
-        elif route is Route.ECHO:
+        if route is Route.ECHO:
             self.counters.echo_frames += 1
             return route, []
-        elif route is Route.MASTER_HEARTBEAT:
+        if route is Route.MASTER_HEARTBEAT:
             return route, []
         self.counters.unknown_frames += 1
         self.counters.unknown_ids[can_id] = self.counters.unknown_ids.get(can_id, 0) + 1
@@ -284,7 +328,7 @@ class DriveGroup:
             self.ever_operational = True
         return out
 
-    def _on_sync(self, bus_index: int) -> list[Frame]:
+    def _on_sync(self, bus_index: int, data: bytes = b"") -> list[Frame]:
         """SYNC_k on one bus: the synchronous cycle, top to bottom (docs/design.md §1.4).
 
         RPDOs received since SYNC_{k−1} are latched in each drive (:meth:`dispatch`);
@@ -317,6 +361,9 @@ class DriveGroup:
             truth = self._truth = self.plant.truth()
             self.truth_log.append(t, truth.q, truth.pose)
         q, qdot = self._sample
+        if data and self._counting[bus_index]:  # a TPDO waits for its SYNC start value
+            for d in self._counting[bus_index]:
+                d.sync_counter = data[0]
         out: list[Frame] = []
         for d, a in self._bus_drives[bus_index]:  # 3.
             out += d.on_sync(t, q[a], qdot[a])
@@ -509,6 +556,13 @@ class EmulatorLoop:
     def request_stop(self, *_: object) -> None:
         self._stop = True
 
+    def _renew_filters(self) -> None:
+        """The kernel receive filters of the buses that have them (SocketCAN), renewed
+        from the group's current COB-IDs."""
+        for b, bus in enumerate(self.buses):
+            if getattr(bus, "filters", None):
+                bus.set_filters(self.group.filters(b))  # type: ignore[arg-type]
+
     def _send(self, bus_index: int, frames: Sequence[Frame]) -> None:
         """``frames`` on one bus, as one burst."""
         port = self.ports[bus_index]
@@ -573,6 +627,9 @@ class EmulatorLoop:
                         port.send(can_id_out, data_out)
                 port.flush()
             g.step_pending()  # every TPDO of this wake-up is out: the plant overlaps the master
+            if g.routes_changed:  # a COB-ID moved: the kernel must let the new one through
+                g.routes_changed = False
+                self._renew_filters()
             if spin > 0 and time.monotonic() > sync_due + spin:
                 sync_due = float("inf")  # late: sleep until it comes (the watchdog judges)
             now = time.monotonic()

@@ -276,6 +276,26 @@ def is_restricted_id(can_id: int) -> bool:
     return any(lo <= can_id <= hi for lo, hi in _RESTRICTED_IDS)
 
 
+COB_INVALID = 1 << 31  # bit 31 of a COB-ID word (EMCY, PDO): the object does not exist
+
+
+def cob_id_write_error(old: int, new: int) -> str | None:
+    """Why CiA 301 refuses the COB-ID word ``new`` over ``old`` (0x1014, 0x14xx:1,
+    0x18xx:1), or None if it may be written: bits 11..29 must be 0 (11-bit CAN-IDs), a
+    valid word must not use a restricted CAN-ID, and the CAN-ID changes only while the
+    object is invalid (bit 31 set before, or in, the write)."""
+    if new & 0x3FFFF800:
+        return f"0x{new:08X}: 11-bit CAN-IDs only"
+    if new & COB_INVALID:
+        return None
+    can_id = new & 0x7FF
+    if is_restricted_id(can_id):
+        return f"CAN-ID 0x{can_id:03X} is restricted"
+    if not old & COB_INVALID and can_id != old & 0x7FF:
+        return "the CAN-ID changes only while bit 31 is set"
+    return None
+
+
 @dataclass(frozen=True)
 class Emcy:
     code: int

@@ -9,6 +9,7 @@ from protocols.pdo import MapEntry, PdoMap
 
 U8, U16, U32 = DataType.UNSIGNED8, DataType.UNSIGNED16, DataType.UNSIGNED32
 I8, I16, I32 = DataType.INTEGER8, DataType.INTEGER16, DataType.INTEGER32
+STRING = DataType.VISIBLE_STRING
 
 CONTROLWORD = (0x6040, 0)
 STATUSWORD = (0x6041, 0)
@@ -46,6 +47,13 @@ ERROR_HISTORY_DEPTH = 8  # 0x1003 keeps the newest 8 errors
 SAVE_SIGNATURE = 0x65766173  # "save" (0x1010), little-endian ASCII
 LOAD_SIGNATURE = 0x64616F6C  # "load" (0x1011)
 HEARTBEAT_CONSUMERS = 2  # 0x1016 entries
+# 0x1018:1: CiA assigns vendor ids to its members; this emulator belongs to no vendor, so
+# it reports 0, which CiA never assigns (docs/design.md §1.1): no tool mistakes it for a
+# real manufacturer's drive
+VENDOR_ID = 0x00000000
+DEVICE_NAME = "pkm-hil emulated CiA 402 drive"  # 0x1008
+HARDWARE_VERSION = "emulated"  # 0x1009
+SOFTWARE_VERSION = "pkm-hil 0.1.0"  # 0x100A, the package version of pyproject.toml
 
 
 def default_maps(fd: bool = True) -> tuple[PdoMap, list[PdoMap]]:
@@ -88,6 +96,7 @@ def build_drive_od(
     )
     od.add_var(0x1006, "Communication cycle period", U32, default=period_us)
     od.add_var(0x1007, "Synchronous window length", U32, default=0)
+    _add_identity_strings_and_sync_counter(od)
     for index, name in ((0x1010, "Store parameters"), (0x1011, "Restore default parameters")):
         _record(
             od,
@@ -128,7 +137,7 @@ def build_drive_od(
         "Identity object",
         [
             Entry(0x1018, 0, "Highest sub-index supported", U8, Access.CONST, 4),
-            Entry(0x1018, 1, "Vendor-ID", U32, Access.RO, 0x00000000),
+            Entry(0x1018, 1, "Vendor-ID", U32, Access.RO, VENDOR_ID),
             Entry(0x1018, 2, "Product code", U32, Access.RO, 0x00000402),
             Entry(0x1018, 3, "Revision number", U32, Access.RO, 0x00010000),
             Entry(0x1018, 4, "Serial number", U32, Access.RO, node),
@@ -153,9 +162,12 @@ def build_drive_od(
             0x1800 + n,
             f"TPDO{n + 1} communication parameter",
             [
-                Entry(0x1800 + n, 0, "Highest sub-index supported", U8, Access.CONST, 2),
+                Entry(0x1800 + n, 0, "Highest sub-index supported", U8, Access.CONST, 6),
                 Entry(0x1800 + n, 1, "COB-ID used by TPDO", U32, Access.RW, tpdo_id(n + 1, node)),
                 Entry(0x1800 + n, 2, "Transmission type", U8, Access.RW, 1),
+                Entry(0x1800 + n, 3, "Inhibit time", U16, Access.RW, 0),  # 100 µs units
+                Entry(0x1800 + n, 5, "Event timer", U16, Access.RW, 0),  # ms, 0 = off
+                Entry(0x1800 + n, 6, "SYNC start value", U8, Access.RW, 0),  # 0 = not used
             ],
         )
         _mapping(od, 0x1A00 + n, f"TPDO{n + 1} mapping parameter", mapping)
@@ -190,8 +202,21 @@ def build_drive_od(
     return od
 
 
+def _add_identity_strings_and_sync_counter(od: ObjectDictionary) -> None:
+    """0x1008..0x100A (read by segmented SDO upload) and 0x1019 (docs/design.md §1.1)."""
+    for index, name, text in (
+        (0x1008, "Manufacturer device name", DEVICE_NAME),
+        (0x1009, "Manufacturer hardware version", HARDWARE_VERSION),
+        (0x100A, "Manufacturer software version", SOFTWARE_VERSION),
+    ):
+        od.add(Entry(index, 0, name, STRING, Access.CONST, text=text), object_name=name)
+    # 0 = SYNC without counter; 2..240 the counter's overflow value (checked by the drive)
+    od.add_var(0x1019, "Synchronous counter overflow value", U8, default=0)
+
+
 def _mapping(od: ObjectDictionary, index: int, name: str, entries: tuple[MapEntry, ...]) -> None:
-    subs = [Entry(index, 0, "Number of mapped objects", U8, Access.RW, len(entries), 0, 8)]
+    # sub 0 > 8 is refused by the drive's mapping procedure (0x06040042), not by a range
+    subs = [Entry(index, 0, "Number of mapped objects", U8, Access.RW, len(entries))]
     for i in range(8):
         word = entries[i].encode() if i < len(entries) else 0
         subs.append(Entry(index, i + 1, f"Mapped object {i + 1}", U32, Access.RW, word))

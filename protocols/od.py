@@ -24,6 +24,7 @@ class DataType(IntEnum):
     UNSIGNED8 = 0x0005
     UNSIGNED16 = 0x0006
     UNSIGNED32 = 0x0007
+    VISIBLE_STRING = 0x0009  # read-only text (0x1008..0x100A): served by segmented upload
 
 
 _FORMATS: dict[DataType, str] = {
@@ -38,6 +39,9 @@ _FORMATS: dict[DataType, str] = {
 
 
 def type_size(dtype: DataType) -> int:
+    """Bytes of a value of a fixed-size type (0 for a string: its length is its own)."""
+    if dtype is DataType.VISIBLE_STRING:
+        return 0
     return struct.calcsize(_FORMATS[dtype])
 
 
@@ -51,6 +55,8 @@ def type_bounds(dtype: DataType) -> tuple[int, int]:
         return -(1 << (bits - 1)), (1 << (bits - 1)) - 1
     if dtype is DataType.BOOLEAN:
         return 0, 1
+    if dtype is DataType.VISIBLE_STRING:
+        return 0, 0
     return 0, (1 << bits) - 1
 
 
@@ -118,6 +124,7 @@ class Entry:
     low: int | None = None
     high: int | None = None
     pdo_mappable: bool = False
+    text: str = ""  # the content of a VISIBLE_STRING entry (its ``value`` stays 0)
     value: int = field(init=False)
     type_range: tuple[int, int] = field(init=False, repr=False)
 
@@ -132,6 +139,7 @@ class Entry:
 
 
 WriteHook = Callable[[Entry, int], None]
+ReadHook = Callable[[Entry], None]
 
 
 class ObjectDictionary:
@@ -139,6 +147,9 @@ class ObjectDictionary:
 
     ``on_write`` hooks run after a successful write (for example to rebuild a PDO map);
     a hook may raise :class:`SdoAbortError` to refuse the value, which is then rolled back.
+    ``on_read`` hooks run before an SDO read of an index and refresh the entry from the
+    device's current state (docs/design.md §1.1): the device's own hot path never pays
+    for them, only the SDO server does.
     """
 
     def __init__(self, name: str = "device") -> None:
@@ -146,6 +157,7 @@ class ObjectDictionary:
         self._entries: dict[tuple[int, int], Entry] = {}
         self._object_names: dict[int, str] = {}
         self._hooks: dict[int, list[WriteHook]] = {}
+        self._read_hooks: dict[int, ReadHook] = {}
 
     def add(self, entry: Entry, object_name: str | None = None) -> Entry:
         key = (entry.index, entry.subindex)
@@ -161,6 +173,10 @@ class ObjectDictionary:
 
     def on_write(self, index: int, hook: WriteHook) -> None:
         self._hooks.setdefault(index, []).append(hook)
+
+    def on_read(self, index: int, hook: ReadHook) -> None:
+        """``hook(entry)`` refreshes an entry of ``index`` before each SDO read of it."""
+        self._read_hooks[index] = hook
 
     def __contains__(self, key: tuple[int, int]) -> bool:
         return key in self._entries
@@ -235,12 +251,22 @@ class ObjectDictionary:
         e = self.entry(index, subindex)
         if e.access is Access.WO:
             raise SdoAbortError(AbortCode.WRITE_ONLY, index, subindex)
+        hook = self._read_hooks.get(index)
+        if hook is not None:
+            hook(e)
+        if e.dtype is DataType.VISIBLE_STRING:
+            return e.text.encode("ascii")
         return pack_value(e.dtype, e.value)
 
-    def write_bytes(self, index: int, subindex: int, data: bytes) -> None:
+    def writable(self, index: int, subindex: int) -> Entry:
+        """The entry, if an SDO client may write it (else the abort a write would get)."""
         e = self.entry(index, subindex)
         if e.access in (Access.RO, Access.CONST):
             raise SdoAbortError(AbortCode.READ_ONLY, index, subindex)
+        return e
+
+    def write_bytes(self, index: int, subindex: int, data: bytes) -> None:
+        e = self.writable(index, subindex)
         size = type_size(e.dtype)
         if len(data) != size:
             raise SdoAbortError(
@@ -326,7 +352,9 @@ def _eds_var(section: str, e: Entry, name: str) -> list[str]:
         "ObjectType=0x7",
         f"DataType=0x{int(e.dtype):04X}",
         f"AccessType={_ACCESS_EDS[e.access]}",
-        f"DefaultValue=0x{e.default & 0xFFFFFFFF:X}"
+        f"DefaultValue={e.text}"
+        if e.dtype is DataType.VISIBLE_STRING
+        else f"DefaultValue=0x{e.default & 0xFFFFFFFF:X}"
         if e.default >= 0
         else f"DefaultValue={e.default}",
         f"PDOMapping={1 if e.pdo_mappable else 0}",

@@ -18,6 +18,14 @@ COUNTS_PER_REV = 1 << 20
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 
 
+def fd_length(n: int) -> int:
+    """The smallest valid CAN FD data length that holds ``n`` bytes (n <= 64)."""
+    for length in FD_LENGTHS:
+        if length >= n:
+            return length
+    raise ValueError(f"{n} bytes do not fit one CAN FD frame (64 at most)")
+
+
 def torque_from_permille(permille: Any, rated_torque: Any) -> Any:
     """N·m from a torque object (0x6071, 0x6077, 0x6072) in per mille of ``rated_torque``."""
     return permille * 1e-3 * rated_torque

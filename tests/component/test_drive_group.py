@@ -237,19 +237,29 @@ def test_rpdo_timeout_raises_emcy_8250_and_faults_per_0x6007() -> None:
 
 def test_mapping_write_rebuilds_the_pdo_and_refuses_unmappable_objects() -> None:
     g = make_group()
-    abort = sdo.decode_response(sdo_write(g, 1, 0x1A00, 0, DataType.UNSIGNED8, 0))
-    assert abort.kind is sdo.SdoKind.DOWNLOAD_ACK
-    sdo_write(g, 1, 0x1A00, 1, DataType.UNSIGNED32, 0x60410010)
-    sdo_write(g, 1, 0x1A00, 2, DataType.UNSIGNED32, 0x60770010)
-    assert (
-        sdo.decode_response(sdo_write(g, 1, 0x1A00, 0, DataType.UNSIGNED8, 2)).kind
-        is sdo.SdoKind.DOWNLOAD_ACK
-    )
+
+    def code(index: int, sub: int, dtype: DataType, value: int) -> int:
+        return sdo.decode_response(sdo_write(g, 1, index, sub, dtype, value)).abort_code
+
+    # the CiA 301 procedure: invalidate, sub 0 := 0, the entries, sub 0 := n, validate
+    assert code(0x1A00, 0, DataType.UNSIGNED8, 0) == AbortCode.UNSUPPORTED_ACCESS  # valid
+    assert code(0x1800, 1, DataType.UNSIGNED32, 0x80000181) == 0
+    assert code(0x1A00, 0, DataType.UNSIGNED8, 0) == 0
+    assert code(0x1A00, 1, DataType.UNSIGNED32, 0x60410010) == 0
+    assert code(0x1A00, 2, DataType.UNSIGNED32, 0x60770010) == 0
+    assert code(0x1A00, 0, DataType.UNSIGNED8, 2) == 0
+    assert code(0x1A00, 1, DataType.UNSIGNED32, 0x60640020) == AbortCode.UNSUPPORTED_ACCESS
+    assert code(0x1800, 1, DataType.UNSIGNED32, 0x00000181) == 0
     assert g.drives[1].tpdo_maps[0].size == 4
-    sdo_write(g, 1, 0x1A00, 0, DataType.UNSIGNED8, 0)
-    sdo_write(g, 1, 0x1A00, 1, DataType.UNSIGNED32, 0x10000020)  # device type: not mappable
-    bad = sdo.decode_response(sdo_write(g, 1, 0x1A00, 0, DataType.UNSIGNED8, 1))
-    assert bad.kind is sdo.SdoKind.ABORT and bad.abort_code == AbortCode.CANNOT_MAP
+    assert code(0x1800, 1, DataType.UNSIGNED32, 0x80000181) == 0
+    assert code(0x1A00, 0, DataType.UNSIGNED8, 0) == 0
+    # the device type is not mappable, the statusword not into an RPDO
+    assert code(0x1A00, 1, DataType.UNSIGNED32, 0x10000020) == AbortCode.CANNOT_MAP
+    assert code(0x1800, 1, DataType.UNSIGNED32, 0x00000181) == AbortCode.VALUE_RANGE  # empty
+    assert code(0x1400, 1, DataType.UNSIGNED32, 0x80000201) == 0
+    assert code(0x1600, 0, DataType.UNSIGNED8, 0) == 0
+    assert code(0x1600, 1, DataType.UNSIGNED32, 0x60410010) == AbortCode.CANNOT_MAP
+    assert g.drives[1].od.get(0x1A00, 1) == 0x60410010  # the refused write left it
     assert g.drives[1].od.get(0x1A00, 0) == 0
 
 

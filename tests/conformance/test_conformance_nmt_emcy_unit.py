@@ -74,6 +74,7 @@ WRITTEN = [
     (0x1017, 0, U16, 250),
     (0x1016, 1, U32, (127 << 16) | 300),
     (0x1400, 5, U16, 40),
+    (0x1800, 1, U32, 0x80000181),  # TPDO1 invalid: its mapping may change (CiA 301)
     (0x1A00, 0, U8, 2),  # the TPDO carries 2 objects instead of 4
     (0x6072, 0, U16, 500),
     (0x605A, 0, I16, 1),

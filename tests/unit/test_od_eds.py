@@ -14,7 +14,7 @@ import pytest
 from canopen.objectdictionary import datatypes as dt
 
 from protocols.drive_od import build_drive_od, default_maps
-from protocols.od import Access, ObjectDictionary, pack_value
+from protocols.od import Access, DataType, ObjectDictionary, pack_value
 
 
 def import_eds(od: ObjectDictionary, tmp_path: Path, node: int) -> canopen.ObjectDictionary:
@@ -143,6 +143,10 @@ def test_every_entry_survives_the_round_trip(tmp_path: Path, fd: bool) -> None:
         assert v.name == e.name
         assert v.data_type == int(e.dtype)
         assert v.access_type == {Access.RO: "ro", Access.RW: "rw", Access.CONST: "const"}[e.access]
+        if e.dtype is DataType.VISIBLE_STRING:  # 0x1008..0x100A: the text is the default
+            assert v.default == e.text != ""
+            assert v.encode_raw(e.text) == e.text.encode("ascii")
+            continue
         assert v.default == e.default
         assert (v.min, v.max) == (e.low, e.high)
         assert v.pdo_mappable == e.pdo_mappable
