@@ -123,7 +123,7 @@ class PdoMap:
         if len(data) != self.frame_size:
             if len(data) == self.size:
                 return self._mapped.unpack(data)
-            raise PdoLengthError(self.frame_size, len(data))
+            raise PdoLengthError(self.size, len(data))
         return self._struct.unpack(data)
 
     @classmethod
