@@ -137,7 +137,6 @@ def test_segmented_sdo_strings_identity_and_current_statusword(drive: dict[str, 
         node.sdo.download(0x1006, 0, b"\x01\x02", force_segment=True)  # 2 bytes to a U32
     assert info.value.code == 0x06070010
     with pytest.raises(SdoAbortedError) as info:
-        with node.sdo.open(0x1008, 0, "rb", block_transfer=True) as f:
-            f.read()
+        node.sdo.open(0x1008, 0, "rb", block_transfer=True)
     assert info.value.code == 0x05040001  # block transfer is not served
     assert node.sdo[0x1008].raw == DEVICE_NAME  # the server is ready again at once
