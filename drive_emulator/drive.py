@@ -44,6 +44,7 @@ from protocols.drive_od import (
     ERROR_HISTORY_DEPTH,
     LOAD_SIGNATURE,
     SAVE_SIGNATURE,
+    STORE_AREAS,
     build_drive_od,
     map_from_od,
 )
@@ -401,9 +402,10 @@ class EmulatedDrive:
                 AbortCode.DATA_STORE, 0x1010, entry.subindex, f"0x{value:08X} is not 'save'"
             )
         entry.value = 1
-        self._stored = self.od.parameters()
-        for key in ((0x1010, 1), (0x1011, 1)):
-            self._stored.pop(key, None)
+        low, high = STORE_AREAS[entry.subindex]
+        for key, value in self.od.parameters().items():
+            if low <= key[0] <= high and key[0] not in (0x1010, 0x1011):
+                self._stored[key] = value
         log.info("node %d: %d parameters stored", self.node, len(self._stored))
 
     def _on_restore_write(self, entry: Entry, value: int) -> None:
@@ -412,7 +414,8 @@ class EmulatedDrive:
                 AbortCode.DATA_STORE, 0x1011, entry.subindex, f"0x{value:08X} is not 'load'"
             )
         entry.value = 1
-        self._stored = {}  # the defaults come back at the next reset (CiA 301)
+        low, high = STORE_AREAS[entry.subindex]  # the defaults come back at the next reset
+        self._stored = {k: v for k, v in self._stored.items() if not low <= k[0] <= high}
 
     def _on_emcy_cob_write(self, entry: Entry, value: int) -> None:
         why = co.cob_id_write_error(self._emcy_cob_word, value)

@@ -45,6 +45,9 @@ DEVICE_TYPE_CST_SERVO = 0x00020192
 SUPPORTED_MODES_CST = 1 << 9
 ERROR_HISTORY_DEPTH = 8  # 0x1003 keeps the newest 8 errors
 SAVE_SIGNATURE = 0x65766173  # "save" (0x1010), little-endian ASCII
+# 0x1010 / 0x1011 sub -> the indices it stores / restores (CiA 301): all, communication,
+# application parameters
+STORE_AREAS = {1: (0x0000, 0xFFFF), 2: (0x1000, 0x1FFF), 3: (0x6000, 0x9FFF)}
 LOAD_SIGNATURE = 0x64616F6C  # "load" (0x1011)
 HEARTBEAT_CONSUMERS = 2  # 0x1016 entries
 # 0x1018:1: CiA assigns vendor ids to its members; this emulator belongs to no vendor, so
@@ -102,10 +105,11 @@ def build_drive_od(
             od,
             index,
             name,
-            [
-                Entry(index, 0, "Highest sub-index supported", U8, Access.CONST, 1),
-                # reads 1: the drive stores (restores) on command only
-                Entry(index, 1, "All parameters", U32, Access.RW, 1),
+            [Entry(index, 0, "Highest sub-index supported", U8, Access.CONST, 3)]
+            # each reads 1: the drive stores (restores) on command only
+            + [
+                Entry(index, sub, f"{what} parameters", U32, Access.RW, 1)
+                for sub, what in ((1, "All"), (2, "Communication"), (3, "Application"))
             ],
         )
     od.add_var(0x1014, "COB-ID EMCY", U32, default=emcy_id(node))

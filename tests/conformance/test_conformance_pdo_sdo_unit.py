@@ -296,3 +296,21 @@ def test_sdo_reads_show_the_current_state_not_the_last_sync() -> None:
     assert [co.decode_emcy(x).code for c, x in out if c == 0x81] == [0x8100]
     assert sdo_read(g, 1, 0x6041, U16) & 0x4F == 0x08
     assert sdo_read(g, 1, 0x6077, I16) == 0
+
+
+def test_store_and_restore_by_area() -> None:
+    from protocols.drive_od import LOAD_SIGNATURE, SAVE_SIGNATURE
+
+    g = make_group()
+    assert sdo_write(g, 1, 0x1017, 0, U16, 40) == 0
+    assert sdo_write(g, 1, 0x6072, 0, U16, 500) == 0
+    assert sdo_write(g, 1, 0x1010, 2, U32, SAVE_SIGNATURE) == 0  # communication only
+    nmt(g, co.NmtCommand.RESET_NODE, 1)
+    max_torque = g.drives[1].od.entry(0x6072, 0).default
+    assert (g.drives[1].od.get(0x1017), g.drives[1].od.get(0x6072)) == (40, max_torque)
+    assert sdo_write(g, 1, 0x6072, 0, U16, 500) == 0
+    assert sdo_write(g, 1, 0x1010, 3, U32, SAVE_SIGNATURE) == 0  # application only
+    assert sdo_write(g, 1, 0x1011, 2, U32, LOAD_SIGNATURE) == 0  # forget communication
+    assert sdo_write(g, 1, 0x1011, 3, U32, SAVE_SIGNATURE) == 0x08000020
+    nmt(g, co.NmtCommand.RESET_NODE, 1)
+    assert (g.drives[1].od.get(0x1017), g.drives[1].od.get(0x6072)) == (100, 500)
