@@ -84,7 +84,12 @@ def sync(g: DriveGroup, counter: int | None = None) -> list[tuple[int, bytes]]:
 
 
 def test_pdo_configuration_writes_follow_the_cia301_procedure() -> None:
-    g = make_group()
+    check_config_cases(make_group())
+
+
+def check_config_cases(g: DriveGroup) -> None:
+    """CONFIG_CASES on node 1 of a group fresh from power-on or reset node, then the new
+    COB-IDs in use (also run after the fuzz, test_fuzz_unit.py)."""
     got = [sdo_write(g, 1, i, s, t, v) for i, s, t, v, _a in CONFIG_CASES]
     assert [f"0x{c:08X}" for c in got] == [f"0x{c[4]:08X}" for c in CONFIG_CASES]
     d = g.drives[1]
