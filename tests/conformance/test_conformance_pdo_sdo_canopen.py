@@ -63,8 +63,12 @@ WHILE_VALID = [
 
 
 def test_pdo_remap_by_the_standard_procedure_and_the_new_cob_ids(drive: dict[str, Any]) -> None:
-    node: canopen.BaseNode402 = drive["node"]
-    network: canopen.Network = drive["network"]
+    remap_and_check(drive["node"], drive["network"])
+
+
+def remap_and_check(node: canopen.BaseNode402, network: canopen.Network) -> None:
+    """The aborts of WHILE_VALID, then canopen's remap onto new COB-IDs and the frames
+    they carry; node 1 fresh from power-on or reset node (also after the wire fuzz)."""
     got = [abort_of(node, i, s, v) for i, s, v, _a in WHILE_VALID]
     assert [f"0x{c:08X}" for c in got] == [f"0x{a:08X}" for _i, _s, _v, a in WHILE_VALID]
     node.tpdo.read()
