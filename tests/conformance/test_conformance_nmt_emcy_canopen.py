@@ -154,7 +154,7 @@ def test_stopped_nodes_keep_their_heartbeat_which_follows_1017_at_once(
 RESET_CASES = [
     (0x1017, 0, 250, 100),
     (0x1016, 1, (127 << 16) | 400, 0),
-    (0x1800, 2, 2, 1),
+    (0x1800, 5, 30, 0),  # TPDO1 event timer (type 1 keeps it sending on every SYNC)
     (0x1400, 5, 30, 0),
     (0x605A, 0, 1, 2),
     (0x6007, 0, 3, 1),
