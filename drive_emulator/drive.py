@@ -75,6 +75,8 @@ _U32 = 1 << 32
 # RPDO objects the drive consumes itself; any other mapped object is written to the OD
 _RPDO_CW, _RPDO_TORQUE, _RPDO_OFFSET, _RPDO_OTHER = 0, 1, 2, 3
 Frame = tuple[int, bytes]
+# one TPDO as its trigger sends it: (COB-ID, map, the OD entries it carries, trigger)
+_Triggered = tuple[int, PdoMap, tuple[Entry, ...], TpdoTrigger]
 
 # decode_command depends only on the word and the previous word's fault-reset bit
 _decode_command = functools.lru_cache(maxsize=1024)(decode_command)
@@ -671,10 +673,15 @@ class EmulatedDrive:
         """The event-driven TPDOs (254/255) whose content an SDO write just changed (a
         controlword written by SDO changes the statusword), inhibit time permitting."""
         self._read_statusword(self._e_status)
+        return self._fire(self._event_tpdos, event=True)
+
+    def _fire(self, tpdos: tuple[_Triggered, ...], event: bool) -> list[Frame]:
+        """The frames of the TPDOs whose trigger says "now" at a SYNC (or an event)."""
+        t, counter = self.t, self.sync_counter
         out = []
-        for cob, pdo, entries, trigger in self._event_tpdos:
+        for cob, pdo, entries, trigger in tpdos:
             payload = pdo.encode(*[e.value for e in entries])
-            if trigger.on_event(self.t, payload):
+            if trigger.on_event(t, payload) if event else trigger.on_sync(counter, t, payload):
                 out.append((cob, payload))
         return out
 
@@ -801,20 +808,11 @@ class EmulatedDrive:
         self._e_torque.value = -32768 if tq < -32768 else (32767 if tq > 32767 else tq)
         plan = self._tpdo_plan
         if plan is None:  # a TPDO that does not go out on every SYNC: its trigger decides
-            return self._triggered_tpdos()
+            return self._fire(self._tpdo_triggered, event=False)
         if len(plan) == 1:
             cob, pdo, entries = plan[0]
             return [(cob, pdo.encode(*[e.value for e in entries]))]
         return [(cob, pdo.encode(*[e.value for e in entries])) for cob, pdo, entries in plan]
-
-    def _triggered_tpdos(self) -> list[Frame]:
-        t, counter = self.t, self.sync_counter
-        out = []
-        for cob, pdo, entries, trigger in self._tpdo_triggered:
-            payload = pdo.encode(*[e.value for e in entries])
-            if trigger.on_sync(counter, t, payload):
-                out.append((cob, payload))
-        return out
 
     # -- outputs for the plant -------------------------------------------------------
     @property

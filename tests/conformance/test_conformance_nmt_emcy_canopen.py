@@ -32,11 +32,16 @@ def drive(udp_spec: BusSpec, tmp_path: Path) -> Iterator[dict[str, Any]]:
         yield ctx
 
 
+def frames_on(network: canopen.Network, cob: int) -> queue.Queue[bytes]:
+    """Every frame on COB-ID ``cob`` from now on."""
+    q: queue.Queue[bytes] = queue.Queue()
+    network.subscribe(cob, lambda _id, data, _ts: q.put(bytes(data)))
+    return q
+
+
 def heartbeats_of(network: canopen.Network, node: int) -> queue.Queue[bytes]:
     """Every heartbeat frame of ``node`` from now on."""
-    q: queue.Queue[bytes] = queue.Queue()
-    network.subscribe(0x700 + node, lambda _id, data, _ts: q.put(bytes(data)))
-    return q
+    return frames_on(network, 0x700 + node)
 
 
 def var(node: canopen.BaseNode402, index: int, sub: int) -> Any:

@@ -25,7 +25,7 @@ from canopen.sdo.exceptions import SdoAbortedError
 
 from hil.core.bus import BusSpec
 from protocols.drive_od import DEVICE_NAME, HARDWARE_VERSION, SOFTWARE_VERSION, VENDOR_ID
-from tests.conformance.test_conformance_nmt_emcy_canopen import drain, var
+from tests.conformance.test_conformance_nmt_emcy_canopen import drain, frames_on, var
 from tests.integration.test_interop_canopen import canopen_and_drives
 
 
@@ -33,12 +33,6 @@ from tests.integration.test_interop_canopen import canopen_and_drives
 def drive(fast_spec: BusSpec, tmp_path: Path) -> Iterator[dict[str, Any]]:
     with canopen_and_drives(fast_spec, tmp_path) as ctx:
         yield ctx
-
-
-def frames_on(network: canopen.Network, cob: int) -> queue.Queue[bytes]:
-    q: queue.Queue[bytes] = queue.Queue()
-    network.subscribe(cob, lambda _id, data, _ts: q.put(bytes(data)))
-    return q
 
 
 def abort_of(node: canopen.BaseNode402, index: int, sub: int, value: int) -> int:
