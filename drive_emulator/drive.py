@@ -659,9 +659,9 @@ class EmulatedDrive:
             return []
         self.counters.sdo_requests += 1
         before = self.sdo.aborts
-        response = self.sdo.handle(data)
+        tx = co.sdo_tx_id(self.node)
+        out = [(tx, r) for r in self.sdo.respond(data)]
         self.counters.sdo_aborts += self.sdo.aborts - before
-        out = [] if response is None else [(co.sdo_tx_id(self.node), response)]
         if self._outbox:  # e.g. the EMCY 0x0000 of a fault reset written by SDO
             out += self._outbox
             self._outbox = []

@@ -21,6 +21,9 @@ from protocols.units import FD_LENGTHS
 
 KINDS = ("nmt", "sync", "emcy", "tpdo", "rpdo", "sdo", "sdo_answer", "heartbeat", "unknown")
 NMT_COMMANDS = tuple(int(c) for c in co.NmtCommand)
+# expedited and segmented upload/download, abort, block upload/download and their steps
+SDO_COMMANDS = (0x40, 0x40, 0x23, 0x27, 0x2B, 0x2F, 0x21, 0x00, 0x10, 0x60, 0x70, 0x80)
+SDO_COMMANDS += (0xA4, 0xA3, 0xA2, 0xA1, 0xC2, 0xC1, 0x81)
 # the drives' indices, so that SDO requests hit real objects half of the time
 OD_KEYS = sorted((e.index, e.subindex) for e in build_drive_od(1, 1000))
 
@@ -33,7 +36,7 @@ def _sdo(rng: random.Random) -> bytes:
     if rng.random() < 0.5:
         return _noise(rng, (8, 8, 8, 0, 4, 7, 12))
     index, sub = rng.choice(OD_KEYS)
-    cmd = rng.choice((0x40, 0x40, 0x23, 0x27, 0x2B, 0x2F, 0x21, 0x00, 0x10, 0x60, 0x70, 0x80))
+    cmd = rng.choice(SDO_COMMANDS)
     value = rng.randrange(1 << 32)
     if value == SAVE_SIGNATURE:
         value += 1

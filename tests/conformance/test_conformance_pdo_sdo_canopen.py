@@ -134,7 +134,8 @@ def test_segmented_sdo_strings_identity_and_current_statusword(drive: dict[str, 
     with pytest.raises(SdoAbortedError) as info:
         node.sdo.download(0x1006, 0, b"\x01\x02", force_segment=True)  # 2 bytes to a U32
     assert info.value.code == 0x06070010
-    with pytest.raises(SdoAbortedError) as info:
-        node.sdo.open(0x1008, 0, "rb", block_transfer=True)
-    assert info.value.code == 0x05040001  # block transfer is not served
-    assert node.sdo[0x1008].raw == DEVICE_NAME  # the server is ready again at once
+    with node.sdo.open(0x1008, 0, "rb", block_transfer=True) as f:
+        assert f.read().decode() == DEVICE_NAME  # block upload (canopen asks for CRC: none)
+    with node.sdo.open(0x1017, 0, "wb", size=2, block_transfer=True) as f:
+        f.write(struct.pack("<H", 300))  # block download
+    assert node.sdo[0x1017].raw == 300

@@ -259,9 +259,14 @@ SEGMENTED = [
     (bytes([0x0B, 0x01, 0x00]) + bytes(5), sdo.encode_abort(0x1017, 0, 0x06070010)),
     # segmented download to a string: read only
     (bytes([0x21, 0x08, 0x10, 0x00, 9, 0, 0, 0]), sdo.encode_abort(0x1008, 0, 0x06010002)),
-    # block transfers are not served
-    (bytes([0xA4, 0x08, 0x10, 0x00, 0x7F, 0, 0, 0]), sdo.encode_abort(0x1008, 0, 0x05040001)),
-    (bytes([0xC2, 0x17, 0x10, 0x00, 2, 0, 0, 0]), sdo.encode_abort(0x1017, 0, 0x05040001)),
+    # block upload of 0x1008 in one block of 5 segments (test_sdo.py: several blocks)
+    (bytes([0xA4, 0x08, 0x10, 0x00, 0x7F, 0, 0, 0]), bytes([0xC2, 0x08, 0x10, 0, 30, 0, 0, 0])),
+    (bytes([0xA3]) + bytes(7), bytes([0x01]) + _NAME[0:7]),  # (the first of 5 frames)
+    (bytes([0xA2, 5, 0x7F]) + bytes(5), bytes([0xC1 | 5 << 2]) + bytes(7)),  # end, no CRC
+    # block download of 0x1017: one segment, then the end with 5 bytes unused
+    (bytes([0xC2, 0x17, 0x10, 0x00, 2, 0, 0, 0]), bytes([0xA0, 0x17, 0x10, 0, 0x7F, 0, 0, 0])),
+    (bytes([0x81, 0x2C, 0x01]) + bytes(5), bytes([0xA2, 1, 0x7F]) + bytes(5)),
+    (bytes([0xC1 | 5 << 2]) + bytes(7), bytes([0xA1]) + bytes(7)),
 ]
 
 
@@ -272,7 +277,7 @@ def test_segmented_sdo_upload_download_and_their_aborts() -> None:
         out = g.handle(0, co.sdo_rx_id(1), request)
         got.append(next(d for c, d in out if c == co.sdo_tx_id(1)))
     assert [x.hex() for x in got] == [w.hex() for _r, w in SEGMENTED]
-    assert g.drives[1].od.get(0x1017) == 250
+    assert g.drives[1].od.get(0x1017) == 300  # the block download's
 
 
 def sdo_read(g: DriveGroup, node: int, index: int, dtype: DataType) -> int:

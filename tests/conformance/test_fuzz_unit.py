@@ -96,7 +96,7 @@ def test_100k_random_frames_change_only_what_they_command() -> None:
                     assert not diff and d.state is state, (i, cob, data)
                     continue
                 index = struct.unpack_from("<H", data, 1)[0] if len(data) >= 3 else -1
-                if data[:1] and data[0] >> 5 == 1:
+                if data[:1] and data[0] >> 5 in (1, 6):  # a (segmented, block) download
                     written.add(index)
                 assert diff <= DERIVED | written | {index}, (i, cob, data, diff)
                 if d.state is not state:

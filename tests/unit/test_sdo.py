@@ -76,8 +76,17 @@ ABORTS = [
     ),
     ("download segment", bytes([0x00, 0x06, 0x10, 0x00, 0, 0, 0, 0]), 0x1006, 0, 0x05040001),
     ("upload segment", bytes([0x60, 0x06, 0x10, 0x00, 0, 0, 0, 0]), 0x1006, 0, 0x05040001),
-    ("block upload", bytes([0xA0, 0x06, 0x10, 0x00, 0, 0, 0, 0]), 0x1006, 0, 0x05040001),
-    ("block download", bytes([0xC0, 0x06, 0x10, 0x00, 0, 0, 0, 0]), 0x1006, 0, 0x05040001),
+    ("block upload of 0 segments", bytes([0xA0, 0x06, 0x10, 0, 0, 0, 0, 0]), 0x1006, 0, 0x05040002),
+    ("block upload of 128", bytes([0xA0, 0x06, 0x10, 0x00, 128, 0, 0, 0]), 0x1006, 0, 0x05040002),
+    ("block upload, no object", bytes([0xA0, 0x00, 0x20, 0x00, 9, 0, 0, 0]), 0x2000, 0, 0x06020000),
+    ("block download, read only", bytes([0xC0, 0x41, 0x60, 0, 0, 0, 0, 0]), 0x6041, 0, 0x06010002),
+    (
+        "block upload ack, no transfer",
+        bytes([0xA2, 0x06, 0x10, 0, 0, 0, 0, 0]),
+        0x1006,
+        0,
+        0x05040001,
+    ),
 ]
 
 
@@ -222,3 +231,49 @@ def test_expedited_download_without_size_indicated(server: SdoServer, od: Object
     response = server.handle(bytes([0x22, 0x40, 0x60, 0x00, 0x06, 0x00, 0x00, 0x00]))
     assert response == bytes([0x60, 0x40, 0x60, 0, 0, 0, 0, 0])
     assert od.get(0x6040) == 0x06
+
+
+def test_block_upload_of_a_string_and_its_retransmission() -> None:
+    od = build_drive_od(1, 2000)
+    server = SdoServer(od)
+    text = od.read_bytes(0x1008, 0)  # 30 bytes: 5 segments, 5 bytes unused in the last
+    # initiate: client CRC support, blksize 3, pst 0 -> size indicated, no server CRC
+    assert server.respond(bytes([0xA4, 0x08, 0x10, 0, 3, 0, 0, 0])) == [
+        bytes([0xC2, 0x08, 0x10, 0, 30, 0, 0, 0])
+    ]
+    block1 = server.respond(bytes([0xA3]) + bytes(7))  # start: 3 segments
+    assert block1 == [bytes([n]) + text[7 * (n - 1) : 7 * n] for n in (1, 2, 3)]
+    # ack of 2 only: the third segment comes again, first of the next block
+    block2 = server.respond(bytes([0xA2, 2, 3]) + bytes(5))
+    assert block2 == [
+        bytes([1]) + text[14:21],
+        bytes([2]) + text[21:28],
+        bytes([0x83]) + text[28:30] + bytes(5),  # c: the last one
+    ]
+    assert server.respond(bytes([0xA2, 3, 3]) + bytes(5)) == [bytes([0xC1 | 5 << 2]) + bytes(7)]
+    assert server.respond(bytes([0xA1]) + bytes(7)) == []  # end: nothing more
+    # an ack after the end: no transfer (the abort names the index its bytes 1..3 spell)
+    assert server.respond(bytes([0xA2, 3, 3]) + bytes(5)) == [encode_abort(0x0303, 0, 0x05040001)]
+
+
+def test_block_download_with_an_out_of_sequence_segment() -> None:
+    od = build_drive_od(1, 2000)
+    server = SdoServer(od)
+    # initiate with the size (4 bytes, 0x1006 U32): the server asks for 127 segments
+    assert server.respond(bytes([0xC6, 0x06, 0x10, 0, 4, 0, 0, 0])) == [
+        bytes([0xA0, 0x06, 0x10, 0, 127, 0, 0, 0])
+    ]
+    # a segment 2 before 1 is dropped; the last (c) one gets the ack of what came in order
+    assert server.respond(bytes([0x82, 9, 9, 9, 9, 0, 0, 0])) == [bytes([0xA2, 0, 127]) + bytes(5)]
+    assert server.respond(bytes([0x81, 0xE8, 0x03, 0, 0, 0, 0, 0])) == [
+        bytes([0xA2, 1, 127]) + bytes(5)
+    ]
+    assert server.respond(bytes([0xC1 | 3 << 2, 0, 0]) + bytes(5)) == [bytes([0xA1]) + bytes(7)]
+    assert od.get(0x1006) == 1000
+    # a wrong length at the end: 0x06070010, and nothing written
+    server.respond(bytes([0xC6, 0x06, 0x10, 0, 4, 0, 0, 0]))
+    server.respond(bytes([0x81, 1, 2, 3, 4, 5, 0, 0]))
+    assert server.respond(bytes([0xC1 | 2 << 2]) + bytes(7)) == [
+        encode_abort(0x1006, 0, 0x06070010)
+    ]
+    assert od.get(0x1006) == 1000
