@@ -154,6 +154,9 @@ class SdoServer:
         index = sub = 0
         transfer = self._transfer
         try:
+            if request[:1] == b"\x80":  # a client abort, whatever is in progress (even a
+                self._transfer = None  # block download, whose segments start 0x01..0xFF)
+                return []
             block_download = transfer is not None and transfer.block and not transfer.upload
             if block_download and transfer is not None and not transfer.ended:
                 # until its last segment every frame is a segment (seqno, c bit)
@@ -166,7 +169,7 @@ class SdoServer:
                     AbortCode.GENERAL, index, sub, f"SDO frame of {len(request)} bytes, need 8"
                 )
             ccs = request[0] >> 5
-            if ccs == 4:
+            if ccs == 4:  # an abort
                 self._transfer = None
                 return []
             # the block sub-command: bits 0..1 for an upload client, bit 0 for a download one

@@ -277,3 +277,7 @@ def test_block_download_with_an_out_of_sequence_segment() -> None:
         encode_abort(0x1006, 0, 0x06070010)
     ]
     assert od.get(0x1006) == 1000
+    # a client abort in the middle of a block: no answer, the next frame is a request again
+    server.respond(bytes([0xC6, 0x06, 0x10, 0, 4, 0, 0, 0]))
+    assert server.respond(encode_abort(0x1006, 0, 0x05040000)) == []
+    assert server.respond(encode_upload_request(0x1006, 0))[0][:1] == b"\x43"
