@@ -1,12 +1,12 @@
 """Robustness over the wire: seeded random frames into a running ``python -m drive_emulator``.
 
 10,000 frames of tests/conformance/fuzz_frames.py (every COB-ID range, CAN FD lengths) go
-from a plain python-can bus onto the in-host ``hil_fast`` bus at a bounded rate (bursts
-of 50, about 5,000 frames/s) while the stock ``canopen`` master is connected. The process
-must survive them, still answer NMT, and after a reset node pass the PDO conformance
-sequence through canopen; it then ends on SIGTERM with exit code 0 and counts the frames
-that were none of its drives' as unknown. (100,000 frames in process, with a check of
-every frame's effect: test_fuzz_unit.py.)
+from a plain python-can bus onto the in-host ``hil_fast`` bus at a bounded rate (bursts of
+50 with 10 ms between: at most 5,000 frames/s) while the stock ``canopen`` master is
+connected. The process must survive them, still answer NMT, and after a reset node pass
+the PDO conformance sequence through canopen; it then ends on SIGTERM with exit code 0
+and counts the frames that were none of its drives' as unknown. (100,000 frames in
+process, with a check of every frame's effect: test_fuzz_unit.py.)
 """
 
 from __future__ import annotations
