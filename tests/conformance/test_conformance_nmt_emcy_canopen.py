@@ -32,11 +32,16 @@ def drive(udp_spec: BusSpec, tmp_path: Path) -> Iterator[dict[str, Any]]:
         yield ctx
 
 
+def frames_on(network: canopen.Network, cob: int) -> queue.Queue[bytes]:
+    """Every frame on COB-ID ``cob`` from now on."""
+    q: queue.Queue[bytes] = queue.Queue()
+    network.subscribe(cob, lambda _id, data, _ts: q.put(bytes(data)))
+    return q
+
+
 def heartbeats_of(network: canopen.Network, node: int) -> queue.Queue[bytes]:
     """Every heartbeat frame of ``node`` from now on."""
-    q: queue.Queue[bytes] = queue.Queue()
-    network.subscribe(0x700 + node, lambda _id, data, _ts: q.put(bytes(data)))
-    return q
+    return frames_on(network, 0x700 + node)
 
 
 def var(node: canopen.BaseNode402, index: int, sub: int) -> Any:
@@ -154,7 +159,7 @@ def test_stopped_nodes_keep_their_heartbeat_which_follows_1017_at_once(
 RESET_CASES = [
     (0x1017, 0, 250, 100),
     (0x1016, 1, (127 << 16) | 400, 0),
-    (0x1800, 2, 2, 1),
+    (0x1800, 5, 30, 0),  # TPDO1 event timer (type 1 keeps it sending on every SYNC)
     (0x1400, 5, 30, 0),
     (0x605A, 0, 1, 2),
     (0x6007, 0, 3, 1),
