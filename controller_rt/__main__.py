@@ -52,15 +52,19 @@ def summarize(
 ) -> ControllerResult:
     lg = res.log
     n = lg.cycles
+    # the cycles that ran: a realtime run skips a late cycle's slot, whose row stays empty
+    # (statusword 0) and would end the metrics' valid span there
+    ran = np.flatnonzero(lg.compute_ns[:n] > 0)
+    stop = None if res.trip is None else int(np.searchsorted(ran, res.trip.cycle))
     m = tracking_metrics(
-        lg.q_d[:n],
-        lg.q[:n],
-        lg.torque[:n],
-        lg.qdot[:n],
+        lg.q_d[ran],
+        lg.q[ran],
+        lg.torque[ran],
+        lg.qdot[ran],
         k_alpha,
         cfg.period,
-        statusword=lg.statusword[:n],
-        stop=None if res.trip is None else res.trip.cycle,
+        statusword=lg.statusword[ran],
+        stop=stop,
     )
     active = slice(1, n)  # cycle 0 has no SYNC of its own inside the run
     cyc = lg.wait_ns[active] + lg.compute_ns[active] + lg.send_ns[active]
