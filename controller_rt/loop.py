@@ -181,8 +181,10 @@ class CycleStep:
         words = np.zeros(n, dtype=np.int64)
         states = [State.OPERATION_ENABLED] * n
         t = CycleTimes(0, 0, 0)
+        cycle = self.core.cycle  # rpdo_frames counts the cycles: the warm-up's are none
         for _ in range(rounds):
             self._run(1, t, q, zeros, words, states, 0, _discard, None)
+        self.core.cycle = cycle
         self.controller.reset()
         self.supervisor.reset()
         self.monitor.reset()

@@ -195,3 +195,18 @@ def test_realtime_does_not_record_the_unpaced_cycle_0():
 def test_a_modelled_judge_needs_lockstep():
     with pytest.raises(ValueError, match="MODELLED_COMPUTE needs lockstep"):
         DeadlineMonitor(T, 1, 0, judge=Judge.MODELLED_COMPUTE)
+
+
+def test_the_warm_up_runs_the_cycle_and_leaves_no_trace():
+    ref = reference([[0.5, 1.25], [0.5, 1.25], [0.5, 1.25]])
+    core, step, sent, lg, mon, sink = rig(ref)
+    step.warm_up(np.array([0.5, 1.0]))
+    # nothing sent or published, no cycle counted, the log and the monitor empty
+    assert sent == [] and sink.samples == {}
+    assert core.cycle == 0 and lg.cycles == 0 and mon.n == 0 and mon.trip is None
+    assert not lg.q.any() and not lg.torque.any() and not lg.compute_ns.any()
+    # and the first real cycle is the one a fresh step would run
+    feedback(core, [0.5, 1.0], [SW_ENABLED] * 2)
+    assert step(0, CycleTimes(1000, 1000, 1000)) is None
+    assert rpdos(sent) == [(0, co.rpdo_id(1, 1), (0x0F, 0)), (0, co.rpdo_id(1, 2), (0x0F, 500))]
+    assert core.cycle == 1 and lg.cycles == 1
