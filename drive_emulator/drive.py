@@ -27,11 +27,20 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from drive_emulator.motion import Cascade, CascadeGains
 from protocols import canopen as co
 from protocols.cia402 import (
+    DISABLE_OPERATION_OPTIONS,
+    FAULT_REACTION_OPTIONS,
+    HALT_OPTIONS,
+    QUICK_STOP_OPTIONS,
+    SHUTDOWN_OPTIONS,
+    SUPPORTED_MODES,
     TORQUE_STATES,
     Command,
+    Cw,
     Mode,
+    Ramp,
     State,
     Status,
     decode_command,
@@ -41,6 +50,7 @@ from protocols.cia402 import (
     statusword,
 )
 from protocols.drive_od import (
+    CASCADE_GAINS,
     ERROR_HISTORY_DEPTH,
     LOAD_SIGNATURE,
     SAVE_SIGNATURE,
@@ -58,7 +68,18 @@ _REMOTE = int(Status.REMOTE)
 _INTERNAL_LIMIT = int(Status.INTERNAL_LIMIT)
 _TORQUE_APPLIED = int(Status.TORQUE_APPLIED)
 _TARGET_REACHED = int(Status.TARGET_REACHED)
-_CST = int(Mode.CST)
+_FOLLOWING_ERROR = int(Status.FOLLOWING_ERROR)
+_CST, _CSP, _CSV = int(Mode.CST), int(Mode.CSP), int(Mode.CSV)
+_HALT = int(Cw.HALT)
+# the torque law of the coming SYNC (docs/design.md §1.7): no torque, the CST fast path,
+# or the motion path (CSP, CSV, CST with torque slope or halt, the stop ramps, a mode change)
+_LAW_OFF, _LAW_CST, _LAW_MOTION = 0, 1, 2
+# the actual speed may exceed the max motor speed 0x6080 by this factor before the drive
+# faults with EMCY OVERSPEED (the demand itself is limited to 0x6080)
+OVERSPEED_FACTOR = 1.1
+# an axis that does not declare its inertia is tuned as if its max torque accelerated it
+# at this many m/s² (docs/design.md §1.7)
+DEFAULT_ACCELERATION = 20.0
 _OPERATIONAL = co.NmtState.OPERATIONAL
 _OP_ENABLED = State.OPERATION_ENABLED
 _QUICK_STOP = State.QUICK_STOP_ACTIVE
@@ -67,6 +88,7 @@ _I32 = 1 << 31
 _U32 = 1 << 32
 # RPDO objects the drive consumes itself; any other mapped object is written to the OD
 _RPDO_CW, _RPDO_TORQUE, _RPDO_OFFSET, _RPDO_OTHER = 0, 1, 2, 3
+_RPDO_POSITION, _RPDO_VELOCITY = 4, 5
 Frame = tuple[int, bytes]
 
 # decode_command depends only on the word and the previous word's fault-reset bit
@@ -110,6 +132,31 @@ class AxisUnits:
         return max(-32768, min(32767, round(permille_from_torque(torque, self.rated_torque))))
 
 
+def motion_defaults(
+    units: AxisUnits, max_torque: float, inertia: float, max_speed_rpm: float
+) -> dict[str, int]:
+    """The drive objects of docs/design.md §1.7 for one axis: cascade gains from its
+    inertia (:meth:`CascadeGains.for_inertia`), quick-stop deceleration with half the max
+    torque (the other half left for gravity and friction), slow-down deceleration a
+    quarter of it, the max motor speed."""
+    g = CascadeGains.for_inertia(inertia)
+    cpm = units.counts_per_m
+    quick = 0.5 * max_torque / inertia  # m/s² of joint
+
+    def u32(x: float) -> int:
+        return max(1, min(0xFFFFFFFF, round(x)))
+
+    return {
+        "max_speed_rpm": u32(max_speed_rpm),
+        "quick_stop_deceleration": u32(quick * cpm),
+        "profile_deceleration": u32(0.25 * quick * cpm),
+        "kp_milli": u32(g.kp * 1e3),
+        "kv_micro": u32(g.kv / units.k_alpha * 1e6),
+        "ti_us": u32(g.ti * 1e6),
+        "kff_permille": 1000,
+    }
+
+
 class EmulatedDrive:
     """One CiA 402 node. ``on_frame`` and ``on_sync`` return the frames to send."""
 
@@ -122,9 +169,10 @@ class EmulatedDrive:
         fd: bool = True,
         has_brake: bool = True,
         brake_delay: float = 0.0,
-        quick_stop_gain: float | None = None,
         standstill_velocity: float = 1e-3,
         ramp_time: float = 0.1,
+        inertia: float | None = None,
+        max_speed_rpm: float = 6000.0,
     ) -> None:
         co.check_node_id(node)
         self.node = node
@@ -135,15 +183,16 @@ class EmulatedDrive:
         self.standstill_velocity = standstill_velocity
         self.ramp_time = ramp_time
         self._ramp_since = 0.0
-        # damping (N·m per m/s of joint velocity) used to ramp down on quick stop / fault
-        self.quick_stop_gain = quick_stop_gain
         max_pm = min(65535, round(max_torque / units.rated_torque * 1e3))
+        # the cascade's default tuning and stop decelerations (docs/design.md §1.7)
+        self.inertia = inertia if inertia else max_torque / DEFAULT_ACCELERATION
         self.od = build_drive_od(
             node,
             rated_torque_mnm=round(units.rated_torque * 1e3),
             max_torque_permille=max_pm,
             period_us=round(period * 1e6),
             fd=fd,
+            motion=motion_defaults(units, max_torque, self.inertia, max_speed_rpm),
         )
         self.sdo = SdoServer(self.od)
         self.counters = DriveCounters()
@@ -153,6 +202,8 @@ class EmulatedDrive:
         self._cw_prev = 0
         self._latched_cw: int | None = None
         self._latched_torque = 0
+        self._latched_position: int | None = None
+        self._latched_velocity: int | None = None
         self._fresh_rpdo = False
         self._applied_torque = 0.0  # N·m, what the motor produces this period
         self._brake_since: float | None = None
@@ -171,8 +222,21 @@ class EmulatedDrive:
         self._e_vel, self._e_torque = od.entry(0x606C, 0), od.entry(0x6077, 0)
         self._e_mode, self._e_period = od.entry(0x6061, 0), od.entry(0x1006, 0)
         self._e_rpdo_timer = od.entry(0x1400, 5)
+        self._e_demand, self._e_tpos = od.entry(0x6074, 0), od.entry(0x607A, 0)
+        self._e_tvel, self._e_pofs = od.entry(0x60FF, 0), od.entry(0x60B0, 0)
+        self._e_vofs, self._e_ferr = od.entry(0x60B1, 0), od.entry(0x60F4, 0)
+        self._cascade = Cascade(CascadeGains(0.0, 0.0, 0.0), period)
+        self._law = _LAW_OFF
+        self._mode = 0  # the mode in force (0x6061)
+        self._mode_pending: int | None = None  # 0x6060 written in a torque state
+        self._halt = False  # controlword bit 8
+        self._ramping = False  # a stop ramp runs (quick stop, fault, halt, 5/8)
+        self._ramp_end = 0.0  # emulated time by which the ramp gives way to the brake
+        self._pending_stop: tuple[State, int] | None = None  # transition 5/8 after its ramp
+        self._fe_since: float | None = None  # following error beyond 0x6065 since
         self._counts_per_m = units.counts_per_m
         self._rated = units.rated_torque
+        self._load_motion()
         self._status_base = statusword(self.state, 0)
         self._held: tuple[int, State] | None = None  # (controlword, state) that changes nothing
         self._rebuild_maps()
@@ -182,6 +246,8 @@ class EmulatedDrive:
             self.od.on_write(0x1A01, self._on_mapping_write)
         self.od.on_write(0x6040, self._on_controlword_sdo)
         self.od.on_write(0x6060, self._on_mode_write)
+        for index in (CASCADE_GAINS, 0x6065, 0x6066, 0x6080, 0x6084, 0x6085, 0x6087):
+            self.od.on_write(index, self._on_motion_write)
         self.od.on_write(0x1003, self._on_error_history_write)
         self.od.on_write(0x1010, self._on_store_write)
         self.od.on_write(0x1011, self._on_restore_write)
@@ -211,7 +277,13 @@ class EmulatedDrive:
         self.tpdo_cobs = [self.od.get(0x1800 + i, 1) & 0x7FF for i in range(len(self.tpdo_maps))]
         # per RPDO object what to do with its value, in mapping order
         self._rpdo_slots = tuple(
-            {0x6040: _RPDO_CW, 0x6071: _RPDO_TORQUE, 0x60B2: _RPDO_OFFSET}.get(idx, _RPDO_OTHER)
+            {
+                0x6040: _RPDO_CW,
+                0x6071: _RPDO_TORQUE,
+                0x60B2: _RPDO_OFFSET,
+                0x607A: _RPDO_POSITION,
+                0x60FF: _RPDO_VELOCITY,
+            }.get(idx, _RPDO_OTHER)
             for idx, _sub in self.rpdo_map.objects
         )
         # per TPDO (COB-ID, its map, the OD entries it carries), resolved once per mapping;
@@ -243,11 +315,67 @@ class EmulatedDrive:
         self._rebuild_maps()
 
     def _on_mode_write(self, entry: Entry, value: int) -> None:
-        if value not in (0, int(Mode.CST)):
+        """0x6060: a supported mode (0x6502) takes effect at once where the drive produces
+        no torque, else at the next SYNC, bumplessly (0x6061 shows it from then on)."""
+        if value != 0 and value not in SUPPORTED_MODES:
+            allowed = ", ".join(f"{int(m)} ({m.name})" for m in sorted(SUPPORTED_MODES))
             raise SdoAbortError(
-                AbortCode.VALUE_RANGE, 0x6060, 0, f"mode {value}: only 10 (CST) is supported"
+                AbortCode.VALUE_RANGE, 0x6060, 0, f"mode {value}: supported are {allowed}"
             )
+        if self.state in TORQUE_STATES and self.nmt is _OPERATIONAL:
+            self._mode_pending = value
+            self._law = _LAW_MOTION  # the motion path switches at the next SYNC
+        else:
+            self._set_mode(value)
+
+    def _set_mode(self, value: int) -> None:
+        self._mode_pending = None
+        self._mode = value
         self.od.set(0x6061, 0, value)
+        self._cascade.reset(self._applied_torque)
+        self._relaw()
+
+    def _on_motion_write(self, entry: Entry, value: int) -> None:
+        self._load_motion()
+
+    def _load_motion(self) -> None:
+        """The cascade gains, limits and decelerations in SI from their objects."""
+        od, ka, cpm = self.od, self.units.k_alpha, self._counts_per_m
+        self._cascade.set_gains(
+            CascadeGains(
+                kp=od.get(CASCADE_GAINS, 1) * 1e-3,
+                kv=od.get(CASCADE_GAINS, 2) * 1e-6 * ka,
+                ti=od.get(CASCADE_GAINS, 3) * 1e-6,
+                kff=od.get(CASCADE_GAINS, 4) * 1e-3,
+            )
+        )
+        self._vmax = od.get(0x6080) / 60.0 * 2.0 * math.pi / ka  # m/s of joint
+        self._overspeed = OVERSPEED_FACTOR * self._vmax
+        self._decel = {
+            Ramp.SLOW_DOWN: od.get(0x6084) / cpm,
+            Ramp.QUICK_STOP: od.get(0x6085) / cpm,
+            Ramp.CURRENT_LIMIT: math.inf,
+            Ramp.VOLTAGE_LIMIT: math.inf,
+        }
+        self._slope = od.get(0x6087) * 1e-3 * self._rated * self._e_period.value * 1e-6
+        window = od.get(0x6065)
+        self._fe_window = math.inf if window == 0xFFFFFFFF else window / cpm
+        self._fe_time = od.get(0x6066) * 1e-3
+        self._relaw()
+
+    def _relaw(self) -> None:
+        """The torque law of the coming SYNCs, from the state, the mode and the stops."""
+        st = self.state
+        if self._mode_pending is not None or self._ramping:
+            self._law = _LAW_MOTION
+        elif st is not _OP_ENABLED:
+            self._law = _LAW_MOTION if st in TORQUE_STATES else _LAW_OFF
+        elif self._mode == _CST and not self._halt and not self._slope:
+            self._law = _LAW_CST
+        elif self._mode in (_CST, _CSP, _CSV):
+            self._law = _LAW_MOTION
+        else:
+            self._law = _LAW_OFF
 
     def _on_controlword_sdo(self, entry: Entry, value: int) -> None:
         self._apply_controlword(value)
@@ -335,6 +463,9 @@ class EmulatedDrive:
         self._emcy_held = []
         self._last_emcy_t = None
         self._rebuild_maps()
+        if node:
+            self._mode = self.od.get(0x6061)
+            self._load_motion()
         if self.on_heartbeat_change is not None:
             self.on_heartbeat_change(self)
 
@@ -343,6 +474,9 @@ class EmulatedDrive:
         (transitions 0 and 1), torque off, brake applied at once, nothing latched."""
         self._latched_cw = None
         self._latched_torque = 0
+        self._latched_position = self._latched_velocity = None
+        self._mode_pending = self._pending_stop = self._fe_since = None
+        self._halt = self._ramping = False
         self._fresh_rpdo = False
         self._cw_prev = 0
         self._held = None
@@ -370,20 +504,46 @@ class EmulatedDrive:
         log.debug("node %d: %s -> %s (transition %d)", self.node, old.name, new.name, transition)
         if new not in TORQUE_STATES:
             self._applied_torque = 0.0
-        # the holding brake closes when the drive leaves Operation Enabled (and its
-        # quick-stop ramp), after the brake delay; it opens on entering them
-        if new in (State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE):
-            self._ramp_since = self.t
-        ramping = new is State.FAULT_REACTION_ACTIVE and self.od.get(0x605E) == 2
-        if new in (State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE) or ramping:
+        self._pending_stop = None
+        self._ramping = False
+        ramp = Ramp.NONE
+        if new is State.QUICK_STOP_ACTIVE:
+            ramp = QUICK_STOP_OPTIONS.get(self.od.get(0x605A), (Ramp.QUICK_STOP, False))[0]
+        elif new is State.FAULT_REACTION_ACTIVE:
+            ramp = FAULT_REACTION_OPTIONS.get(self.od.get(0x605E), Ramp.NONE)
+        elif new is State.OPERATION_ENABLED:
+            self._cascade.reset(self._applied_torque)  # bumpless from what was applied
+            if self._halt:
+                self._start_ramp(HALT_OPTIONS.get(self.od.get(0x605D), Ramp.SLOW_DOWN))
+        if ramp is not Ramp.NONE:
+            self._start_ramp(ramp)
+        # the holding brake closes when the drive leaves Operation Enabled (and its stop
+        # ramps), after the brake delay; it opens on entering them
+        if new is State.OPERATION_ENABLED or ramp is not Ramp.NONE:
             self._brake_since = None
         elif self._brake_since is None:
             self._brake_since = self.t
+        self._relaw()
+
+    def _start_ramp(self, ramp: Ramp) -> None:
+        """A stop ramp from the present velocity (docs/design.md §1.3, §1.7); past its
+        nominal duration plus ``ramp_time`` it gives way to the brake."""
+        decel = self._decel[ramp]
+        v = self._velocity_si
+        self._cascade.reset(self._applied_torque)
+        self._cascade.start_ramp(v, decel)
+        self._ramping = True
+        self._ramp_since = self.t
+        self._ramp_end = self.t + abs(v) / decel + self.ramp_time
+        self._relaw()
 
     def _apply_controlword(self, cw: int) -> None:
         held = self._held
         if held is not None and held[0] == cw and held[1] is self.state and cw == self._cw_prev:
             return  # the same word again in the same state: it held the state last time
+        halt = bool(cw & _HALT)
+        if halt is not self._halt:
+            self._on_halt(halt)
         cmd = _decode_command(cw & 0xFFFF, self._cw_prev & 0x80)
         self._cw_prev = cw
         if cmd is Command.NONE:
@@ -409,20 +569,41 @@ class EmulatedDrive:
             self.od.set(0x603F, 0, 0)
             self._pending_fault = None
             self._outbox += self._clear_errors(faults=True)
-        if tr == 11 and self.od.get(0x605A) == 0:
-            self._enter(State.QUICK_STOP_ACTIVE, 11)
-            self._enter(State.SWITCH_ON_DISABLED, 12)  # option 0: disable drive at once
+        if tr == 11:
+            self._apply_quick_stop()
             return
+        if tr in (5, 8):
+            if self._pending_stop is not None:
+                return  # its ramp runs: the transition follows at standstill
+            options = SHUTDOWN_OPTIONS if tr == 8 else DISABLE_OPERATION_OPTIONS
+            if options.get(self.od.get(0x605B if tr == 8 else 0x605C)) is Ramp.SLOW_DOWN:
+                self._start_ramp(Ramp.SLOW_DOWN)
+                self._pending_stop = (new, tr)
+                return
         self._enter(new, tr)
 
+    def _on_halt(self, halt: bool) -> None:
+        """Controlword bit 8 (0x605D): the axis stops and is held in Operation Enabled;
+        clearing it resumes the mode from where the axis is."""
+        self._halt = halt
+        if self.state is not _OP_ENABLED or self._pending_stop is not None:
+            return
+        if halt:
+            self._start_ramp(HALT_OPTIONS.get(self.od.get(0x605D), Ramp.SLOW_DOWN))
+        else:
+            self._ramping = False
+            self._cascade.reset(self._applied_torque)
+            self._relaw()
+
     def raise_fault(self, code: int, register: int = co.ErrorRegister.GENERIC) -> list[Frame]:
-        """Enter Fault Reaction Active with an EMCY (transition 13)."""
+        """Enter Fault Reaction Active with an EMCY (transition 13); 0x605E = 0 ends the
+        reaction at once (torque off), else its ramp ends it (transition 14)."""
         frames = self._emcy(code, register, fault=True)
         self.od.set(0x603F, 0, code)
         new, tr = fault_transition(self.state)
         if tr is not None:
             self._enter(new, tr)
-            if self.od.get(0x605E) != 2:
+            if not self._ramping:
                 self._enter(State.FAULT, 14)  # torque off: the reaction is immediate
         return frames
 
@@ -442,11 +623,10 @@ class EmulatedDrive:
         return frames
 
     def _apply_quick_stop(self) -> None:
-        if self.od.get(0x605A) == 0:
-            self._enter(State.QUICK_STOP_ACTIVE, 11)
+        """Transition 11; 0x605A = 0 disables the drive at once (11 then 12)."""
+        self._enter(State.QUICK_STOP_ACTIVE, 11)
+        if not self._ramping:
             self._enter(State.SWITCH_ON_DISABLED, 12)
-        else:
-            self._enter(State.QUICK_STOP_ACTIVE, 11)
 
     # -- errors and EMCY ------------------------------------------------------------
     def _error_register(self) -> int:
@@ -552,6 +732,10 @@ class EmulatedDrive:
                 self._latched_torque = v
             elif slot == _RPDO_OFFSET:
                 self.od.set(0x60B2, 0, v)
+            elif slot == _RPDO_POSITION:
+                self._latched_position = v
+            elif slot == _RPDO_VELOCITY:
+                self._latched_velocity = v
         self._fresh_rpdo = True
         if self._errors:  # communication is back: its errors without a fault clear
             return self._clear_errors(faults=False)
@@ -577,6 +761,7 @@ class EmulatedDrive:
         self.t = t
         if self.nmt is not _OPERATIONAL:
             return []
+        self._velocity_si = qdot  # a stop ramp commanded now starts from it
         counters = self.counters
         counters.syncs += 1
         if self._fresh_rpdo:
@@ -585,6 +770,10 @@ class EmulatedDrive:
                 self._e_cw.value = self._latched_cw  # decoded as U16: in range
                 self._apply_controlword(self._latched_cw)
             self._e_target.value = self._latched_torque
+            if self._latched_position is not None:
+                self._e_tpos.value = self._latched_position
+            if self._latched_velocity is not None:
+                self._e_tvel.value = self._latched_velocity
         elif counters.syncs > 1:
             counters.missed_rpdos += 1
             if counters.first_missed_rpdo_t is None:
@@ -596,6 +785,7 @@ class EmulatedDrive:
             self._outbox = []
         if self._emcy_held:
             frames += self._release_emcy()
+        self._velocity_si = qdot
         # AxisUnits.position_counts, inline: I32 wraps like an encoder
         counts = round(q * self._counts_per_m)
         if not -_I32 <= counts < _I32:
@@ -607,41 +797,123 @@ class EmulatedDrive:
             diff = ((counts - last + _I32) % _U32) - _I32
             self._velocity_counts = round(diff / dt)
         self._last_counts = counts
-        self._velocity_si = qdot
-        self._update_torque(qdot)
-        frames += self._tpdos(counts)
-        return frames
-
-    def _update_torque(self, qdot: float) -> None:
-        state = self.state
-        # AxisUnits.torque_nm, inline: per mille · 1e-3 · rated torque
-        limit = self._e_max.value * 1e-3 * self._rated
-        if state is _OP_ENABLED and self._e_mode.value == _CST:
-            demand = (self._e_target.value + self._e_offset.value) * 1e-3 * self._rated
+        law = self._law
+        if law == _LAW_CST:  # the CST fast path, as before the cascade existed
+            # AxisUnits.torque_nm, inline: per mille · 1e-3 · rated torque
+            limit = self._e_max.value * 1e-3 * self._rated
+            pm = self._e_target.value + self._e_offset.value
+            self._e_demand.value = pm if -32768 <= pm <= 32767 else (32767 if pm > 0 else -32768)
+            demand = pm * 1e-3 * self._rated
             if demand > limit or demand < -limit:
                 self._flags = _REMOTE | _INTERNAL_LIMIT | _TORQUE_APPLIED
                 demand = limit if demand > 0 else -limit
             else:
                 self._flags = _REMOTE | _TORQUE_APPLIED
             self._applied_torque = demand
-        elif state is _QUICK_STOP or state is _FAULT_REACTION:
-            self._flags = _REMOTE
-            # ramp down: brake the axis with the drive's own velocity damping
-            gain = self.quick_stop_gain or 0.0
-            self._applied_torque = max(-limit, min(limit, -gain * qdot))
-            # done at standstill, or when the ramp has run its time (a vertical axis that
-            # the damping alone only lowers slowly): the brake takes over from there
-            if abs(qdot) < self.standstill_velocity or self.t - self._ramp_since >= self.ramp_time:
-                self._applied_torque = 0.0
-                if state is _FAULT_REACTION:
-                    self._enter(State.FAULT, 14)
-                elif self.od.get(0x605A) in (1, 2):
-                    self._enter(State.SWITCH_ON_DISABLED, 12)
-                else:
-                    self._flags |= _TARGET_REACHED
-        else:
+            if qdot > self._overspeed or qdot < -self._overspeed:
+                self._overspeed_fault(qdot)
+        elif law == _LAW_OFF:
             self._flags = _REMOTE
             self._applied_torque = 0.0
+        else:
+            self._update_motion(q, qdot)
+        if self._outbox:  # an EMCY of a fault the torque path detected
+            frames += self._outbox
+            self._outbox = []
+        frames += self._tpdos(counts)
+        return frames
+
+    def _overspeed_fault(self, qdot: float) -> None:
+        rpm = abs(qdot) * self.units.k_alpha * 60.0 / (2.0 * math.pi)
+        log.warning(
+            "node %d: overspeed %.0f rpm (0x6080 = %d rpm)", self.node, rpm, self.od.get(0x6080)
+        )
+        self._outbox += self.raise_fault(co.EmcyCode.OVERSPEED, co.ErrorRegister.GENERIC)
+
+    def _update_motion(self, q: float, qdot: float) -> None:
+        """The motion path (docs/design.md §1.7): a pending mode change, the stop ramps,
+        CSP and CSV through the cascade, CST with torque slope; limits and faults."""
+        if self._mode_pending is not None:
+            self._set_mode(self._mode_pending)
+        state = self.state
+        rated = self._rated
+        limit = self._e_max.value * 1e-3 * rated
+        c = self._cascade
+        flags = _REMOTE
+        if self._ramping:
+            torque, stopped = c.ramp(q, qdot, limit, self.standstill_velocity)
+            if stopped or self.t >= self._ramp_end - 1e-12:
+                self._ramp_done(state)
+                if self.state not in TORQUE_STATES:
+                    self._flags = flags
+                    self._applied_torque = 0.0
+                    self._e_demand.value = 0
+                    return
+                if self.state is not _OP_ENABLED or self._halt:
+                    flags |= _TARGET_REACHED  # held at standstill
+        elif state is not _OP_ENABLED:  # a torque state with no ramp (held)
+            torque = c.ramp(q, qdot, limit, self.standstill_velocity)[0]
+            flags |= _TARGET_REACHED
+        else:
+            mode = self._mode
+            offset = self._e_offset.value * 1e-3 * rated
+            cpm = self._counts_per_m
+            if mode == _CSP:
+                target = (self._e_tpos.value + self._e_pofs.value) / cpm
+                v_ref = c.velocity_demand(target, q, self._vmax, self._e_vofs.value / cpm)
+                torque = c.velocity(v_ref, qdot, limit, offset)
+                err = target - q
+                fe = round(err * cpm)
+                self._e_ferr.value = fe if -_I32 <= fe < _I32 else (_I32 - 1 if fe > 0 else -_I32)
+                flags |= _TORQUE_APPLIED
+                if err > self._fe_window or err < -self._fe_window:
+                    flags |= _FOLLOWING_ERROR
+                    if self._fe_since is None:
+                        self._fe_since = self.t
+                    if self.t - self._fe_since >= self._fe_time - 1e-12:
+                        self._fe_since = None
+                        log.warning("node %d: following error %d increments", self.node, fe)
+                        self._outbox += self.raise_fault(
+                            co.EmcyCode.FOLLOWING_ERROR, co.ErrorRegister.GENERIC
+                        )
+                else:
+                    self._fe_since = None
+            elif mode == _CSV:
+                v_ref = (self._e_tvel.value + self._e_vofs.value) / cpm
+                vmax = self._vmax
+                v_ref = vmax if v_ref > vmax else (-vmax if v_ref < -vmax else v_ref)
+                torque = c.velocity(v_ref, qdot, limit, offset)
+                flags |= _TORQUE_APPLIED
+            else:  # CST with a torque slope 0x6087
+                demand = (self._e_target.value * 1e-3) * rated + offset
+                slope = self._slope
+                last = self._applied_torque
+                if slope and demand > last + slope:
+                    demand = last + slope
+                elif slope and demand < last - slope:
+                    demand = last - slope
+                torque = limit if demand > limit else (-limit if demand < -limit else demand)
+                flags |= _TORQUE_APPLIED
+        if torque >= limit or torque <= -limit:
+            flags |= _INTERNAL_LIMIT
+        if self.state in TORQUE_STATES:
+            self._applied_torque = torque
+            tq = round(torque / rated * 1e3)
+            self._e_demand.value = -32768 if tq < -32768 else (32767 if tq > 32767 else tq)
+        self._flags = flags
+        if (qdot > self._overspeed or qdot < -self._overspeed) and self.state is _OP_ENABLED:
+            self._overspeed_fault(qdot)
+
+    def _ramp_done(self, state: State) -> None:
+        """The stop ramp has reached standstill (or its time): what its cause says next."""
+        if state is _FAULT_REACTION:
+            self._enter(State.FAULT, 14)
+        elif state is _QUICK_STOP:
+            if not QUICK_STOP_OPTIONS.get(self.od.get(0x605A), (Ramp.NONE, False))[1]:
+                self._enter(State.SWITCH_ON_DISABLED, 12)
+        elif self._pending_stop is not None:
+            new, tr = self._pending_stop
+            self._enter(new, tr)
 
     def _tpdos(self, counts: int) -> list[Frame]:
         vel = self._velocity_counts

@@ -110,8 +110,8 @@ class DriveGroup:
         self.axis_of: dict[int, int] = {}
         for axis, node in enumerate(nodes):
             units = AxisUnits(float(plant.k_alpha[axis]), float(plant.rated_torque[axis]))
-            # quick-stop damping: stop the reflected mass in ~10 ms without saturating long
-            gain = float(plant.max_torque[axis]) / 0.05
+            # the cascade's tuning and the max motor speed (docs/design.md §1.7)
+            inertia, rpm = plant.axis_inertia, plant.max_speed_rpm
             self.drives[node] = EmulatedDrive(
                 node,
                 units,
@@ -120,7 +120,8 @@ class DriveGroup:
                 fd=fd,
                 has_brake=has_brake,
                 brake_delay=brake_delay,
-                quick_stop_gain=gain,
+                inertia=None if inertia is None else float(inertia[axis]),
+                max_speed_rpm=6000.0 if rpm is None else float(rpm[axis]),
             )
             self.axis_of[node] = axis
         self.counters = GroupCounters()

@@ -218,6 +218,7 @@ class EmcyCode(IntEnum):
     PDO_LENGTH_SHORT = 0x8210
     PDO_LENGTH_LONG = 0x8220
     RPDO_TIMEOUT = 0x8250
+    OVERSPEED = 0x8400  # CiA 402 "velocity speed controller": actual speed beyond 0x6080
     FOLLOWING_ERROR = 0x8611
     EXTERNAL = 0x9000
 

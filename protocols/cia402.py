@@ -216,3 +216,59 @@ def state_from_statusword(word: int) -> State:
     if st is not None:
         return st
     raise ValueError(f"statusword 0x{word:04X} encodes no CiA 402 state")
+
+
+# -- option codes (docs/design.md §1.3) ---------------------------------------------------
+
+
+class Ramp(IntEnum):
+    """How a drive stops when an option code asks it to (CiA 402 option-code values)."""
+
+    NONE = 0  # disable the drive function at once: torque off (brake per its delay)
+    SLOW_DOWN = 1  # velocity ramp at the profile deceleration 0x6084
+    QUICK_STOP = 2  # velocity ramp at the quick-stop deceleration 0x6085
+    CURRENT_LIMIT = 3  # velocity demand 0 at once, braking at the torque limit 0x6072
+    VOLTAGE_LIMIT = 4  # as CURRENT_LIMIT (the emulated drive has no bus-voltage model)
+
+
+# 0x605A quick stop option code -> (ramp, the drive stays in Quick Stop Active after it)
+QUICK_STOP_OPTIONS: dict[int, tuple[Ramp, bool]] = {
+    0: (Ramp.NONE, False),
+    1: (Ramp.SLOW_DOWN, False),
+    2: (Ramp.QUICK_STOP, False),
+    3: (Ramp.CURRENT_LIMIT, False),
+    4: (Ramp.VOLTAGE_LIMIT, False),
+    5: (Ramp.SLOW_DOWN, True),
+    6: (Ramp.QUICK_STOP, True),
+    7: (Ramp.CURRENT_LIMIT, True),
+    8: (Ramp.VOLTAGE_LIMIT, True),
+}
+# 0x605B shutdown (transition 8) and 0x605C disable operation (transition 5) option codes
+SHUTDOWN_OPTIONS: dict[int, Ramp] = {0: Ramp.NONE, 1: Ramp.SLOW_DOWN}
+DISABLE_OPERATION_OPTIONS: dict[int, Ramp] = {0: Ramp.NONE, 1: Ramp.SLOW_DOWN}
+# 0x605D halt option code (controlword bit 8): the axis stops and stays in Operation Enabled
+HALT_OPTIONS: dict[int, Ramp] = {
+    1: Ramp.SLOW_DOWN,
+    2: Ramp.QUICK_STOP,
+    3: Ramp.CURRENT_LIMIT,
+    4: Ramp.VOLTAGE_LIMIT,
+}
+# 0x605E fault reaction option code (Fault Reaction Active, then Fault)
+FAULT_REACTION_OPTIONS: dict[int, Ramp] = {
+    0: Ramp.NONE,
+    1: Ramp.SLOW_DOWN,
+    2: Ramp.QUICK_STOP,
+    3: Ramp.CURRENT_LIMIT,
+    4: Ramp.VOLTAGE_LIMIT,
+}
+
+# 0x6502 supported drive modes: bit n-1 for mode n (CSP 8 -> bit 7, CSV 9 -> 8, CST 10 -> 9)
+SUPPORTED_MODES = frozenset({Mode.CSP, Mode.CSV, Mode.CST})
+
+
+def supported_modes_word(modes: frozenset[Mode] = SUPPORTED_MODES) -> int:
+    """The 0x6502 bit field of ``modes`` (CiA 402: bit 7 CSP, 8 CSV, 9 CST)."""
+    word = 0
+    for m in modes:
+        word |= 1 << (int(m) - 1)
+    return word

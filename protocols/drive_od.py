@@ -4,7 +4,8 @@ default PDO mappings both sides build their :class:`~protocols.pdo.PdoMap` from.
 from __future__ import annotations
 
 from protocols.canopen import check_node_id, emcy_id, rpdo_id, tpdo_id
-from protocols.od import Access, DataType, Entry, ObjectDictionary
+from protocols.cia402 import supported_modes_word
+from protocols.od import Access, DataType, Entry, ObjectDictionary, type_bits
 from protocols.pdo import MapEntry, PdoMap
 
 U8, U16, U32 = DataType.UNSIGNED8, DataType.UNSIGNED16, DataType.UNSIGNED32
@@ -16,6 +17,8 @@ TARGET_TORQUE = (0x6071, 0)
 POSITION_ACTUAL = (0x6064, 0)
 VELOCITY_ACTUAL = (0x606C, 0)
 TORQUE_ACTUAL = (0x6077, 0)
+TARGET_POSITION = (0x607A, 0)
+TARGET_VELOCITY = (0x60FF, 0)
 
 RPDO1_DEFAULT = (MapEntry(0x6040, 0, 16), MapEntry(0x6071, 0, 16))
 TPDO1_FD_DEFAULT = (
@@ -38,10 +41,18 @@ MAPPABLE_TYPES: dict[tuple[int, int], DataType] = {
     (0x60B2, 0): I16,
     (0x6061, 0): I8,
     (0x603F, 0): U16,
+    # CiA 402 beyond CST (docs/design.md §1.7)
+    TARGET_POSITION: I32,
+    TARGET_VELOCITY: I32,
+    (0x60B0, 0): I32,
+    (0x60B1, 0): I32,
+    (0x6074, 0): I16,
+    (0x60F4, 0): I32,
 }
 
 DEVICE_TYPE_CST_SERVO = 0x00020192
 SUPPORTED_MODES_CST = 1 << 9
+SUPPORTED_MODES_WORD = supported_modes_word()  # CSP, CSV, CST (docs/design.md §1.7)
 ERROR_HISTORY_DEPTH = 8  # 0x1003 keeps the newest 8 errors
 SAVE_SIGNATURE = 0x65766173  # "save" (0x1010), little-endian ASCII
 LOAD_SIGNATURE = 0x64616F6C  # "load" (0x1011)
@@ -70,8 +81,10 @@ def build_drive_od(
     heartbeat_ms: int = 100,
     master_node: int = 0,
     master_heartbeat_ms: int = 0,
+    motion: dict[str, int] | None = None,
 ) -> ObjectDictionary:
-    """The object dictionary of one drive with the default mappings of docs/design.md §1.1."""
+    """The object dictionary of one drive with the default mappings of docs/design.md §1.1;
+    ``motion``: keyword arguments of :func:`add_motion_objects` (the axis's own defaults)."""
     check_node_id(node)
     od = ObjectDictionary(f"drive{node}")
     od.add_var(0x1000, "Device type", U32, access=Access.CONST, default=DEVICE_TYPE_CST_SERVO)
@@ -163,8 +176,8 @@ def build_drive_od(
     od.add_var(0x6007, "Abort connection option code", I16, default=1, low=0, high=3)
     od.add_var(0x6040, "Controlword", U16, pdo_mappable=True)
     od.add_var(0x6041, "Statusword", U16, access=Access.RO, pdo_mappable=True)
-    od.add_var(0x605A, "Quick stop option code", I16, default=2, low=0, high=6)
-    od.add_var(0x605E, "Fault reaction option code", I16, default=0, low=0, high=2)
+    od.add_var(0x605A, "Quick stop option code", I16, default=2, low=0, high=8)
+    od.add_var(0x605E, "Fault reaction option code", I16, default=0, low=0, high=4)
     od.add_var(0x6060, "Modes of operation", I8, default=0, low=0, high=10)
     od.add_var(0x6061, "Modes of operation display", I8, access=Access.RO, pdo_mappable=True)
     od.add_var(0x6064, "Position actual value", I32, access=Access.RO, pdo_mappable=True)
@@ -186,7 +199,8 @@ def build_drive_od(
             Entry(0x60C2, 2, "Interpolation time index", I8, Access.RW, -4),
         ],
     )
-    od.add_var(0x6502, "Supported drive modes", U32, access=Access.RO, default=SUPPORTED_MODES_CST)
+    od.add_var(0x6502, "Supported drive modes", U32, access=Access.RO, default=SUPPORTED_MODES_WORD)
+    add_motion_objects(od, **(motion or {}))
     return od
 
 
@@ -204,3 +218,57 @@ def map_from_od(od: ObjectDictionary, mapping_index: int) -> PdoMap:
     words = [od.get(mapping_index, i + 1) for i in range(count)]
     dtypes = {(e.index, e.subindex): e.dtype for e in od}
     return PdoMap.from_words(words, dtypes)
+
+
+# -- CiA 402 beyond CST: option codes, limits, CSP/CSV and the cascade (docs/design.md §1.7) --
+
+#: manufacturer object: the drive's CSP/CSV cascade gains, motor side
+CASCADE_GAINS = 0x2010
+#: the cyclic target each mode of operation takes from the RPDO (the object the master maps)
+MODE_TARGET = {10: TARGET_TORQUE, 8: TARGET_POSITION, 9: TARGET_VELOCITY}
+
+
+def rpdo1_for_mode(mode: int) -> tuple[MapEntry, ...]:
+    """RPDO1 of a mode of operation: controlword and the mode's target (docs/design.md §1.7)."""
+    index, sub = MODE_TARGET[mode]
+    return (MapEntry(0x6040, 0, 16), MapEntry(index, sub, type_bits(MAPPABLE_TYPES[(index, sub)])))
+
+
+def add_motion_objects(
+    od: ObjectDictionary,
+    max_speed_rpm: int = 6000,
+    profile_deceleration: int = 0x7FFFFFFF,
+    quick_stop_deceleration: int = 0x7FFFFFFF,
+    kp_milli: int = 0,
+    kv_micro: int = 0,
+    ti_us: int = 0,
+    kff_permille: int = 1000,
+) -> None:
+    """The objects of CiA 402 beyond CST (docs/design.md §1.1, §1.7) with the axis's
+    defaults: speeds in rpm, decelerations in increments/s², gains motor side (K_p in
+    0.001/s, K_v in µN·m per rad/s, T_i in µs, velocity feedforward in per mille)."""
+    od.add_var(0x605B, "Shutdown option code", I16, default=0, low=0, high=1)
+    od.add_var(0x605C, "Disable operation option code", I16, default=1, low=0, high=1)
+    od.add_var(0x605D, "Halt option code", I16, default=1, low=1, high=4)
+    od.add_var(0x6074, "Torque demand", I16, access=Access.RO, pdo_mappable=True)
+    od.add_var(0x6087, "Torque slope", U32, default=0)  # per mille/s; 0 = no slope
+    od.add_var(0x6080, "Max motor speed", U32, default=max_speed_rpm, low=1)
+    od.add_var(0x6084, "Profile deceleration", U32, default=profile_deceleration, low=1)
+    od.add_var(0x6085, "Quick stop deceleration", U32, default=quick_stop_deceleration, low=1)
+    od.add_var(0x607A, "Target position", I32, pdo_mappable=True)
+    od.add_var(0x60FF, "Target velocity", I32, pdo_mappable=True)
+    od.add_var(0x60B0, "Position offset", I32, pdo_mappable=True)
+    od.add_var(0x60B1, "Velocity offset", I32, pdo_mappable=True)
+    od.add_var(0x60F4, "Following error actual value", I32, access=Access.RO, pdo_mappable=True)
+    _record(
+        od,
+        CASCADE_GAINS,
+        "Cascade gains",
+        [
+            Entry(CASCADE_GAINS, 0, "Highest sub-index supported", U8, Access.CONST, 4),
+            Entry(CASCADE_GAINS, 1, "Position loop gain", U32, Access.RW, kp_milli),
+            Entry(CASCADE_GAINS, 2, "Velocity loop gain", U32, Access.RW, kv_micro),
+            Entry(CASCADE_GAINS, 3, "Velocity loop integral time", U32, Access.RW, ti_us),
+            Entry(CASCADE_GAINS, 4, "Velocity feedforward", U16, Access.RW, kff_permille, 0, 2000),
+        ],
+    )

@@ -40,13 +40,20 @@ class Plant(ABC):
 
     Subclasses declare per-axis motor constants so that the drive can convert between
     SI and drive units: ``k_alpha`` (motor angle per joint metre, rad/m) and
-    ``rated_torque`` / ``max_torque`` (N·m).
+    ``rated_torque`` / ``max_torque`` (N·m), and optionally ``axis_inertia`` and
+    ``max_speed_rpm`` for the drives' motion objects.
     """
 
     n_axes: int
     k_alpha: np.ndarray
     rated_torque: np.ndarray
     max_torque: np.ndarray
+    #: nominal inertia each motor moves, N·m per m/s² of its joint (the diagonal of the
+    #: joint-space mass matrix at rest without payload): what the drive tunes its CSP/CSV
+    #: cascade on (docs/design.md §1.7); None: the drive assumes one
+    axis_inertia: np.ndarray | None = None
+    #: max motor speed per axis (rpm, the drives' 0x6080); None: 6000 rpm
+    max_speed_rpm: np.ndarray | None = None
 
     @abstractmethod
     def reset(self, seed: int) -> None:

@@ -158,6 +158,11 @@ class HexapodPlant(Plant):
         self.k_alpha = np.full(6, params.k_alpha)
         self.rated_torque = np.full(6, params.rated_torque)
         self.max_torque = np.full(6, params.max_torque)
+        # the joint-space mass matrix's diagonal at home without payload, torque units
+        # (MISTRAL: 0.347 N·m per m/s²); a payload makes the drives' loops slower, not unstable
+        home_m, _, _ = self.model.joint_dynamics(self.model.home_pose(), np.zeros(6))
+        self.axis_inertia = np.diag(home_m).copy()
+        self.max_speed_rpm = np.full(6, params.max_speed_rpm)
         self._A = [tuple(float(v) for v in a) for a in params.base_joints]
         self._B = [tuple(float(v) for v in b) for b in params.platform_joints]
         self._leg_consts: list[tuple[float, ...]] = []

@@ -29,6 +29,8 @@ class SingleAxesPlant(Plant):
         self.k_alpha = np.array([a.k_alpha for a in ax])
         self.rated_torque = np.array([a.rated_torque for a in ax])
         self.max_torque = np.array([a.max_torque for a in ax])
+        # m_eff / k_α: the reflected mass in torque units (demo2: 59.5 kg / 628 rad/m)
+        self.axis_inertia = np.array([a.effective_mass / a.k_alpha for a in ax])
         self._m = [a.effective_mass for a in ax]
         self._fv = [a.viscous for a in ax]
         self._fc = [a.coulomb for a in ax]

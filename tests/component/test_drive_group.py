@@ -165,9 +165,10 @@ def test_torque_is_limited_by_max_torque_0x6072() -> None:
     assert g.drives[1].torque == pytest.approx(1.0)  # 500 ‰ of 2 N·m
 
 
-def test_mode_other_than_cst_is_refused_with_value_range_abort() -> None:
+@pytest.mark.parametrize("mode", [1, 3, 4, 6, 7])  # profile and homing modes: not supported
+def test_mode_outside_0x6502_is_refused_with_value_range_abort(mode: int) -> None:
     g = make_group()
-    resp = sdo_write(g, 1, 0x6060, 0, DataType.INTEGER8, 8)
+    resp = sdo_write(g, 1, 0x6060, 0, DataType.INTEGER8, mode)
     frame = sdo.decode_response(resp)
     assert frame.kind is sdo.SdoKind.ABORT and frame.abort_code == AbortCode.VALUE_RANGE
 

@@ -50,7 +50,7 @@ def write(index: int, sub: int, fmt: str, value: int) -> bytes:
 # (name, request, index, sub, abort code)
 ABORTS = [
     ("read missing object", encode_upload_request(0x2000, 0), 0x2000, 0, 0x06020000),
-    ("write missing object", write(0x6080, 0, "<I", 1), 0x6080, 0, 0x06020000),
+    ("write missing object", write(0x6081, 0, "<I", 1), 0x6081, 0, 0x06020000),
     ("read missing sub of record", encode_upload_request(0x1018, 5), 0x1018, 5, 0x06090011),
     ("read sub 1 of a variable", encode_upload_request(0x6040, 1), 0x6040, 1, 0x06090011),
     ("write missing sub", write(0x1400, 3, "<B", 1), 0x1400, 3, 0x06090011),
@@ -58,7 +58,7 @@ ABORTS = [
     ("write rated torque", write(0x6076, 0, "<I", 1000), 0x6076, 0, 0x06010002),
     ("write device type (const)", write(0x1000, 0, "<I", 0), 0x1000, 0, 0x06010002),
     ("write position actual", write(0x6064, 0, "<i", 5), 0x6064, 0, 0x06010002),
-    ("quick stop option 7", write(0x605A, 0, "<h", 7), 0x605A, 0, 0x06090031),
+    ("quick stop option 9", write(0x605A, 0, "<h", 9), 0x605A, 0, 0x06090031),
     ("quick stop option -1", write(0x605A, 0, "<h", -1), 0x605A, 0, 0x06090032),
     ("abort connection option 4", write(0x6007, 0, "<h", 4), 0x6007, 0, 0x06090031),
     ("abort connection option -1", write(0x6007, 0, "<h", -1), 0x6007, 0, 0x06090032),
