@@ -1,7 +1,8 @@
 """``python -m controller_rt``: the CANopen master and controller as one process.
 
 Boots the drives (NMT reset communication until every boot-up is heard), configures
-them over SDO (cycle period, CST mode, rated torque), starts them (NMT), enables them
+them over SDO (cycle period, the mode of operation with its RPDO mapping, rated torque),
+starts them (NMT), enables them
 through the 402 state machine, runs the cyclic loop, and stops them: orderly at the
 end, or a fault-stop (quick stop to every drive) when the supervisor trips.
 
@@ -161,6 +162,7 @@ def main(argv: list[str] | None = None) -> int:
         master_node=cfg.master_node,
         reply_timeout=cfg.reply_timeout,
         reply_spin=cfg.reply_spin_us * 1e-6,
+        mode=hcfg.MODES_OF_OPERATION[cfg.mode_of_operation],
     )
     try:
         master.wait_bootup()
@@ -169,7 +171,11 @@ def main(argv: list[str] | None = None) -> int:
             # lockstep cycles have no wall-clock pace: a loaded machine can stall them for a
             # while, so the drives judge the master's heartbeat no tighter than the watchdog
             hb_ms = max(hb_ms, round(cfg.lockstep_watchdog * 1e3))
-        master.configure(cfg.period, heartbeat_ms=hb_ms)
+        master.configure(
+            cfg.period,
+            heartbeat_ms=hb_ms,
+            following_error=(cfg.following_error_window, cfg.following_error_timeout),
+        )
         master.nmt(co.NmtCommand.START)
         nodes = [n for g in bus_nodes for n in g]
         sup = Supervisor(nodes, cfg.following_error_window, cfg.following_error_timeout, cfg.period)

@@ -6,13 +6,13 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from controller_rt.controllers.base import Controller, ReferenceTable
-from hil.core.config import RunConfig
+from hil.core.config import RunConfig, check_mode_controller
 from hil.core.robots.kinds import RobotKind, check_covers, kind_record
 from hil.core.robots.presets import preset_kind
 
@@ -33,9 +33,20 @@ class ControlSetup:
 
 
 def build_setup(cfg: RunConfig) -> ControlSetup:
-    """The controller, reference and constants for ``cfg.robot``."""
+    """The controller, reference and constants for ``cfg.robot``; in csp / csv the
+    controller is the setpoint pass-through on the kind's reference (docs/design.md §1.7)."""
     record = kind_record(preset_kind(cfg.robot), cfg.robot)
-    return BUILDERS[record.kind](cfg, record.load(cfg.robot))
+    if cfg.mode_of_operation == "cst":
+        return BUILDERS[record.kind](cfg, record.load(cfg.robot))
+    from controller_rt.controllers.setpoint import SetpointPassThrough
+    from hil.core.robots.presets import DEFAULTS
+
+    check_mode_controller(cfg)
+    law = replace(cfg, controller=DEFAULTS[record.kind][0])  # builds the kind's reference
+    setup = BUILDERS[record.kind](law, record.load(cfg.robot))
+    n = setup.reference.q.shape[1]
+    setup.controller = SetpointPassThrough(n, velocity=cfg.mode_of_operation == "csv")
+    return setup
 
 
 def _single_axes(cfg: RunConfig, params: SingleAxesParams) -> ControlSetup:

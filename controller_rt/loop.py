@@ -38,6 +38,7 @@ from protocols.cia402 import (
     CW_QUICK_STOP,
     CW_SHUTDOWN,
     CW_SWITCH_ON,
+    Mode,
     State,
 )
 
@@ -137,6 +138,9 @@ class CycleStep:
         self.overrun = overrun
         self.telemetry = telemetry
         self.words = [CW_ENABLE_OPERATION] * len(core.nodes)
+        # CSP / CSV: the controller's output is a setpoint, not a torque: no torque limit
+        # or saturation check on it, and the run log keeps the drives' actual torque
+        self.setpoints = core.mode is not Mode.CST
         self._e = np.zeros(len(core.nodes))  # q_d − q for the supervisor, in place
         self._neg_limit = np.zeros(len(core.nodes))
         self.first_sync = 0  # SYNCs before cycle 0 (the enable phase): telemetry time
@@ -156,6 +160,8 @@ class CycleStep:
         lg.statusword[k] = fb.statusword
         torque = self.controller.update(k, fb.q, fb.qdot)
         e = np.subtract(self.ref.q[k], fb.q, out=self._e)
+        if self.setpoints:
+            return self._setpoint_cycle(k, times, c0, torque, e)
         trip = self.supervisor.check(k, e, torque, core.state_list, limit)
         injected = self.injected_ns(k)
         if injected:
@@ -170,6 +176,36 @@ class CycleStep:
         np.clip(torque, neg, limit, out=torque)
         lg.torque[k] = torque
         self.send(core.rpdo_frames(self.words, torque))
+        end = clock()
+        lg.send_ns[k] = end - b
+        mon = self.monitor
+        self.pacer.record(mon, k, times, compute, end, injected)
+        if self.telemetry is not None:
+            self._publish(k, times, torque, compute, end)
+        if mon.trip is not None:
+            msg = f"deadline policy: {mon.trip}"
+            return Trip(k, k * self.period, TripKind.DEADLINE, None, None, 0.0, 0.0, msg)
+        return None
+
+    def _setpoint_cycle(
+        self, k: int, times: CycleTimes, c0: int, setpoint: np.ndarray, e: np.ndarray
+    ) -> Trip | None:
+        """The rest of a CSP / CSV cycle: the supervisor's NaN guard on the setpoint and its
+        following-error and drive-fault checks, the setpoints out, the actual torques logged."""
+        core, lg = self.core, self.log
+        trip = self.supervisor.check(k, e, setpoint, core.state_list, None)
+        injected = self.injected_ns(k)
+        if injected:
+            self.pacer.spend(injected)
+        b = clock()
+        compute = b - c0
+        lg.compute_ns[k] = compute
+        lg.cycles = k + 1
+        if trip is not None:
+            return trip
+        torque = core.fb.torque
+        lg.torque[k] = torque
+        self.send(core.rpdo_frames(self.words, setpoint))
         end = clock()
         lg.send_ns[k] = end - b
         mon = self.monitor
@@ -339,11 +375,21 @@ class CyclicLoop:
                     words.append(CW_FAULT_RESET if k % 2 else CW_DISABLE_VOLTAGE)
                 else:
                     words.append(ENABLE_SEQUENCE.get(s, CW_DISABLE_VOLTAGE))
-            m.send_rpdos(words, self.hold)
+            m.send_rpdos(words, self._hold_values())
         raise MasterError(
             f"drives did not reach OPERATION_ENABLED in {self.max_enable} cycles: "
             + ", ".join(f"node {n} {s.name}" for n, s in zip(m.nodes, m.states(), strict=True))
         )
+
+    def _hold_values(self) -> np.ndarray:
+        """What RPDO1 carries outside the tracking phase: the hold torque (CST), the
+        measured position (CSP: no step when the drive enables) or zero velocity (CSV)."""
+        mode = self.m.core.mode
+        if mode is Mode.CSP:
+            return self.m.fb.q.copy()
+        if mode is Mode.CSV:
+            return np.zeros(len(self.m.nodes))
+        return self.hold
 
     # -- tracking phase --------------------------------------------------------------
     def _announce(self, enable_cycles: int) -> None:
@@ -443,14 +489,17 @@ class CyclicLoop:
         zero = np.zeros(len(m.nodes))
         cycles = 0
         silent = 0
+        setpoints = m.core.mode is not Mode.CST
         for _ in range(self.max_stop):
             cycles += 1
             if quick:
-                m.send_rpdos([CW_QUICK_STOP] * len(m.nodes), zero)
+                m.send_rpdos(
+                    [CW_QUICK_STOP] * len(m.nodes), self._hold_values() if setpoints else zero
+                )
             else:
                 off = (State.READY_TO_SWITCH_ON, State.SWITCH_ON_DISABLED)
                 cw = CW_DISABLE_VOLTAGE if all(s in off for s in m.states()) else CW_SHUTDOWN
-                m.send_rpdos([cw] * len(m.nodes), self.hold)
+                m.send_rpdos([cw] * len(m.nodes), self._hold_values())
             # a drive that stopped answering must not stop the others from stopping
             m.sync()
             if not m.collect(deadline=time.monotonic() + min(0.2, m.reply_timeout)):

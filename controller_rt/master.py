@@ -36,9 +36,10 @@ import numpy as np
 from hil.core.transport.port import SpinGate, open_port, wait_any
 from protocols import canopen as co
 from protocols import sdo
-from protocols.cia402 import State, state_from_statusword
-from protocols.drive_od import default_maps
+from protocols.cia402 import Mode, State, state_from_statusword
+from protocols.drive_od import MAPPABLE_TYPES, default_maps, rpdo1_for_mode
 from protocols.od import AbortCode, DataType, pack_value, unpack_value
+from protocols.pdo import PdoMap
 from protocols.units import COUNTS_PER_REV, permille_from_torque, torque_from_permille
 
 log = logging.getLogger(__name__)
@@ -113,6 +114,9 @@ class MasterCore:
             order of the nodes.
         fd: CAN FD PDO maps (one TPDO) or classic CAN (several).
         master_node: the master's own node id (its heartbeat COB-ID).
+        mode: the CiA 402 mode of operation (docs/design.md §1.7): RPDO1 carries the
+            target torque (CST, N·m -> per mille), position (CSP, m -> increments) or
+            velocity (CSV, m/s -> increments/s).
 
     Raises:
         ValueError: ``k_alpha`` does not have one value per node.
@@ -124,6 +128,7 @@ class MasterCore:
         k_alpha: Sequence[float] | np.ndarray,
         fd: bool = True,
         master_node: int = 127,
+        mode: int = Mode.CST,
     ) -> None:
         self.bus_nodes = [list(g) for g in bus_nodes]
         self.nodes = [n for g in bus_nodes for n in g]
@@ -137,6 +142,12 @@ class MasterCore:
         self.rated_torque = np.ones(len(self.nodes))  # N·m, read from 0x6076
         self.max_torque = np.full(len(self.nodes), np.inf)  # N·m, read from 0x6072
         self.rpdo_map, self.tpdo_maps = default_maps(fd)
+        self.mode = Mode(mode)
+        # CSP / CSV: SI -> increments (/s) per axis; None in CST (per mille of 0x6076)
+        self._setpoint_scale: np.ndarray | None = None
+        if self.mode is not Mode.CST:
+            self.rpdo_map = PdoMap(rpdo1_for_mode(self.mode), MAPPABLE_TYPES)
+            self._setpoint_scale = self.counts_per_m.copy()
         self.fb = Feedback.zeros(len(self.nodes))
         self._own = {co.SYNC_ID, co.NMT_ID, co.heartbeat_id(master_node)}
         for n in self.nodes:
@@ -313,8 +324,20 @@ class MasterCore:
 
     def rpdo_frames(self, controlwords: Sequence[int], torques: np.ndarray) -> list[OutFrame]:
         """RPDO_k of every drive: controlword and target torque (N·m -> per mille,
-        rounded to nearest even and saturated to int16 as :meth:`torque_permille`)."""
+        rounded to nearest even and saturated to int16 as :meth:`torque_permille`); in
+        CSP / CSV ``torques`` are the target positions (m) / velocities (m/s), sent in
+        increments (/s) rounded and saturated to int32."""
         pm = self._pm
+        scale = self._setpoint_scale
+        if scale is not None:
+            np.multiply(torques, scale, out=pm)
+            np.rint(pm, out=pm)
+            np.clip(pm, -(1 << 31), (1 << 31) - 1, out=pm)
+            enc = self.rpdo_map.encode
+            pml = pm.tolist()
+            out = [(b, cob, enc(controlwords[a], int(pml[a]))) for b, cob, a in self._rpdo_out]
+            self.cycle += 1
+            return out
         np.divide(torques, self.rated_torque, out=pm)  # permille_from_torque, in place
         pm *= 1e3
         np.rint(pm, out=pm)
@@ -366,8 +389,9 @@ class Master:
         reply_timeout: float = 2.0,
         heartbeat_period: float = 0.1,
         reply_spin: float = 150e-6,
+        mode: int = Mode.CST,
     ) -> None:
-        self.core = MasterCore(bus_nodes, k_alpha, fd, master_node)
+        self.core = MasterCore(bus_nodes, k_alpha, fd, master_node, mode)
         self.buses = list(buses)
         if len(self.buses) != len(self.core.bus_nodes):
             raise ValueError(f"{len(self.buses)} buses for {len(self.core.bus_nodes)} node groups")
@@ -518,11 +542,27 @@ class Master:
         resp = self._sdo(node, sdo.encode_upload_request(index, sub), index, sub)
         return unpack_value(dtype, resp.data)
 
-    def configure(self, period: float, mode: int = 10, heartbeat_ms: int = 0) -> None:
-        """Put every drive in ``mode`` (CST), set the cycle period, read rated torques."""
-        axis_of = self.core.axis_of
+    def configure(
+        self,
+        period: float,
+        heartbeat_ms: int = 0,
+        following_error: tuple[float, float] | None = None,
+    ) -> None:
+        """Put every drive in the core's mode of operation (remapping RPDO1 to its target
+        outside CST), set the cycle period, read rated torques; ``following_error``
+        (window m, time s) is written to 0x6065/0x6066 in CSP (docs/design.md §1.7)."""
+        core = self.core
+        axis_of = core.axis_of
+        mode = int(core.mode)
         for n in self.nodes:
             self.sdo_write(n, 0x1006, 0, DataType.UNSIGNED32, round(period * 1e6))
+            if core.mode is not Mode.CST:
+                self.remap_rpdo1(n)
+            if core.mode is Mode.CSP and following_error is not None:
+                window, time_s = following_error
+                counts = round(window * core.counts_per_m[axis_of[n]])
+                self.sdo_write(n, 0x6065, 0, DataType.UNSIGNED32, min(counts, 0xFFFFFFFE))
+                self.sdo_write(n, 0x6066, 0, DataType.UNSIGNED16, min(round(time_s * 1e3), 65535))
             self.sdo_write(n, 0x6060, 0, DataType.INTEGER8, mode)
             shown = self.sdo_read(n, 0x6061, 0, DataType.INTEGER8)
             if shown != mode:
@@ -534,6 +574,19 @@ class Master:
             self.rated_torque[axis_of[n]] = rated * 1e-3
             permille = self.sdo_read(n, 0x6072, 0, DataType.UNSIGNED16)
             self.max_torque[axis_of[n]] = permille * 1e-3 * rated * 1e-3
+
+    def remap_rpdo1(self, node: int) -> None:
+        """RPDO1 of ``node`` to the core's map by the CiA 301 procedure: invalidate the
+        PDO (0x1400:1 bit 31), sub 0 := 0, the entries, sub 0 := n, validate."""
+        cob = co.rpdo_id(1, node)
+        u8, u32 = DataType.UNSIGNED8, DataType.UNSIGNED32
+        self.sdo_write(node, 0x1400, 1, u32, cob | (1 << 31))
+        self.sdo_write(node, 0x1600, 0, u8, 0)
+        entries = self.core.rpdo_map.entries
+        for i, e in enumerate(entries):
+            self.sdo_write(node, 0x1600, i + 1, u32, e.encode())
+        self.sdo_write(node, 0x1600, 0, u8, len(entries))
+        self.sdo_write(node, 0x1400, 1, u32, cob)
 
     # -- cyclic exchange -------------------------------------------------------------
     def sync(self) -> None:

@@ -98,7 +98,8 @@ def check_bus_load(cfg: hcfg.RunConfig) -> list[str]:
     """Per-bus cycle budget (docs/design.md §1.6); refuses a bus over 100 % unless allowed."""
     lines = []
     for b, nodes in enumerate(hcfg.split_nodes(cfg)):
-        bud = busload.budget(busload.servo_cycle_frames(len(nodes), fd=cfg.fd), cfg.period)
+        frames = busload.servo_cycle_frames(len(nodes), fd=cfg.fd, rpdo_bytes=hcfg.rpdo_bytes(cfg))
+        bud = busload.budget(frames, cfg.period)
         busload.check_load(bud, cfg.allow_bus_overload, label=f"bus {b} ({cfg.buses[b]})")
         lines.append(
             f"bus {b}: {len(nodes)} drives, {bud.total * 1e6:.1f} µs of {cfg.period * 1e6:.0f} µs "
@@ -508,7 +509,15 @@ _ADDRESS_OPTIONS = (
 
 def config_from_args(args: argparse.Namespace) -> hcfg.RunConfig:
     overrides: dict[str, Any] = {}
-    for name in ("robot", "controller", "scenario", "duration", "seed", "mode"):
+    for name in (
+        "robot",
+        "controller",
+        "scenario",
+        "duration",
+        "seed",
+        "mode",
+        "mode_of_operation",
+    ):
         v = getattr(args, name, None)
         if v is not None:
             overrides[name] = v
@@ -552,13 +561,25 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--config", help="TOML file with run configuration fields")
     p.add_argument("--robot", help=f"robot preset: {', '.join(table)} (default {d.robot})")
-    p.add_argument("--controller", help=f"controller, by robot: {ctl_help}")
+    p.add_argument(
+        "--controller",
+        help=f"controller, by robot, in --mode-of-operation cst: {ctl_help}; in csp and csv "
+        f"only {hcfg.SETPOINT_CONTROLLER} (the default there)",
+    )
     p.add_argument("--scenario", help=f"scenario, by robot: {sc_help}")
     p.add_argument(
         "--duration", type=float, help=f"seconds of emulated time (default {d.duration:g})"
     )
     p.add_argument("--seed", type=int, help=f"seed of every random plant effect (default {d.seed})")
     p.add_argument("--mode", choices=hcfg.MODES, help=f"clock mode (default {d.mode})")
+    p.add_argument(
+        "--mode-of-operation",
+        choices=list(hcfg.MODES_OF_OPERATION),
+        help=f"CiA 402 mode the drives run (default {d.mode_of_operation}): cst, the "
+        "controller's torque law; csp / csv, the drives' own position / velocity cascade "
+        f"with the controller {hcfg.SETPOINT_CONTROLLER!r} sending the trajectory's "
+        "positions / velocities (the only controller there; docs/design.md §1.7)",
+    )
     p.add_argument(
         "--bus",
         action="append",

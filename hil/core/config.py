@@ -19,6 +19,11 @@ from typing import Any
 from hil.core.validate import ValidationError, boolean
 
 MODES = ("lockstep", "realtime")
+#: CiA 402 modes of operation a run can drive (docs/design.md §1.7): name -> 0x6060 value
+MODES_OF_OPERATION = {"cst": 10, "csp": 8, "csv": 9}
+#: the controller of csp and csv (controller_rt.controllers.setpoint): the drives close
+#: the loop, the master sends the trajectory; the torque laws run in cst only
+SETPOINT_CONTROLLER = "reference"
 TELEMETRY_MODES = ("peer", "client")
 _ENDPOINT = re.compile(r"^tcp/(\[[0-9a-fA-F:]+\]|[A-Za-z0-9_.-]+):\d{1,5}$")
 
@@ -53,6 +58,7 @@ class RunConfig:
     duration: float = 3.0
     rate_hz: float = 2000.0
     mode: str = "lockstep"
+    mode_of_operation: str = "cst"  # CiA 402 mode the drives run: cst, csp or csv (§1.7)
     seed: int = 0
     node_ids: tuple[int, ...] = ()  # () = 1..number of motors
     buses: tuple[str, ...] = ("auto",)
@@ -144,6 +150,11 @@ def validate(cfg: RunConfig) -> RunConfig:
     """Raise :class:`ConfigError` for the first value that is not allowed."""
     if cfg.mode not in MODES:
         raise ConfigError("mode", cfg.mode, f"one of {', '.join(MODES)}")
+    if cfg.mode_of_operation not in MODES_OF_OPERATION:
+        raise ConfigError(
+            "mode_of_operation", cfg.mode_of_operation, f"one of {', '.join(MODES_OF_OPERATION)}"
+        )
+    check_mode_controller(cfg)
     if not 10.0 <= cfg.rate_hz <= 20000.0:
         raise ConfigError("rate_hz", cfg.rate_hz, "10 .. 20000 Hz")
     if abs(1e6 / cfg.rate_hz - round(1e6 / cfg.rate_hz)) > 1e-6:
@@ -202,6 +213,28 @@ def validate(cfg: RunConfig) -> RunConfig:
     return cfg
 
 
+def check_mode_controller(cfg: RunConfig) -> None:
+    """The controller must suit the mode of operation: ``reference`` (the setpoint
+    pass-through) in csp and csv, a torque law in cst (docs/design.md §1.7)."""
+    if not cfg.controller:
+        return  # the robot's default, filled by resolve() for the mode
+    setpoints = cfg.mode_of_operation != "cst"
+    if setpoints and cfg.controller != SETPOINT_CONTROLLER:
+        raise ConfigError(
+            "controller",
+            cfg.controller,
+            f"{SETPOINT_CONTROLLER} with mode_of_operation = {cfg.mode_of_operation} (the drives "
+            f"close the loop; the torque law {cfg.controller!r} runs in cst only)",
+        )
+    if not setpoints and cfg.controller == SETPOINT_CONTROLLER:
+        raise ConfigError(
+            "controller",
+            cfg.controller,
+            "a torque law in mode_of_operation = cst (reference only sends setpoints: "
+            "use csp or csv)",
+        )
+
+
 def from_mapping(data: dict[str, Any], base: RunConfig | None = None) -> RunConfig:
     """Overlay ``data`` on ``base`` (or the defaults); unknown keys are errors."""
     values: dict[str, Any] = {}
@@ -258,10 +291,12 @@ def resolve(cfg: RunConfig) -> RunConfig:
         for count in range(1, n + 1):
             if n % count:
                 continue
-            frames = busload.servo_cycle_frames(n // count, fd=cfg.fd)
+            frames = busload.servo_cycle_frames(n // count, fd=cfg.fd, rpdo_bytes=rpdo_bytes(cfg))
             if busload.budget(frames, 1.0 / cfg.rate_hz).load <= 1.0:
                 break
         buses = buses * count
+    if cfg.mode_of_operation != "cst":
+        controller = SETPOINT_CONTROLLER
     out = replace(
         cfg,
         controller=cfg.controller or controller,
@@ -270,6 +305,12 @@ def resolve(cfg: RunConfig) -> RunConfig:
         buses=buses,
     )
     return validate(out)
+
+
+def rpdo_bytes(cfg: RunConfig) -> int:
+    """RPDO1's length in the run's mode: controlword + I16 target torque (cst), or + I32
+    target position or velocity (csp, csv)."""
+    return 4 if cfg.mode_of_operation == "cst" else 6
 
 
 def overrun_spec(cfg: RunConfig) -> tuple[int, int, int] | None:
@@ -368,6 +409,8 @@ def preflight(cfg: RunConfig) -> RunConfig:
         raise ConfigError("robot", cfg.robot, f"one of {', '.join(known_robots())}") from None
     out = resolve(cfg)
     controllers = allowed_controllers(out.robot)
+    if out.mode_of_operation != "cst":
+        controllers = [SETPOINT_CONTROLLER]
     if out.controller not in controllers:
         raise ConfigError(
             "controller", out.controller, f"one of {', '.join(controllers)} for {out.robot}"
