@@ -1,10 +1,10 @@
 """``python -m controller_rt``: the CANopen master and controller as one process.
 
 Boots the drives (NMT reset communication until every boot-up is heard), configures
-them over SDO (cycle period, the mode of operation with its RPDO mapping, rated torque),
-starts them (NMT), enables them
-through the 402 state machine, runs the cyclic loop, and stops them: orderly at the
-end, or a fault-stop (quick stop to every drive) when the supervisor trips.
+them over SDO (cycle period, the mode of operation with its RPDO mapping, rated torque;
+docs/design.md §1.7), starts them (NMT), enables them through the 402 state machine, runs
+the cyclic loop, and stops them: orderly at the end, or a fault-stop (quick stop to every
+drive) when the supervisor trips.
 
 Exit status: 0 done, 3 fault-stop, 2 bad configuration, 1 protocol failure.
 """

@@ -123,7 +123,7 @@ def build_group(
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m drive_emulator",
-        description="Emulated CiA 402 CST servo drives around one plant, on CAN.",
+        description="Emulated CiA 402 servo drives (CST, CSP, CSV) around one plant, on CAN.",
     )
     ap.add_argument(
         "--config", required=True, help="run configuration (.json from hil run, or .toml)"

@@ -1,4 +1,4 @@
-"""One emulated CiA 402 servo drive in Cyclic Synchronous Torque mode.
+"""One emulated CiA 402 servo drive: Cyclic Synchronous Torque, Position and Velocity.
 
 :class:`EmulatedDrive` owns its object dictionary, its 402 and NMT states, the latched
 RPDO, the communication-loss supervision and its fault reactions. It sees only
@@ -6,6 +6,12 @@ RPDO, the communication-loss supervision and its fault reactions. It sees only
 it talks to the bus and the plant). All SI <-> drive-unit conversion happens here:
 positions and velocities in encoder increments (2^20 counts per motor revolution
 through k_α), torques in per mille of the rated torque 0x6076.
+
+The torque of each SYNC comes from one of three laws chosen when something changes (state,
+mode, halt, a stop ramp; never per SYNC): none, the CST fast path, or the motion path of
+docs/design.md §1.3 and §1.7 (CSP/CSV through :mod:`drive_emulator.motion`'s cascade, the
+option codes' stop ramps, torque slope), with the overspeed (0x6080, EMCY 0x8400) and CSP
+following-error (0x6065/0x6066, EMCY 0x8611) faults.
 
 NMT (CiA 301, docs/design.md §1.1): *reset node* restores the whole dictionary to its
 power-on values (the defaults, or the parameters stored with 0x1010 "save"; 0x1011 "load"

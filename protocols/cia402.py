@@ -53,7 +53,7 @@ class Status(IntFlag):
     REMOTE = 1 << 9
     TARGET_REACHED = 1 << 10
     INTERNAL_LIMIT = 1 << 11
-    TORQUE_APPLIED = 1 << 12  # CST: target torque is being applied
+    TORQUE_APPLIED = 1 << 12  # the cyclic target (torque, position, velocity) is followed
     FOLLOWING_ERROR = 1 << 13
 
 

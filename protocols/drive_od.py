@@ -1,5 +1,6 @@
-"""The object dictionary of an emulated CiA 402 CST servo drive (docs/design.md §1.1) and the
-default PDO mappings both sides build their :class:`~protocols.pdo.PdoMap` from."""
+"""The object dictionary of an emulated CiA 402 servo drive (CST, CSP, CSV; docs/design.md
+§1.1, §1.7) and the default PDO mappings both sides build their
+:class:`~protocols.pdo.PdoMap` from."""
 
 from __future__ import annotations
 

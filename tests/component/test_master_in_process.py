@@ -71,7 +71,7 @@ def test_sdo_abort_reaches_the_master_with_its_code(rig: tuple) -> None:
     master, _, _ = rig
     master.wait_bootup(timeout=5.0)
     with pytest.raises(SdoError, match="0x06090030") as exc:
-        master.sdo_write(3, 0x6060, 0, DataType.INTEGER8, 8)  # CSP is not supported
+        master.sdo_write(3, 0x6060, 0, DataType.INTEGER8, 7)  # interpolated position: not in 0x6502
     assert exc.value.code == AbortCode.VALUE_RANGE
     with pytest.raises(SdoError, match="OBJECT_DOES_NOT_EXIST"):
         master.sdo_read(4, 0x2345, 0, DataType.UNSIGNED8)
