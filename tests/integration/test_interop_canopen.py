@@ -141,7 +141,7 @@ def exercise_as_canopen_master(
     node.sdo[0x1017].raw = 250
     assert node.sdo[0x1017].raw == 250
     with pytest.raises(SdoAbortedError) as refused:
-        node.sdo[0x6060].raw = 8  # CSP: the drive only does CST
+        node.sdo[0x6060].raw = 7  # interpolated position: not in 0x6502 (CSP, CSV, CST)
     assert refused.value.code == 0x06090030  # value range exceeded
     with pytest.raises(SdoAbortedError) as missing:
         node.sdo.upload(0x2345, 0)
