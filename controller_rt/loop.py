@@ -160,9 +160,8 @@ class CycleStep:
         lg.statusword[k] = fb.statusword
         torque = self.controller.update(k, fb.q, fb.qdot)
         e = np.subtract(self.ref.q[k], fb.q, out=self._e)
-        if self.setpoints:
-            return self._setpoint_cycle(k, times, c0, torque, e)
-        trip = self.supervisor.check(k, e, torque, core.state_list, limit)
+        setpoints = self.setpoints  # CSP / CSV: no torque saturation check on a setpoint
+        trip = self.supervisor.check(k, e, torque, core.state_list, None if setpoints else limit)
         injected = self.injected_ns(k)
         if injected:
             self.pacer.spend(injected)
@@ -172,40 +171,13 @@ class CycleStep:
         lg.cycles = k + 1
         if trip is not None:
             return trip
-        neg = np.negative(limit, out=self._neg_limit)
-        np.clip(torque, neg, limit, out=torque)
+        if setpoints:  # the setpoint goes out as it is; the log keeps the actual torque
+            command, torque = torque, fb.torque
+        else:
+            neg = np.negative(limit, out=self._neg_limit)
+            command = np.clip(torque, neg, limit, out=torque)
         lg.torque[k] = torque
-        self.send(core.rpdo_frames(self.words, torque))
-        end = clock()
-        lg.send_ns[k] = end - b
-        mon = self.monitor
-        self.pacer.record(mon, k, times, compute, end, injected)
-        if self.telemetry is not None:
-            self._publish(k, times, torque, compute, end)
-        if mon.trip is not None:
-            msg = f"deadline policy: {mon.trip}"
-            return Trip(k, k * self.period, TripKind.DEADLINE, None, None, 0.0, 0.0, msg)
-        return None
-
-    def _setpoint_cycle(
-        self, k: int, times: CycleTimes, c0: int, setpoint: np.ndarray, e: np.ndarray
-    ) -> Trip | None:
-        """The rest of a CSP / CSV cycle: the supervisor's NaN guard on the setpoint and its
-        following-error and drive-fault checks, the setpoints out, the actual torques logged."""
-        core, lg = self.core, self.log
-        trip = self.supervisor.check(k, e, setpoint, core.state_list, None)
-        injected = self.injected_ns(k)
-        if injected:
-            self.pacer.spend(injected)
-        b = clock()
-        compute = b - c0
-        lg.compute_ns[k] = compute
-        lg.cycles = k + 1
-        if trip is not None:
-            return trip
-        torque = core.fb.torque
-        lg.torque[k] = torque
-        self.send(core.rpdo_frames(self.words, setpoint))
+        self.send(core.rpdo_frames(self.words, command))
         end = clock()
         lg.send_ns[k] = end - b
         mon = self.monitor

@@ -835,6 +835,8 @@ class EmulatedDrive:
             "node %d: overspeed %.0f rpm (0x6080 = %d rpm)", self.node, rpm, self.od.get(0x6080)
         )
         self._outbox += self.raise_fault(co.EmcyCode.OVERSPEED, co.ErrorRegister.GENERIC)
+        if self.state not in TORQUE_STATES:
+            self._flags = _REMOTE
 
     def _update_motion(self, q: float, qdot: float) -> None:
         """The motion path (docs/design.md §1.7): a pending mode change, the stop ramps,
@@ -906,7 +908,9 @@ class EmulatedDrive:
             self._applied_torque = torque
             tq = round(torque / rated * 1e3)
             self._e_demand.value = -32768 if tq < -32768 else (32767 if tq > 32767 else tq)
-        self._flags = flags
+            self._flags = flags
+        else:  # faulted in this period: torque off, no target followed
+            self._flags = _REMOTE
         if (qdot > self._overspeed or qdot < -self._overspeed) and self.state is _OP_ENABLED:
             self._overspeed_fault(qdot)
 
