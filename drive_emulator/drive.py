@@ -893,7 +893,8 @@ class EmulatedDrive:
                 torque = c.velocity(v_ref, qdot, limit, offset)
                 flags |= _TORQUE_APPLIED
             else:  # CST with a torque slope 0x6087
-                demand = (self._e_target.value * 1e-3) * rated + offset
+                # the fast path's arithmetic: without a slope the same torque to the bit
+                demand = (self._e_target.value + self._e_offset.value) * 1e-3 * rated
                 slope = self._slope
                 last = self._applied_torque
                 if slope and demand > last + slope:
