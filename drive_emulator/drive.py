@@ -139,12 +139,13 @@ class AxisUnits:
 
 
 def motion_defaults(
-    units: AxisUnits, max_torque: float, inertia: float, max_speed_rpm: float
+    units: AxisUnits, max_torque: float, inertia: float, max_speed_rpm: float | None
 ) -> dict[str, int]:
     """The drive objects of docs/design.md §1.7 for one axis: cascade gains from its
     inertia (:meth:`CascadeGains.for_inertia`), quick-stop deceleration with half the max
     torque (the other half left for gravity and friction), slow-down deceleration a
-    quarter of it, the max motor speed."""
+    quarter of it, the max motor speed (None, an axis that declares none: 0xFFFFFFFF,
+    no limit and no overspeed fault until a master writes one)."""
     g = CascadeGains.for_inertia(inertia)
     cpm = units.counts_per_m
     quick = 0.5 * max_torque / inertia  # m/s² of joint
@@ -153,7 +154,7 @@ def motion_defaults(
         return max(1, min(0xFFFFFFFF, round(x)))
 
     return {
-        "max_speed_rpm": u32(max_speed_rpm),
+        "max_speed_rpm": 0xFFFFFFFF if max_speed_rpm is None else u32(max_speed_rpm),
         "quick_stop_deceleration": u32(quick * cpm),
         "profile_deceleration": u32(0.25 * quick * cpm),
         "kp_milli": u32(g.kp * 1e3),
@@ -178,7 +179,7 @@ class EmulatedDrive:
         standstill_velocity: float = 1e-3,
         ramp_time: float = 0.1,
         inertia: float | None = None,
-        max_speed_rpm: float = 6000.0,
+        max_speed_rpm: float | None = None,
     ) -> None:
         co.check_node_id(node)
         self.node = node

@@ -121,7 +121,7 @@ class DriveGroup:
                 has_brake=has_brake,
                 brake_delay=brake_delay,
                 inertia=None if inertia is None else float(inertia[axis]),
-                max_speed_rpm=6000.0 if rpm is None else float(rpm[axis]),
+                max_speed_rpm=None if rpm is None else float(rpm[axis]),
             )
             self.axis_of[node] = axis
         self.counters = GroupCounters()

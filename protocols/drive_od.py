@@ -237,7 +237,7 @@ def rpdo1_for_mode(mode: int) -> tuple[MapEntry, ...]:
 
 def add_motion_objects(
     od: ObjectDictionary,
-    max_speed_rpm: int = 6000,
+    max_speed_rpm: int = 0xFFFFFFFF,
     profile_deceleration: int = 0x7FFFFFFF,
     quick_stop_deceleration: int = 0x7FFFFFFF,
     kp_milli: int = 0,

@@ -52,7 +52,7 @@ class Plant(ABC):
     #: joint-space mass matrix at rest without payload): what the drive tunes its CSP/CSV
     #: cascade on (docs/design.md §1.7); None: the drive assumes one
     axis_inertia: np.ndarray | None = None
-    #: max motor speed per axis (rpm, the drives' 0x6080); None: 6000 rpm
+    #: max motor speed per axis (rpm, the drives' 0x6080); None: not declared, no limit
     max_speed_rpm: np.ndarray | None = None
 
     @abstractmethod
