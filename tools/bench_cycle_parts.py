@@ -132,7 +132,7 @@ def main() -> int:
         RunLog.for_reference(ref, na),
         PERIOD,
     )
-    times = pacer.first_cycle()
+    times = pacer.first_cycle(clock())
     for k in range(n):
         a = clock()
         step(k, times)
