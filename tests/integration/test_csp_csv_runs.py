@@ -2,11 +2,11 @@
 in lockstep on hil_fast, demo2 and MISTRAL, the controller ``reference`` sending the
 trajectory and the drives' cascade closing the loop.
 
-Bounds: measured with these 1 s runs (seed 0) and given about 3x margin. Measured
-(max |e| over the axes, RMSE_q): demo2 CSP 5.6 / 18.4 µm max on x / z, RMSE 2.6 µm
-(2 s run); demo2 CSV 111 µm, 85 µm; MISTRAL CSP 15.9 µm, 5.7 µm; MISTRAL CSV 91 µm,
-164 µm. CSV has no position loop: the offset the legs take while the velocity loop's
-integral picks up the weight at enable stays (docs/design.md §1.7).
+Bounds: these 1 s runs (seed 0, lockstep) measured, given about 3x margin. Measured
+(max |e| of the worst axis, RMSE_q): demo2 CSP 18.7 µm, 4.4 µm; demo2 CSV 115.5 µm,
+90.2 µm; MISTRAL CSP 15.9 µm, 5.7 µm; MISTRAL CSV 90.7 µm, 164.0 µm. CSV has no position
+loop: the offset the legs take while the velocity loop's integral picks up the weight at
+enable stays (docs/design.md §1.7).
 """
 
 from __future__ import annotations
