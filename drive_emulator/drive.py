@@ -211,6 +211,7 @@ class EmulatedDrive:
         self._latched_torque = 0
         self._latched_position: int | None = None
         self._latched_velocity: int | None = None
+        self._latched_offset: int | None = None  # 0x60B2 by RPDO
         self._fresh_rpdo = False
         self._applied_torque = 0.0  # N·m, what the motor produces this period
         self._brake_since: float | None = None
@@ -293,6 +294,8 @@ class EmulatedDrive:
             }.get(idx, _RPDO_OTHER)
             for idx, _sub in self.rpdo_map.objects
         )
+        more = (_RPDO_OFFSET, _RPDO_POSITION, _RPDO_VELOCITY)
+        self._rpdo_more = any(slot in more for slot in self._rpdo_slots)
         # per TPDO (COB-ID, its map, the OD entries it carries), resolved once per mapping;
         # the PdoMap stays the one source of the layout (its precompiled struct packs)
         self._tpdo_plan = tuple(
@@ -481,7 +484,7 @@ class EmulatedDrive:
         (transitions 0 and 1), torque off, brake applied at once, nothing latched."""
         self._latched_cw = None
         self._latched_torque = 0
-        self._latched_position = self._latched_velocity = None
+        self._latched_position = self._latched_velocity = self._latched_offset = None
         self._mode_pending = self._pending_stop = self._fe_since = None
         self._halt = self._ramping = False
         self._fresh_rpdo = False
@@ -738,7 +741,7 @@ class EmulatedDrive:
             elif slot == _RPDO_TORQUE:
                 self._latched_torque = v
             elif slot == _RPDO_OFFSET:
-                self.od.set(0x60B2, 0, v)
+                self._latched_offset = v
             elif slot == _RPDO_POSITION:
                 self._latched_position = v
             elif slot == _RPDO_VELOCITY:
@@ -777,10 +780,8 @@ class EmulatedDrive:
                 self._e_cw.value = self._latched_cw  # decoded as U16: in range
                 self._apply_controlword(self._latched_cw)
             self._e_target.value = self._latched_torque
-            if self._latched_position is not None:
-                self._e_tpos.value = self._latched_position
-            if self._latched_velocity is not None:
-                self._e_tvel.value = self._latched_velocity
+            if self._rpdo_more:  # targets beyond the default mapping, applied at SYNC too
+                self._apply_latched_targets()
         elif counters.syncs > 1:
             counters.missed_rpdos += 1
             if counters.first_missed_rpdo_t is None:
@@ -829,6 +830,14 @@ class EmulatedDrive:
             self._outbox = []
         frames += self._tpdos(counts)
         return frames
+
+    def _apply_latched_targets(self) -> None:
+        if self._latched_position is not None:
+            self._e_tpos.value = self._latched_position
+        if self._latched_velocity is not None:
+            self._e_tvel.value = self._latched_velocity
+        if self._latched_offset is not None:
+            self._e_offset.value = self._latched_offset
 
     def _overspeed_fault(self, qdot: float) -> None:
         rpm = abs(qdot) * self.units.k_alpha * 60.0 / (2.0 * math.pi)

@@ -13,7 +13,7 @@ from protocols import canopen as co
 from protocols.cia402 import State, Status, state_from_statusword
 from protocols.drive_od import MAPPABLE_TYPES, rpdo1_for_mode
 from protocols.od import DataType
-from protocols.pdo import PdoMap
+from protocols.pdo import MapEntry, PdoMap
 from tests.component.test_drive_group import TPDO, make_group, sdo_write
 
 I8, I16, U8, U16, U32 = (
@@ -31,11 +31,11 @@ class Rig:
     """demo2's two drives in one mode, RPDO1 mapped to the mode's target by the CiA 301
     procedure; ``cycle`` sends (controlword, target) per node then SYNC."""
 
-    def __init__(self, mode: int = 10, **options: int) -> None:
+    def __init__(self, mode: int = 10, extra: tuple[MapEntry, ...] = (), **options: int) -> None:
         self.g: DriveGroup = make_group()
         g = self.g
         g.handle(0, co.NMT_ID, co.encode_nmt(co.NmtCommand.START))
-        self.map = PdoMap(rpdo1_for_mode(mode), MAPPABLE_TYPES)
+        self.map = PdoMap(rpdo1_for_mode(mode) + extra, MAPPABLE_TYPES)
         for n in (1, 2):
             cob = co.rpdo_id(1, n)
             sdo_write(g, n, 0x1400, 1, U32, cob | 1 << 31)
@@ -49,10 +49,10 @@ class Rig:
                 sdo_write(g, n, int(index, 16), 0, I16, value)
         self.cpm = g.drives[1].units.counts_per_m
 
-    def cycle(self, cw: int, t1: int = 0, t2: int = 0) -> dict[int, tuple[int, ...]]:
+    def cycle(self, cw: int, t1: int = 0, t2: int = 0, *more: int) -> dict[int, tuple[int, ...]]:
         g = self.g
         for node, target in ((1, t1), (2, t2)):
-            assert g.handle(0, co.rpdo_id(1, node), self.map.encode(cw, target)) == []
+            assert g.handle(0, co.rpdo_id(1, node), self.map.encode(cw, target, *more)) == []
         out = g.handle(0, co.SYNC_ID, b"")
         self.emcy = [co.decode_emcy(d).code for cob, d in out if 0x81 <= cob <= 0xFF]
         return {cob - 0x180: TPDO.decode(d) for cob, d in out if 0x181 <= cob <= 0x1FF}
@@ -290,3 +290,19 @@ def test_torque_slope_and_torque_demand_in_cst() -> None:
 def test_supported_modes_and_the_modes_accepted() -> None:
     g = make_group()
     assert g.drives[1].od.get(0x6502) == (1 << 7) | (1 << 8) | (1 << 9)  # CSP, CSV, CST
+
+
+def test_torque_offset_by_rpdo_is_applied_at_sync_and_added_in_csv() -> None:
+    r = Rig(9, extra=(MapEntry(0x60B2, 0, 16),))  # controlword, 0x60FF, 0x60B2: 8 bytes
+    for cw in (0x06, 0x07, 0x0F):
+        r.cycle(cw, 0, 0, 0)
+    for _ in range(20):
+        r.cycle(0x0F, 0, 0, 0)
+    d = r.g.drives[1]
+    before = d.torque
+    r.g.dispatch(0, co.rpdo_id(1, 1), r.map.encode(0x0F, 0, 500))
+    assert d.od.get(0x60B2) == 0  # latched: nothing changes before SYNC
+    r.g.dispatch(0, co.rpdo_id(1, 2), r.map.encode(0x0F, 0, 0))
+    r.g.handle(0, co.SYNC_ID, b"")
+    assert d.od.get(0x60B2) == 500
+    assert d.torque == pytest.approx(before + 1.0, abs=0.01)  # + 500 ‰ of 2 N·m
