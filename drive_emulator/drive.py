@@ -254,7 +254,7 @@ class EmulatedDrive:
             self.od.on_write(0x1A01, self._on_mapping_write)
         self.od.on_write(0x6040, self._on_controlword_sdo)
         self.od.on_write(0x6060, self._on_mode_write)
-        for index in (CASCADE_GAINS, 0x6065, 0x6066, 0x6080, 0x6084, 0x6085, 0x6087):
+        for index in (0x1006, CASCADE_GAINS, 0x6065, 0x6066, 0x6080, 0x6084, 0x6085, 0x6087):
             self.od.on_write(index, self._on_motion_write)
         self.od.on_write(0x1003, self._on_error_history_write)
         self.od.on_write(0x1010, self._on_store_write)
@@ -351,6 +351,9 @@ class EmulatedDrive:
     def _load_motion(self) -> None:
         """The cascade gains, limits and decelerations in SI from their objects."""
         od, ka, cpm = self.od, self.units.k_alpha, self._counts_per_m
+        period = self._e_period.value * 1e-6
+        if period > 0:  # 0x1006 = 0 (no SYNC producer period) keeps the last one
+            self._cascade.period = period
         self._cascade.set_gains(
             CascadeGains(
                 kp=od.get(CASCADE_GAINS, 1) * 1e-3,
@@ -367,7 +370,7 @@ class EmulatedDrive:
             Ramp.CURRENT_LIMIT: math.inf,
             Ramp.VOLTAGE_LIMIT: math.inf,
         }
-        self._slope = od.get(0x6087) * 1e-3 * self._rated * self._e_period.value * 1e-6
+        self._slope = od.get(0x6087) * 1e-3 * self._rated * self._cascade.period
         window = od.get(0x6065)
         self._fe_window = math.inf if window == 0xFFFFFFFF else window / cpm
         self._fe_time = od.get(0x6066) * 1e-3
@@ -475,7 +478,7 @@ class EmulatedDrive:
         self._rebuild_maps()
         if node:
             self._mode = self.od.get(0x6061)
-            self._load_motion()
+        self._load_motion()  # restore() runs no write hook: 0x1006 and the 0x6xxx objects
         if self.on_heartbeat_change is not None:
             self.on_heartbeat_change(self)
 
