@@ -1,9 +1,10 @@
 """``python -m controller_rt``: the CANopen master and controller as one process.
 
 Boots the drives (NMT reset communication until every boot-up is heard), configures
-them over SDO (cycle period, CST mode, rated torque), starts them (NMT), enables them
-through the 402 state machine, runs the cyclic loop, and stops them: orderly at the
-end, or a fault-stop (quick stop to every drive) when the supervisor trips.
+them over SDO (cycle period, the mode of operation with its RPDO mapping, rated torque;
+docs/design.md §1.7), starts them (NMT), enables them through the 402 state machine, runs
+the cyclic loop, and stops them: orderly at the end, or a fault-stop (quick stop to every
+drive) when the supervisor trips.
 
 Exit status: 0 done, 3 fault-stop, 2 bad configuration, 1 protocol failure.
 """
@@ -164,6 +165,7 @@ def main(argv: list[str] | None = None) -> int:
         reply_timeout=cfg.reply_timeout,
         reply_spin=cfg.reply_spin_us * 1e-6,
         busy_poll=cfg.busy_poll,
+        mode=hcfg.MODES_OF_OPERATION[cfg.mode_of_operation],
     )
     try:
         master.wait_bootup()
@@ -172,7 +174,11 @@ def main(argv: list[str] | None = None) -> int:
             # lockstep cycles have no wall-clock pace: a loaded machine can stall them for a
             # while, so the drives judge the master's heartbeat no tighter than the watchdog
             hb_ms = max(hb_ms, round(cfg.lockstep_watchdog * 1e3))
-        master.configure(cfg.period, heartbeat_ms=hb_ms)
+        master.configure(
+            cfg.period,
+            heartbeat_ms=hb_ms,
+            following_error=(cfg.following_error_window, cfg.following_error_timeout),
+        )
         master.nmt(co.NmtCommand.START)
         nodes = [n for g in bus_nodes for n in g]
         sup = Supervisor(nodes, cfg.following_error_window, cfg.following_error_timeout, cfg.period)
