@@ -234,6 +234,7 @@ def test_rpdo_padded_to_the_fd_length_is_accepted(length: int, emcy: int) -> Non
     nmt(g, co.NmtCommand.START)
     out = g.handle(0, 0x201, struct.pack("<Hhh", 0x06, 0, 7).ljust(length, b"\x00"))
     assert [co.decode_emcy(d).code for c, d in out if c == 0x81] == ([emcy] if emcy else [])
+    g.handle(0, co.SYNC_ID, b"")  # a torque offset received by RPDO is applied at SYNC
     assert g.drives[1].od.get(0x60B2) == (7 if not emcy else 0)
 
 
