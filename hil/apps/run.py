@@ -360,7 +360,9 @@ def launch(
                 ctl.wait(0.2)
         if ctl.returncode is not None:
             with contextlib.suppress(subprocess.TimeoutExpired):
-                drv.wait(10.0)  # --exit-when-stopped: the drives end once NMT has stopped them all
+                # --exit-when-stopped: the drives end once NMT has stopped them all; their
+                # shutdown (telemetry drained, truth written) took over 10 s at load 10 here
+                drv.wait(60.0)
     except BaseException:
         # Ctrl-C or a failure of our own: the recorder goes with the run (SIGTERM finishes
         # its file cleanly; a Ctrl-C to the whole group may have stopped it already), and
