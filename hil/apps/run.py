@@ -360,8 +360,9 @@ def launch(
                 ctl.wait(0.2)
         if ctl.returncode is not None:
             with contextlib.suppress(subprocess.TimeoutExpired):
-                # --exit-when-stopped: the drives end once NMT has stopped them all; their
-                # shutdown (telemetry drained, truth written) took over 10 s at load 10 here
+                # --exit-when-stopped: the drives end once NMT has stopped them all; a
+                # 10 s wait once reported a finished run as a failed emulator at load 10
+                # (its shutdown drains the telemetry and writes the truth)
                 drv.wait(60.0)
     except BaseException:
         # Ctrl-C or a failure of our own: the recorder goes with the run (SIGTERM finishes
