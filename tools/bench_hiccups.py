@@ -44,15 +44,20 @@ def _steal_ticks(cpu: int) -> int:
     return 0
 
 
-def _probe(cpu: int, seconds: float, fifo: bool, out: mp.Queue) -> None:  # type: ignore[type-arg]
+def _pin(cpu: int, fifo: bool) -> str:
+    """This process on ``cpu``, at SCHED_FIFO 80 if ``fifo`` and allowed; the policy's name."""
     os.sched_setaffinity(0, {cpu})
-    policy = "SCHED_OTHER"
-    if fifo:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(80))
-            policy = "SCHED_FIFO 80"
-        except PermissionError:
-            policy = "SCHED_OTHER (SCHED_FIFO refused)"
+    if not fifo:
+        return "SCHED_OTHER"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(80))
+    except PermissionError:
+        return "SCHED_OTHER (SCHED_FIFO refused)"
+    return "SCHED_FIFO 80"
+
+
+def _probe(cpu: int, seconds: float, fifo: bool, out: mp.Queue) -> None:  # type: ignore[type-arg]
+    policy = _pin(cpu, fifo)
     clock = time.monotonic_ns
     counts = [0] * len(THRESHOLDS_US)
     worst = 0
@@ -83,14 +88,7 @@ def _sleeper(cpu: int, seconds: float, fifo: bool, out: mp.Queue) -> None:  # ty
 
     from hil.core.rt import AbsoluteClock
 
-    os.sched_setaffinity(0, {cpu})
-    policy = "SCHED_OTHER"
-    if fifo:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(80))
-            policy = "SCHED_FIFO 80"
-        except PermissionError:
-            policy = "SCHED_OTHER (SCHED_FIFO refused)"
+    policy = _pin(cpu, fifo)
     period = 500_000
     clock = AbsoluteClock(period, busy_tail_ns=0)
     n = int(seconds * 1e9 // period)
