@@ -69,8 +69,9 @@ import numpy as np
 from scipy.linalg import lapack
 
 from drive_emulator.plants.base import JointSample, Plant, PlantTruth
+from drive_emulator.plants.drive_side import DriveSide, DriveSideEffects
 from hil.core.robots.hexapod.dynamics import HexapodModel
-from hil.core.robots.hexapod.kinematics import leg_rates, leg_state
+from hil.core.robots.hexapod.kinematics import leg_rates, leg_state, leg_swing
 from hil.core.robots.hexapod.params import Body, HexapodParams, TruePlantDefaults, composite_body
 from hil.core.robots.hexapod.spatial import (
     rigid_body_bias,
@@ -99,6 +100,15 @@ def effects_off(defaults: TruePlantDefaults) -> TruePlantDefaults:
         screw_disturbance=0.0,
         noise_q=0.0,
         noise_qdot=0.0,
+        leg_inertia=0.0,
+        joint_friction=0.0,
+        joint_viscous_friction=0.0,
+        current_loop_bandwidth=0.0,
+        torque_ripple=0.0,
+        cogging_torque=0.0,
+        encoder_bits=0,
+        transport_delay=0.0,
+        axial_stiffness=0.0,
     )
 
 
@@ -156,6 +166,10 @@ class HexapodPlant(Plant):
             self._kz = st[k.S_Z : k.S_Z + 12]
         self.model = HexapodModel(params)  # geometry + nominal helpers (not in the hot path)
         self.k_alpha = np.full(6, params.k_alpha)
+        # the drive-side stage, shared by both backends (docs/design.md §2.4)
+        self.drive_side = DriveSide(
+            DriveSideEffects.of(self.effects), self.k_alpha, np.full(6, 1.0 / params.k_f)
+        )
         self.rated_torque = np.full(6, params.rated_torque)
         self.max_torque = np.full(6, params.max_torque)
         self._A = [tuple(float(v) for v in a) for a in params.base_joints]
@@ -229,6 +243,7 @@ class HexapodPlant(Plant):
         self.fc = p.dry_friction * (1.0 + e.friction_error * u_fs)
         self.fst = self.fc * (e.stiction_ratio if e.stribeck else 1.0)
         self.phases = phases
+        self.drive_side.reset(seed)
         # per-leg constants of the hot loop: A_x, A_y, B_x, B_y, f_v, F_c, F_st, φ
         self._leg_consts = [
             (a[0], a[1], b[0], b[1], fv_i, fc_i, fst_i, ph_i)
@@ -360,7 +375,13 @@ class HexapodPlant(Plant):
         c[k.C_D : k.C_D + 3] = self._d
         c[k.C_IC : k.C_IC + 9] = np.array(self._Ic_l, dtype=float).reshape(-1)
         c[k.C_IKF] = 1.0 / self._kf
+        c[k.C_LI] = e.leg_inertia
+        c[k.C_JC] = e.joint_friction
+        c[k.C_JV] = e.joint_viscous_friction
+        c[k.C_IJR] = 1.0 / e.joint_regularisation_velocity
         flags = k.F_STRIBECK if e.stribeck else 0
+        if e.leg_inertia > 0.0 or e.joint_friction > 0.0 or e.joint_viscous_friction > 0.0:
+            flags |= k.F_JOINTS
         if e.reuse_mass_matrix or e.reuse_kinematics:
             flags |= k.F_REUSE
         if e.reuse_kinematics:
@@ -387,6 +408,14 @@ class HexapodPlant(Plant):
             k.cache_dir(),
         )
         return elapsed
+
+    def _drive_torque(self, torques: np.ndarray, dt: float) -> np.ndarray:
+        """The drive-side stage's torque for this period (non-finite commands are passed
+        through unchanged, so the step refuses them as it would without the stage)."""
+        tq = np.asarray(torques, dtype=float)
+        if not np.all(np.isfinite(tq)):
+            return tq
+        return self.drive_side.torque(tq, self._q_true, self._qd_true, dt)
 
     def _step_compiled(self, torques: np.ndarray, dt: float, brake: np.ndarray | None) -> None:
         """:meth:`step` through the kernel; the state lives in ``self._kst``."""
@@ -426,6 +455,8 @@ class HexapodPlant(Plant):
         h = dt / n
         if len(torques) != 6:
             raise ValueError(f"torques has {len(torques)} entries, expected 6")
+        if self.drive_side.torque_side:
+            torques = self._drive_torque(torques, dt)
         if self._kernel is not None:
             self._step_compiled(torques, dt, brake)
             return
@@ -467,6 +498,14 @@ class HexapodPlant(Plant):
         rows_k: list[tuple[float, ...]] = []
         qs_k: list[float] = []
         jds_k: list[float] = []
+        bs_k: list[tuple[float, float, float]] = []
+        swing = e.leg_inertia > 0.0 or e.joint_friction > 0.0 or e.joint_viscous_friction > 0.0
+        if swing:
+            li, jc, jv = e.leg_inertia, e.joint_friction, e.joint_viscous_friction
+            ijr = 1.0 / e.joint_regularisation_velocity
+            T = np.zeros((6, 6))
+            RJ = np.zeros(6)
+            cjs = [0.0] * 6
         for k in range(n):
             frozen = freeze and k > 0
             if k == 0 or not reuse:
@@ -476,6 +515,9 @@ class HexapodPlant(Plant):
             vx, vy, vz, wx, wy, wz = tw = self._tw
             flat: list[float] = []
             zflat: list[float] = []
+            if swing:
+                T[:] = 0.0
+                RJ[:] = 0.0
             if track:
                 rec: list[tuple[float, float, float, float, float]] = []
             for i, (ax, ay, bx0, by0, fv, fc, fst, ph) in enumerate(legs):
@@ -487,6 +529,7 @@ class HexapodPlant(Plant):
                     q = qs_k[i] + h * qd
                     qs_k[i] = q
                     jd = jds_k[i]
+                    bx, by, bz = bs_k[i]
                 else:
                     bx, by, bz, _, _, _, q, iq, sx, sy, sz, cx, cy, cz = leg_state(
                         r00, r01, r10, r11, r20, r21, px, py, pz, ax, ay, bx0, by0
@@ -498,6 +541,12 @@ class HexapodPlant(Plant):
                         rows_k.append(row)
                         qs_k.append(q)
                         jds_k.append(jd)
+                        bs_k.append((bx, by, bz))
+                if swing:
+                    cjs[i] = leg_swing(
+                        bx, by, bz, q, qd, sx, sy, sz, cx, cy, cz,
+                        vx, vy, vz, wx, wy, wz, li, jc, jv, ijr, h, T, RJ,
+                    )[0]  # fmt: skip
                 # friction as a chord: level·tanh(q̇/v_r)/q̇ (→ level/v_r at rest)
                 level = fc
                 if stribeck:
@@ -528,12 +577,19 @@ class HexapodPlant(Plant):
             else:
                 buf[:] = flat + zflat + bias
             Q = Jv.T @ Zv
-            _, dtw, info = _dposv(Mp + Q[:, :6], Q[:, 6] - h * bias_v)
+            A = Mp + Q[:, :6]
+            rhs = Q[:, 6] - h * bias_v
+            if swing:
+                A += T
+                rhs += RJ
+            _, dtw, info = _dposv(A, rhs)
             if info != 0:
                 raise FloatingPointError(f"hexapod plant: step matrix not positive (info={info})")
             new = [a + b for a, b in zip(tw, dtw.tolist(), strict=True)]
             if track:
                 self._track(Jv, new, h, mr, rec)
+                if swing:
+                    self._track_swing(new, h, cjs)
             self._advance(new, h)
         self._t += dt
         self._update_measurement()
@@ -553,6 +609,28 @@ class HexapodPlant(Plant):
             # The scheme applies on the leg the force c·q̇⁺ + F_d + F_b, where
             # F_d + F_b = F − m_r J̇ẋ − f_i (the explicit part).
             self.work_friction += h * qn * (c * qn + F - mr * jd - fi)
+
+    def _swing_rates(self, tw: Sequence[float]) -> list[float]:
+        """ω_l² per leg (the legs' squared swing rates) at the current pose and ``tw``."""
+        r00, r01, _, r10, r11, _, r20, r21, _ = self._R
+        px, py, pz = self._P
+        vx, vy, vz, wx, wy, wz = tw
+        out = []
+        for (ax, ay, _), (bx0, by0, _) in zip(self._A, self._B, strict=True):
+            bx, by, bz, _, _, _, q, _, sx, sy, sz, cx, cy, cz = leg_state(
+                r00, r01, r10, r11, r20, r21, px, py, pz, ax, ay, bx0, by0
+            )
+            ux = vx + wy * bz - wz * by
+            uy = vy + wz * bx - wx * bz
+            uz = vz + wx * by - wy * bx
+            qn = sx * vx + sy * vy + sz * vz + cx * wx + cy * wy + cz * wz
+            out.append((ux * ux + uy * uy + uz * uz - qn * qn) / (q * q))
+        return out
+
+    def _track_swing(self, tw: list[float], h: float, cjs: list[float]) -> None:
+        """Work of the passive-joint friction over one substep (the kernel's order)."""
+        for cj, w2 in zip(cjs, self._swing_rates(tw), strict=True):
+            self.work_friction += h * cj * w2
 
     def _advance(self, tw: list[float], h: float) -> None:
         """Pose update with the new twist: P += h v, R ← exp(h ω̂) R (Rodrigues)."""
@@ -599,6 +677,8 @@ class HexapodPlant(Plant):
             if noisy:
                 self._rng.standard_normal(out=self._kz)
                 k.add_noise(st, e.noise_q, e.noise_qdot)
+            if self.drive_side.measure_side:
+                self._q_seen = self.drive_side.measured(self._q_meas)
             return
         qs, qds = self._joints()
         self._q_true = np.array(qs)
@@ -610,10 +690,14 @@ class HexapodPlant(Plant):
         else:
             self._q_meas = self._q_true
             self._qd_meas = self._qd_true
+        if self.drive_side.measure_side:
+            self._q_seen = self.drive_side.measured(self._q_meas)
 
     def measure(self) -> JointSample:
-        """Leg lengths q = IK(X) and rates q̇ = J ẋ now, plus measurement noise."""
-        return JointSample(q=self._q_meas.copy(), qdot=self._qd_meas.copy())
+        """Leg lengths q = IK(X) and rates q̇ = J ẋ now, plus measurement noise, through
+        the drive-side stage's compliance and encoder resolution when they are on."""
+        q = self._q_seen if self.drive_side.measure_side else self._q_meas
+        return JointSample(q=q.copy(), qdot=self._qd_meas.copy())
 
     def truth(self) -> PlantTruth:
         """Noise-free joints, true pose and twist, and the energy counters."""
@@ -636,6 +720,7 @@ class HexapodPlant(Plant):
         Mp, r, _ = self._platform()
         tw = np.array(self._tw)
         kin = 0.5 * float(tw @ Mp @ tw) + 0.5 * self._mr * float(self._qd_true @ self._qd_true)
+        kin += 0.5 * self.effects.leg_inertia * sum(self._swing_rates(self._tw))
         return kin + self._m * self._g * (self._P[2] + r[2])
 
     def friction_force(self, qdot: np.ndarray) -> np.ndarray:

@@ -79,7 +79,7 @@ _CACHE_DIR = _choose_cache_dir()
 import numba  # noqa: E402  (after NUMBA_CACHE_DIR is set)
 import numpy as np  # noqa: E402
 
-from hil.core.robots.hexapod.kinematics import leg_rates, leg_state  # noqa: E402
+from hil.core.robots.hexapod.kinematics import leg_rates, leg_state, leg_swing  # noqa: E402
 
 _config = numba.config
 if not getattr(_config, "CACHE_DIR", ""):  # numba was imported before the variable was set
@@ -96,6 +96,7 @@ log.debug("numba cache directory: %s", cache_dir())
 
 _leg_state = numba.njit(cache=True)(leg_state)
 _leg_rates = numba.njit(cache=True)(leg_rates)
+_leg_swing = numba.njit(cache=True)(leg_swing)
 
 # -- constants array (float64): per-leg rows, then scalars ---------------------------------
 C_LEGS = 0  # 6 x 8: A_x, A_y, B_x, B_y, f_v, F_c, F_st, φ
@@ -115,7 +116,11 @@ C_G = 60  # gravity (m/s²)
 C_D = 61  # 3: centre of mass in platform axes
 C_IC = 64  # 9: inertia about the centre of mass, platform axes, row-major
 C_IKF = 73  # 1 / k_f
-C_SIZE = 74
+C_LI = 74  # leg swing inertia about the base joint (kg·m²)
+C_JC = 75  # passive-joint Coulomb friction (N·m)
+C_JV = 76  # passive-joint viscous friction (N·m·s/rad)
+C_IJR = 77  # 1 / joint friction regularisation velocity (s/rad)
+C_SIZE = 78
 
 # -- state array (float64) -------------------------------------------------------------------
 S_P = 0  # 3: platform origin
@@ -137,29 +142,40 @@ F_STRIBECK = 1
 F_REUSE = 2  # reuse_mass_matrix or reuse_kinematics
 F_FREEZE = 4  # reuse_kinematics
 F_TRACK = 8  # energy counters
+F_JOINTS = 16  # leg swing inertia or passive-joint friction
 
 # -- scratch (float64) --------------------------------------------------------------------------
-W_SIZE = 36 + 42 + 36 + 9 + 3 + 6 + 6 + 6 + 36 + 18 + 30 + 6 + 6 + 6
+W_SIZE = 36 + 42 + 36 + 9 + 3 + 6 + 6 + 6 + 36 + 18 + 30 + 6 + 6 + 6 + 36 + 24 + 6 + 6
+
+
+@numba.njit(cache=True)
+def _unpack(st: np.ndarray):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
+    """The state's R columns 0-1, P and twist as the locals every leg function takes."""
+    return (
+        st[S_R],
+        st[S_R + 1],
+        st[S_R + 3],
+        st[S_R + 4],
+        st[S_R + 6],
+        st[S_R + 7],
+        st[S_P],
+        st[S_P + 1],
+        st[S_P + 2],
+        st[S_TW],
+        st[S_TW + 1],
+        st[S_TW + 2],
+        st[S_TW + 3],
+        st[S_TW + 4],
+        st[S_TW + 5],
+    )
+
+
 
 
 @numba.njit(cache=True)
 def joints(st: np.ndarray, c: np.ndarray) -> None:  # pragma: no cover - compiled
     """(q, q̇) at the state into ``st[S_Q:]``, ``st[S_QD:]``: the plant's encoder side."""
-    r00 = st[S_R]
-    r01 = st[S_R + 1]
-    r10 = st[S_R + 3]
-    r11 = st[S_R + 4]
-    r20 = st[S_R + 6]
-    r21 = st[S_R + 7]
-    px = st[S_P]
-    py = st[S_P + 1]
-    pz = st[S_P + 2]
-    vx = st[S_TW]
-    vy = st[S_TW + 1]
-    vz = st[S_TW + 2]
-    wx = st[S_TW + 3]
-    wy = st[S_TW + 4]
-    wz = st[S_TW + 5]
+    r00, r01, r10, r11, r20, r21, px, py, pz, vx, vy, vz, wx, wy, wz = _unpack(st)
     for i in range(6):
         o = C_LEGS + 8 * i
         leg = _leg_state(
@@ -415,25 +431,25 @@ def step_period(  # pragma: no cover - compiled
     rec = wk[192:222].reshape((6, 5))
     dtw = wk[222:228]
     qdn = wk[228:234]
+    T = wk[246:282].reshape((6, 6))
+    bq = wk[282:306].reshape((6, 4))  # b = R B_i (base frame) and q of the first substep
+    cjs = wk[306:312]
+    RJ = wk[240:246]
+    joints_on = (flags & F_JOINTS) != 0
+    li = c[C_LI]
+    jc = c[C_JC]
+    jv = c[C_JV]
+    ijr = c[C_IJR]
     for k in range(n):
         frozen = freeze and k > 0
         if k == 0 or not reuse:
             _mass_matrix(st, c, Mp, r, Iw)
-        r00 = st[S_R]
-        r01 = st[S_R + 1]
-        r10 = st[S_R + 3]
-        r11 = st[S_R + 4]
-        r20 = st[S_R + 6]
-        r21 = st[S_R + 7]
-        px = st[S_P]
-        py = st[S_P + 1]
-        pz = st[S_P + 2]
-        vx = st[S_TW]
-        vy = st[S_TW + 1]
-        vz = st[S_TW + 2]
-        wx = st[S_TW + 3]
-        wy = st[S_TW + 4]
-        wz = st[S_TW + 5]
+        r00, r01, r10, r11, r20, r21, px, py, pz, vx, vy, vz, wx, wy, wz = _unpack(st)
+        if joints_on:
+            for a in range(6):
+                RJ[a] = 0.0
+                for b in range(6):
+                    T[a, b] = 0.0
         for i in range(6):
             o = C_LEGS + 8 * i
             fv = c[o + 4]
@@ -464,6 +480,16 @@ def step_period(  # pragma: no cover - compiled
                 J[i, 5] = cz
                 qs_k[i] = q
                 jds_k[i] = jd
+                bq[i, 0] = bx
+                bq[i, 1] = by
+                bq[i, 2] = bz
+            if joints_on:
+                cjs[i] = _leg_swing(
+                    bq[i, 0], bq[i, 1], bq[i, 2], q, qd,
+                    J[i, 0], J[i, 1], J[i, 2], J[i, 3], J[i, 4], J[i, 5],
+                    vx, vy, vz, wx, wy, wz, li, jc, jv, ijr, h, T, RJ,
+                )[0]  # fmt: skip
+                bq[i, 3] = q
             level = fc
             if stribeck:
                 x = qd * ivs
@@ -508,6 +534,11 @@ def step_period(  # pragma: no cover - compiled
             for i in range(6):
                 s += J[i, a] * Z[i, 6]
             rhs[a] = s - h * bias[a]
+        if joints_on:
+            for a in range(6):
+                for b in range(6):
+                    A[a, b] += T[a, b]
+                rhs[a] += RJ[a]
         info = _cholesky_solve(A, rhs, dtw)
         if info != 0:
             return info
@@ -523,6 +554,15 @@ def step_period(  # pragma: no cover - compiled
                 qn = qdn[i]
                 st[S_WORK] += h * rec[i, 4] * qn
                 st[S_WORK + 1] += h * qn * (rec[i, 0] * qn + rec[i, 4] - mr * rec[i, 2] - rec[i, 1])
+            if joints_on:
+                vx, vy, vz, wx, wy, wz = _unpack(st)[9:]
+                for i in range(6):
+                    bx, by, bz, q = bq[i, 0], bq[i, 1], bq[i, 2], bq[i, 3]
+                    ux = vx + wy * bz - wz * by
+                    uy = vy + wz * bx - wx * bz
+                    uz = vz + wx * by - wy * bx
+                    w2 = (ux * ux + uy * uy + uz * uz - qdn[i] * qdn[i]) / (q * q)
+                    st[S_WORK + 1] += h * cjs[i] * w2
         _advance(st, h)
     joints(st, c)
     return 0

@@ -65,6 +65,10 @@ class Bound:
     high: float
     unit: str
     reason: str
+    start: float | None = None  # where the fit starts if not at the preset's value
+
+    def start_from(self, preset_value: float) -> float:
+        return preset_value if self.start is None else self.start
 
 
 PARAMETERS: tuple[Bound, ...] = (
@@ -101,11 +105,15 @@ PARAMETERS: tuple[Bound, ...] = (
         "peak) to 2 (a dry start)",
     ),
     Bound(
-        "screw_disturbance",
+        "transport_delay",
         0.0,
-        20.0,
-        "N",
-        "screw-misalignment force: 0 up to ~20 % of the 95 N dry friction",
+        1.0,
+        "cycles",
+        "latency between the SYNC a torque command is latched at and the current loop "
+        "seeing it, beyond the structural one cycle (docs/design.md §2.4): the drive's "
+        "RPDO processing, setpoint interpolation and PWM update take between nothing "
+        "and one more servo cycle",
+        start=0.5,  # the preset's 0 is the effect switched off, not an estimate
     ),
 )
 PARAMETER_NAMES = tuple(b.name for b in PARAMETERS)
@@ -154,7 +162,8 @@ class NominalFit:
         effects = dataclasses.replace(self.params.plant, **fields)
         payloads = [to_body(b) for b in self.case.scenario.payloads_at(0.0)]
         case = dataclasses.replace(
-            self.case, plant=HexapodPlant(self.params, payloads, effects=effects)
+            self.case,
+            plant=HexapodPlant(self.params, payloads, effects=effects, backend="compiled"),
         )
         rmse: dict[str, float] = {}
         terms = []
@@ -183,7 +192,7 @@ def fit(
     if budget < 1:
         raise ValueError(f"--budget must be at least 1 evaluation, got {budget}")
     obj = NominalFit(robot, duration, controllers)
-    start_values = [float(getattr(obj.params.plant, b.name)) for b in PARAMETERS]
+    start_values = [b.start_from(float(getattr(obj.params.plant, b.name))) for b in PARAMETERS]
     for v, b in zip(start_values, PARAMETERS, strict=True):
         if not b.low <= v <= b.high:
             raise ValueError(f"{robot} preset plant.{b.name} = {v} is outside [{b.low}, {b.high}]")

@@ -109,6 +109,41 @@ def leg_rates(
     return qd, jd
 
 
+def leg_swing(
+    bx: float, by: float, bz: float, q: float, qd: float,
+    sx: float, sy: float, sz: float, cx: float, cy: float, cz: float,
+    vx: float, vy: float, vz: float, wx: float, wy: float, wz: float,
+    li: float, jc: float, jv: float, ijr: float, h: float, T: Any, R: Any,
+) -> tuple[float, float]:  # fmt: skip
+    """One leg's swing inertia and passive-joint friction in the true plant's step
+    (docs/design.md §2.1; also compiled in its kernel): the leg's swing rate ω_l = s × u_B / q (u_B the platform joint's velocity) gives the generalised
+    inertia and damping (I_l + h c_j) Gᵀ(I − s sᵀ)G / q² added to ``T`` and the explicit
+    part −h c_j Gᵀ(I − s sᵀ) u_B / q² added to ``R``, with c_j the chord of the joint
+    friction at the substep's start (as the legs' c). Returns (c_j, ω_l²)."""
+    ux = vx + wy * bz - wz * by
+    uy = vy + wz * bx - wx * bz
+    uz = vz + wx * by - wy * bx
+    iq2 = 1.0 / (q * q)
+    w2 = (ux * ux + uy * uy + uz * uz - qd * qd) * iq2
+    if w2 < 0.0:
+        w2 = 0.0
+    y = math.sqrt(w2) * ijr
+    cj = jv + (jc * ijr * math.tanh(y) / y if y > 1e-8 else jc * ijr)
+    kap = (li + h * cj) * iq2
+    # G = [I, −[b]×] (3 x 6) in rows, the leg's J row j = [s; b × s]
+    g0 = (1.0, 0.0, 0.0, 0.0, bz, -by)
+    g1 = (0.0, 1.0, 0.0, -bz, 0.0, bx)
+    g2 = (0.0, 0.0, 1.0, by, -bx, 0.0)
+    j = (sx, sy, sz, cx, cy, cz)
+    gu = (ux, uy, uz, by * uz - bz * uy, bz * ux - bx * uz, bx * uy - by * ux)
+    f = h * cj * iq2
+    for a in range(6):
+        for b in range(6):
+            T[a, b] += kap * (g0[a] * g0[b] + g1[a] * g1[b] + g2[a] * g2[b] - j[a] * j[b])
+        R[a] -= f * (gu[a] - qd * j[a])
+    return cj, w2
+
+
 class HexapodKinematics:
     """Kinematics of one hexapod geometry (no masses).
 

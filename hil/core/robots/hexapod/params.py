@@ -7,6 +7,7 @@ against its kind and range when loaded (:class:`PresetError` names the bad one).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import tomllib
@@ -108,6 +109,20 @@ class TruePlantDefaults:
     end_stop_damping: float
     reuse_mass_matrix: bool
     reuse_kinematics: bool
+    # mechanics beyond the rigid legs (docs/design.md §2.1), off at 0
+    leg_inertia: float = 0.0  # kg·m², each leg's swing inertia about its base joint
+    joint_friction: float = 0.0  # N·m, Coulomb friction of a leg's passive joints
+    joint_viscous_friction: float = 0.0  # N·m·s/rad, their viscous friction
+    joint_regularisation_velocity: float = 1.0e-3  # rad/s, tanh of the joint friction
+    # the drive-side stage (drive_emulator.plants.drive_side, docs/design.md §2.4), off at 0
+    current_loop_bandwidth: float = 0.0  # Hz
+    torque_ripple: float = 0.0  # relative amplitude
+    ripple_periods: int = 6  # per motor revolution
+    cogging_torque: float = 0.0  # N·m
+    cogging_periods: int = 36  # per motor revolution
+    encoder_bits: int = 0  # sensor bits per motor revolution
+    transport_delay: float = 0.0  # extra fieldbus cycles (fractional allowed)
+    axial_stiffness: float = 0.0  # N/m
 
 
 @dataclass(frozen=True)
@@ -185,7 +200,7 @@ def _joint_ring(radius: float, half_angle_deg: float) -> np.ndarray:
 
 
 # Preset schema: key -> (kind, constraint). Kinds: "pos" (> 0), "nonneg" (>= 0),
-# "frac" ([0, 1]), "vec3pos", "vec3", "int_pos", "bool", "str", "angle" (0 < a < 60).
+# "frac" ([0, 1]), "vec3pos", "vec3", "int_pos", "int_nonneg", "bool", "str", "angle" (0 < a < 60).
 _SCHEMA: dict[str, dict[str, str]] = {
     "": {"kind": "kind", "name": "str", "description": "str", "gravity": "pos"},
     "platform": {
@@ -235,7 +250,28 @@ _SCHEMA: dict[str, dict[str, str]] = {
         "end_stop_damping": "nonneg",
         "reuse_mass_matrix": "bool",
         "reuse_kinematics": "bool",
+        "leg_inertia": "nonneg",
+        "joint_friction": "nonneg",
+        "joint_viscous_friction": "nonneg",
+        "joint_regularisation_velocity": "pos",
+        "current_loop_bandwidth": "nonneg",
+        "torque_ripple": "frac",
+        "ripple_periods": "int_pos",
+        "cogging_torque": "nonneg",
+        "cogging_periods": "int_pos",
+        "encoder_bits": "int_nonneg",
+        "transport_delay": "nonneg",
+        "axial_stiffness": "nonneg",
     },
+}
+# Fields a preset may leave out: they take the TruePlantDefaults default (effect off), so
+# presets written before the effect existed still load and behave as they did.
+_OPTIONAL: dict[str, frozenset[str]] = {
+    "plant": frozenset(
+        f
+        for f, d in TruePlantDefaults.__dataclass_fields__.items()
+        if d.default is not dataclasses.MISSING
+    )
 }
 
 _KIND_TEXT = {
@@ -245,6 +281,7 @@ _KIND_TEXT = {
     "vec3pos": "a list of 3 numbers > 0",
     "vec3": "a list of 3 finite numbers",
     "int_pos": "an integer >= 1",
+    "int_nonneg": "an integer >= 0",
     "bool": "true or false",
     "str": "a string",
     "angle": "an angle in degrees, 0 < a < 60",
@@ -271,8 +308,9 @@ def _check(path: str, value: Any, kind: str) -> Any:
         if not isinstance(value, bool):
             raise bad()
         return value
-    if kind == "int_pos":
-        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+    if kind in ("int_pos", "int_nonneg"):
+        low = 1 if kind == "int_pos" else 0
+        if not isinstance(value, int) or isinstance(value, bool) or value < low:
             raise bad()
         return value
     if kind in ("vec3", "vec3pos"):
@@ -312,6 +350,8 @@ def _parse(raw: Mapping[str, Any], source: str) -> dict[str, dict[str, Any]]:
         for key, kind in keys.items():
             path = key if section == "" else f"{section}.{key}"
             if key not in table:
+                if key in _OPTIONAL.get(section, ()):
+                    continue
                 raise PresetError(f"{source}: missing field {path} ({_KIND_TEXT[kind]})")
             out[section][key] = _check(path, table[key], kind)
     return out
