@@ -38,11 +38,12 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import numba
 import numpy as np
 
-from drive_emulator.plants import hexapod_kernel as _cache  # noqa: F401  (sets NUMBA_CACHE_DIR)
-
-import numba  # noqa: E402  (after the cache directory is chosen)
+# imported for its side effect: it points NUMBA_CACHE_DIR at the plant's cache directory
+# before numba compiles (and caches) the stage below
+from drive_emulator.plants import hexapod_kernel as _cache  # noqa: F401
 
 # constants array per axis: k_α, force per torque, then scalars
 K_ALPHA = 0
@@ -177,7 +178,7 @@ class DriveSide:
         self._c[K_ALPHA::K_AXIS] = k_alpha
         self._c[K_FORCE::K_AXIS] = force_per_torque
         self._st = np.zeros(S_AXIS * n)
-        whole = int(math.floor(e.transport_delay))
+        whole = math.floor(e.transport_delay)
         self._hist = np.zeros((whole + 2, n))
         self._p = np.array(
             [
@@ -199,8 +200,8 @@ class DriveSide:
         """Zero torque state and FIFO; ripple and cogging phases from ``seed`` (a stream
         of its own, so the plant's other draws do not depend on this stage)."""
         rng = np.random.default_rng([seed, 402])
-        self._c[K_PHR :: K_AXIS] = rng.uniform(0.0, 2.0 * math.pi, self.n)
-        self._c[K_PHC :: K_AXIS] = rng.uniform(0.0, 2.0 * math.pi, self.n)
+        self._c[K_PHR::K_AXIS] = rng.uniform(0.0, 2.0 * math.pi, self.n)
+        self._c[K_PHC::K_AXIS] = rng.uniform(0.0, 2.0 * math.pi, self.n)
         self._st[:] = 0.0
         self._hist[:] = 0.0
         self.applied[:] = 0.0
@@ -208,7 +209,7 @@ class DriveSide:
     @property
     def torque_state(self) -> np.ndarray:
         """The current-loop torque at the end of the last period (N·m), per axis."""
-        return self._st[S_TAU :: S_AXIS].copy()
+        return self._st[S_TAU::S_AXIS].copy()
 
     def torque(self, cmd: np.ndarray, q: np.ndarray, qd: np.ndarray, dt: float) -> np.ndarray:
         """The torque the mechanics receive over this period for command ``cmd`` at the

@@ -71,7 +71,7 @@ from scipy.linalg import lapack
 from drive_emulator.plants.base import JointSample, Plant, PlantTruth
 from drive_emulator.plants.drive_side import DriveSide, DriveSideEffects
 from hil.core.robots.hexapod.dynamics import HexapodModel
-from hil.core.robots.hexapod.kinematics import leg_rates, leg_state, leg_swing
+from hil.core.robots.hexapod.kinematics import leg_rates, leg_state, leg_swing, leg_swing_rate2
 from hil.core.robots.hexapod.params import Body, HexapodParams, TruePlantDefaults, composite_body
 from hil.core.robots.hexapod.spatial import (
     rigid_body_bias,
@@ -518,6 +518,7 @@ class HexapodPlant(Plant):
             if swing:
                 T[:] = 0.0
                 RJ[:] = 0.0
+                bq: list[tuple[float, float, float, float]] = []
             if track:
                 rec: list[tuple[float, float, float, float, float]] = []
             for i, (ax, ay, bx0, by0, fv, fc, fst, ph) in enumerate(legs):
@@ -547,6 +548,7 @@ class HexapodPlant(Plant):
                         bx, by, bz, q, qd, sx, sy, sz, cx, cy, cz,
                         vx, vy, vz, wx, wy, wz, li, jc, jv, ijr, h, T, RJ,
                     )[0]  # fmt: skip
+                    bq.append((bx, by, bz, q))
                 # friction as a chord: level·tanh(q̇/v_r)/q̇ (→ level/v_r at rest)
                 level = fc
                 if stribeck:
@@ -589,7 +591,7 @@ class HexapodPlant(Plant):
             if track:
                 self._track(Jv, new, h, mr, rec)
                 if swing:
-                    self._track_swing(new, h, cjs)
+                    self._track_swing(Jv, new, h, cjs, bq)
             self._advance(new, h)
         self._t += dt
         self._update_measurement()
@@ -620,17 +622,22 @@ class HexapodPlant(Plant):
             bx, by, bz, _, _, _, q, _, sx, sy, sz, cx, cy, cz = leg_state(
                 r00, r01, r10, r11, r20, r21, px, py, pz, ax, ay, bx0, by0
             )
-            ux = vx + wy * bz - wz * by
-            uy = vy + wz * bx - wx * bz
-            uz = vz + wx * by - wy * bx
             qn = sx * vx + sy * vy + sz * vz + cx * wx + cy * wy + cz * wz
-            out.append((ux * ux + uy * uy + uz * uz - qn * qn) / (q * q))
+            out.append(leg_swing_rate2(bx, by, bz, q, qn, *tw))
         return out
 
-    def _track_swing(self, tw: list[float], h: float, cjs: list[float]) -> None:
-        """Work of the passive-joint friction over one substep (the kernel's order)."""
-        for cj, w2 in zip(cjs, self._swing_rates(tw), strict=True):
-            self.work_friction += h * cj * w2
+    def _track_swing(
+        self,
+        J: np.ndarray,
+        tw: list[float],
+        h: float,
+        cjs: list[float],
+        bq: list[tuple[float, float, float, float]],
+    ) -> None:
+        """Work of the passive-joint friction over one substep at the new twist, with the
+        joints' b and q the friction was evaluated at (as the kernel)."""
+        for cj, (bx, by, bz, q), qn in zip(cjs, bq, (J @ np.array(tw)).tolist(), strict=True):
+            self.work_friction += h * cj * leg_swing_rate2(bx, by, bz, q, qn, *tw)
 
     def _advance(self, tw: list[float], h: float) -> None:
         """Pose update with the new twist: P += h v, R ← exp(h ω̂) R (Rodrigues)."""

@@ -79,7 +79,12 @@ _CACHE_DIR = _choose_cache_dir()
 import numba  # noqa: E402  (after NUMBA_CACHE_DIR is set)
 import numpy as np  # noqa: E402
 
-from hil.core.robots.hexapod.kinematics import leg_rates, leg_state, leg_swing  # noqa: E402
+from hil.core.robots.hexapod.kinematics import (  # noqa: E402
+    leg_rates,
+    leg_state,
+    leg_swing,
+    leg_swing_rate2,
+)
 
 _config = numba.config
 if not getattr(_config, "CACHE_DIR", ""):  # numba was imported before the variable was set
@@ -97,6 +102,7 @@ log.debug("numba cache directory: %s", cache_dir())
 _leg_state = numba.njit(cache=True)(leg_state)
 _leg_rates = numba.njit(cache=True)(leg_rates)
 _leg_swing = numba.njit(cache=True)(leg_swing)
+_leg_swing_rate2 = numba.njit(cache=True)(leg_swing_rate2)
 
 # -- constants array (float64): per-leg rows, then scalars ---------------------------------
 C_LEGS = 0  # 6 x 8: A_x, A_y, B_x, B_y, f_v, F_c, F_st, φ
@@ -168,8 +174,6 @@ def _unpack(st: np.ndarray):  # type: ignore[no-untyped-def]  # pragma: no cover
         st[S_TW + 4],
         st[S_TW + 5],
     )
-
-
 
 
 @numba.njit(cache=True)
@@ -557,11 +561,9 @@ def step_period(  # pragma: no cover - compiled
             if joints_on:
                 vx, vy, vz, wx, wy, wz = _unpack(st)[9:]
                 for i in range(6):
-                    bx, by, bz, q = bq[i, 0], bq[i, 1], bq[i, 2], bq[i, 3]
-                    ux = vx + wy * bz - wz * by
-                    uy = vy + wz * bx - wx * bz
-                    uz = vz + wx * by - wy * bx
-                    w2 = (ux * ux + uy * uy + uz * uz - qdn[i] * qdn[i]) / (q * q)
+                    w2 = _leg_swing_rate2(
+                        bq[i, 0], bq[i, 1], bq[i, 2], bq[i, 3], qdn[i], vx, vy, vz, wx, wy, wz
+                    )
                     st[S_WORK + 1] += h * cjs[i] * w2
         _advance(st, h)
     joints(st, c)

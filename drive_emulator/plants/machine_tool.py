@@ -6,8 +6,13 @@ form, so no pose integration is needed) with fixed-step RK4, ``substeps`` steps 
 of :meth:`step`, in plain floats because numpy's per-call overhead dominates 2×2 algebra.
 The models live in :mod:`hil.core.robots.machine_tool`; these classes add state, time, the
 holding brake and the :class:`Plant` interface. There are no random effects: the seed of
-:meth:`reset` only reseeds a generator kept for interface symmetry, so runs are
-deterministic for any seed.
+:meth:`reset` only reseeds a generator kept for interface symmetry (and the ripple phases
+of the drive-side stage), so runs are deterministic for a seed.
+
+Both take the shared drive-side stage (``drive_side``: current loop, ripple and cogging,
+transport delay, encoder resolution, compliance; docs/design.md §2.4), off by default: the
+machine-tool presets are similitude pairs (§7), and those effects' time constants would
+need their own scaling laws before the scaled machine could carry them.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ import logging
 import numpy as np
 
 from drive_emulator.plants.base import JointSample, Plant, PlantTruth
+from drive_emulator.plants.drive_side import DriveSide, DriveSideEffects
 from hil.core.robots.machine_tool import (
     LiftingAxisParams,
     MachineToolParams,
@@ -42,7 +48,12 @@ class MachineToolPlant(Plant):
 
     n_axes = 2
 
-    def __init__(self, params: MachineToolParams, q0: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        params: MachineToolParams,
+        q0: np.ndarray | None = None,
+        drive_side: DriveSideEffects | None = None,
+    ) -> None:
         self.params = params
         self.q0 = params.home_q if q0 is None else np.asarray(q0, dtype=float).copy()
         if self.q0.shape != (2,):
@@ -51,12 +62,16 @@ class MachineToolPlant(Plant):
         self.k_alpha = np.full(2, params.n)
         self.rated_torque = np.full(2, params.rated_torque)
         self.max_torque = np.full(2, params.max_torque)
+        self.drive_side = DriveSide(
+            drive_side or DriveSideEffects(), self.k_alpha, np.full(2, params.n)
+        )
         self._x = [0.0] * 4
         self._t = 0.0
         self.reset(0)
 
     def reset(self, seed: int) -> None:
         self._rng = np.random.default_rng(seed)
+        self.drive_side.reset(seed)
         self._x = [float(self.q0[0]), float(self.q0[1]), 0.0, 0.0]
         self._t = 0.0
 
@@ -64,6 +79,9 @@ class MachineToolPlant(Plant):
         if not dt > 0:
             raise ValueError(f"dt must be positive, got {dt}")
         tq = _check_torques(torques, 2)
+        if self.drive_side.torque_side:
+            x = self._x
+            tq = self.drive_side.torque(tq, np.array(x[:2]), np.array(x[2:]), dt)
         p = self.params
         u1, u2 = p.n * float(tq[0]), p.n * float(tq[1])
         l1 = bool(brake[0]) if brake is not None else False
@@ -101,10 +119,14 @@ class MachineToolPlant(Plant):
 
     def measure(self) -> JointSample:
         x = self._x
-        return JointSample(q=np.array([x[0], x[1]]), qdot=np.array([x[2], x[3]]))
+        q = np.array([x[0], x[1]])
+        if self.drive_side.measure_side:
+            q = self.drive_side.measured(q).copy()
+        return JointSample(q=q, qdot=np.array([x[2], x[3]]))
 
     def truth(self) -> PlantTruth:
-        s = self.measure()
+        x = self._x
+        s = JointSample(q=np.array([x[0], x[1]]), qdot=np.array([x[2], x[3]]))
         # pose as in ReferenceTable: platform centre (x, y) in the first two of six columns
         pose = np.zeros(6)
         pose[:2] = forward(self.params, s.q)
@@ -124,13 +146,22 @@ class LiftingAxisPlant(Plant):
 
     n_axes = 1
 
-    def __init__(self, params: LiftingAxisParams, q0: float | None = None, v0: float = 0.0) -> None:
+    def __init__(
+        self,
+        params: LiftingAxisParams,
+        q0: float | None = None,
+        v0: float = 0.0,
+        drive_side: DriveSideEffects | None = None,
+    ) -> None:
         self.params = params
         self.q0 = params.home_q if q0 is None else float(q0)
         self.v0 = float(v0)
         self.k_alpha = np.array([params.n])
         self.rated_torque = np.array([params.rated_torque])
         self.max_torque = np.array([params.max_torque])
+        self.drive_side = DriveSide(
+            drive_side or DriveSideEffects(), self.k_alpha, np.array([params.n])
+        )
         self._q = self.q0
         self._v = 0.0
         self._t = 0.0
@@ -138,12 +169,15 @@ class LiftingAxisPlant(Plant):
 
     def reset(self, seed: int) -> None:
         self._rng = np.random.default_rng(seed)
+        self.drive_side.reset(seed)
         self._q, self._v, self._t = self.q0, self.v0, 0.0
 
     def step(self, torques: np.ndarray, dt: float, brake: np.ndarray | None = None) -> None:
         if not dt > 0:
             raise ValueError(f"dt must be positive, got {dt}")
         tq = _check_torques(torques, 1)
+        if self.drive_side.torque_side:
+            tq = self.drive_side.torque(tq, np.array([self._q]), np.array([self._v]), dt)
         self._t += dt
         if brake is not None and bool(brake[0]):
             self._v = 0.0
@@ -162,7 +196,10 @@ class LiftingAxisPlant(Plant):
         self._q, self._v = q, v
 
     def measure(self) -> JointSample:
-        return JointSample(q=np.array([self._q]), qdot=np.array([self._v]))
+        q = np.array([self._q])
+        if self.drive_side.measure_side:
+            q = self.drive_side.measured(q).copy()
+        return JointSample(q=q, qdot=np.array([self._v]))
 
     @property
     def time(self) -> float:

@@ -8,9 +8,17 @@ and rest on the end stops. While the legs land one after another on their stops 
 impacts amplify any rounding difference for a few hundred periods (the Python plant on
 another BLAS would differ as much from itself): there the gap reached 1.1e-12 m and
 decayed back to 1e-14 m, measured below.
+
+Torque ripple and cogging make the open-loop plant sensitive in the same way: the cogging
+torque's negative stiffness on half of its period lets a 1e-15 relative difference in the
+torque grow e-fold in about 30 ms (1.5e-9 m after 4000 periods, compiled against itself,
+measured in :func:`test_cogging_amplifies_rounding_in_open_loop`), so the long trajectory
+runs with those two off and every effect is compared on over 1000 periods.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -24,10 +32,11 @@ TOL = 1e-12  # m (q, position), rad (angles): absolute
 PAYLOAD = Body(100.0, np.array([0.2, 0.0, 0.1]), np.diag([5.0, 5.0, 5.0]))
 
 
-def _pair(name: str, seed: int, payloads=()) -> tuple[HexapodPlant, HexapodPlant]:
+def _pair(name: str, seed: int, payloads=(), **fields) -> tuple[HexapodPlant, HexapodPlant]:
     p = load_hexapod_preset(name)
-    ref = HexapodPlant(p, payloads, backend="python")
-    fast = HexapodPlant(p, payloads, backend="compiled")
+    eff = dataclasses.replace(p.plant, **fields)
+    ref = HexapodPlant(p, payloads, effects=eff, backend="python")
+    fast = HexapodPlant(p, payloads, effects=eff, backend="compiled")
     for plant in (ref, fast):
         plant.reset(seed)
         plant.track_energy = True
@@ -48,9 +57,11 @@ def _gap(ref: HexapodPlant, fast: HexapodPlant) -> float:
 def test_compiled_matches_reference_over_a_moving_trajectory():
     """4000 periods (2 s) of torques that move every leg by centimetres, with a payload
     (kept off the end stops: resting on some stops while sliding on others the platform
-    rocks, and there rounding differences grow by ~10x per period in either backend)."""
+    rocks, and there rounding differences grow by ~10x per period in either backend).
+    The preset's leg swing inertia, passive-joint friction and current loop are on."""
     p = load_hexapod_preset("mistral")
-    ref, fast = _pair("mistral", 3, [PAYLOAD])
+    assert p.plant.leg_inertia > 0 and p.plant.joint_friction > 0
+    ref, fast = _pair("mistral", 3, [PAYLOAD], torque_ripple=0.0, cogging_torque=0.0)
     model = HexapodModel(p, [PAYLOAD])
     G = model.joint_dynamics(model.home_pose(), np.zeros(6))[2]
     amp = 0.1 * p.rated_torque
@@ -107,3 +118,61 @@ def test_compiled_rejects_non_finite_torque_and_keeps_its_state():
     assert np.array_equal(fast.truth().q, before)
     with pytest.raises(ValueError, match="backend='numba'"):
         HexapodPlant(load_hexapod_preset("mistral"), backend="numba")
+
+
+ALL_ON = dict(
+    leg_inertia=5.0,
+    joint_friction=3.0,
+    joint_viscous_friction=2.0,
+    current_loop_bandwidth=800.0,
+    torque_ripple=0.02,
+    cogging_torque=0.05,
+    encoder_bits=18,
+    transport_delay=1.4,
+    axial_stiffness=2e8,
+)
+
+
+def _moving(ref: HexapodPlant, fast: HexapodPlant, periods: int, scale: float = 1.0) -> float:
+    p = ref.params
+    model = HexapodModel(p, [PAYLOAD])
+    G = model.joint_dynamics(model.home_pose(), np.zeros(6))[2]
+    freq = np.array([3.7, 4.1, 4.3, 4.7, 5.9, 5.3])  # Hz
+    worst = 0.0
+    q0 = ref.truth().q
+    for k in range(periods):
+        tq = G + 0.1 * p.rated_torque * np.sin(2 * np.pi * freq * k * T)
+        ref.step(tq, T)
+        fast.step(tq * scale, T)
+        worst = max(worst, _gap(ref, fast))
+    assert np.abs(ref.truth().q - q0).max() > 1e-4  # it moved
+    return worst
+
+
+@pytest.mark.parametrize("reuse_kinematics", [False, True])
+def test_compiled_matches_reference_with_every_effect_on(reuse_kinematics):
+    """Every plant and drive-side effect on (stronger than the presets), 1000 periods."""
+    ref, fast = _pair("mistral", 7, [PAYLOAD], reuse_kinematics=reuse_kinematics, **ALL_ON)
+    assert fast._kflags & fast._kernel.F_JOINTS
+    assert ref.drive_side.torque_side and ref.drive_side.measure_side
+    worst = _moving(ref, fast, 1000)
+    assert worst < TOL, worst
+    assert abs(ref.work_friction - fast.work_friction) < 1e-9 * max(1.0, abs(ref.work_friction))
+    assert np.array_equal(ref.measure().q, fast.measure().q)  # same encoder counts
+
+
+def test_cogging_amplifies_rounding_in_open_loop():
+    """The compiled plant against itself with the torque changed by 1e-15 (relative):
+    with cogging and ripple the gap grows past 1e-12 m in 4000 periods, without them it
+    stays at rounding. This is the plant's sensitivity, not a backend difference."""
+    p = load_hexapod_preset("mistral")
+
+    def gap(**fields) -> float:
+        eff = dataclasses.replace(p.plant, **fields)
+        a, b = (HexapodPlant(p, [PAYLOAD], effects=eff, backend="compiled") for _ in "ab")
+        for plant in (a, b):
+            plant.reset(3)
+        return _moving(a, b, 4000, scale=1.0 + 1e-15)
+
+    assert gap(cogging_torque=0.03, torque_ripple=0.01) > 1e-11
+    assert gap(cogging_torque=0.0, torque_ripple=0.0) < 1e-13

@@ -116,7 +116,8 @@ def leg_swing(
     li: float, jc: float, jv: float, ijr: float, h: float, T: Any, R: Any,
 ) -> tuple[float, float]:  # fmt: skip
     """One leg's swing inertia and passive-joint friction in the true plant's step
-    (docs/design.md §2.1; also compiled in its kernel): the leg's swing rate ω_l = s × u_B / q (u_B the platform joint's velocity) gives the generalised
+    (docs/design.md §2.1; also compiled in its kernel): the leg's swing rate
+    ω_l = s × u_B / q (u_B the platform joint's velocity) gives the generalised
     inertia and damping (I_l + h c_j) Gᵀ(I − s sᵀ)G / q² added to ``T`` and the explicit
     part −h c_j Gᵀ(I − s sᵀ) u_B / q² added to ``R``, with c_j the chord of the joint
     friction at the substep's start (as the legs' c). Returns (c_j, ω_l²)."""
@@ -142,6 +143,17 @@ def leg_swing(
             T[a, b] += kap * (g0[a] * g0[b] + g1[a] * g1[b] + g2[a] * g2[b] - j[a] * j[b])
         R[a] -= f * (gu[a] - qd * j[a])
     return cj, w2
+
+
+def leg_swing_rate2(
+    bx: float, by: float, bz: float, q: float, qd: float,
+    vx: float, vy: float, vz: float, wx: float, wy: float, wz: float,
+) -> float:  # fmt: skip
+    """ω_l² = (|u_B|² − q̇²) / q², a leg's squared swing rate (u_B = v + ω × b)."""
+    ux = vx + wy * bz - wz * by
+    uy = vy + wz * bx - wx * bz
+    uz = vz + wx * by - wy * bx
+    return (ux * ux + uy * uy + uz * uz - qd * qd) / (q * q)
 
 
 class HexapodKinematics:
