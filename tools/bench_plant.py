@@ -3,7 +3,8 @@
 
 1. The hexapod plant's step (one 500 µs servo period, its substeps, the noise draw),
    Python reference against the compiled kernel, in the same run on the same torques:
-   p50 / p99 per step.
+   p50 / p99 per step; the compiled plant also with the leg swing terms and the
+   drive-side stage (docs/design.md §2.1, §2.4) switched off, to show what they cost.
 2. The drives' per-SYNC work (docs/design.md §1.4): a :class:`DriveGroup` of a preset's
    drives on the preset's buses with the plant stubbed (constant samples, a step that only
    advances time), fed pre-encoded frames as the master would send them: one RPDO per
@@ -19,6 +20,7 @@ one run, not across runs.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import subprocess
 import sys
 import time
@@ -41,6 +43,18 @@ from protocols import sdo
 from protocols.drive_od import default_maps
 from protocols.od import DataType, pack_value
 
+SWING_AND_STAGE_OFF = dict(
+    leg_inertia=0.0,
+    joint_friction=0.0,
+    joint_viscous_friction=0.0,
+    current_loop_bandwidth=0.0,
+    torque_ripple=0.0,
+    cogging_torque=0.0,
+    encoder_bits=0,
+    transport_delay=0.0,
+    axial_stiffness=0.0,
+)
+
 
 def pct(x: list[float]) -> str:
     a = np.array(x) * 1e6
@@ -53,22 +67,26 @@ def bench_plant(steps: int) -> None:
     fast = HexapodPlant(p, backend="compiled")
     ready = time.perf_counter() - t0
     ref = HexapodPlant(p, backend="python")
-    for plant in (ref, fast):
+    bare = HexapodPlant(
+        p, effects=dataclasses.replace(p.plant, **SWING_AND_STAGE_OFF), backend="compiled"
+    )
+    for plant in (ref, fast, bare):
         plant.reset(3)
     model = HexapodModel(p)
     G = model.joint_dynamics(model.home_pose(), np.zeros(6))[2]
     freq = np.array([3.7, 4.1, 4.3, 4.7, 5.9, 5.3])
-    times: dict[str, list[float]] = {"python": [], "compiled": []}
+    plants = (("python", ref), ("compiled", fast), ("compiled, swing + stage off", bare))
+    times: dict[str, list[float]] = {name: [] for name, _ in plants}
     for k in range(steps):
         tq = G + 0.1 * p.rated_torque * np.sin(2 * np.pi * freq * k * 5e-4)
-        for name, plant in (("python", ref), ("compiled", fast)):
+        for name, plant in plants:
             t = time.perf_counter()
             plant.step(tq, 5e-4)
             times[name].append(time.perf_counter() - t)
     gap = float(np.abs(ref.truth().q - fast.truth().q).max())
     print(f"hexapod plant step (mistral, {ref.substeps} substeps, {steps} periods):")
     for name, x in times.items():
-        print(f"  {name:9s} {pct(x)}")
+        print(f"  {name:27s} {pct(x)}")
     print(f"  compiled plant built and warmed in {ready:.2f} s; |q gap| at the end {gap:.1e} m")
 
 

@@ -29,7 +29,8 @@ Measured side (what the drive's encoder read sees), after the plant's own noise:
 Every effect is off at a zero parameter; with all off the stage is not called at all.
 The phases φ are drawn from the plant's seed (:meth:`DriveSide.reset`), so a run is
 bit-deterministic for a seed. The arithmetic runs in one small numba function per side
-on preallocated arrays (``_torque_stage`` / ``_measure_stage``).
+on preallocated arrays (``torque_stage`` / ``measure_stage`` of
+``drive_emulator.plants.hexapod_kernel``, which the compiled hexapod period calls inline).
 """
 
 from __future__ import annotations
@@ -38,24 +39,21 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-import numba
 import numpy as np
 
-# imported for its side effect: it points NUMBA_CACHE_DIR at the plant's cache directory
-# before numba compiles (and caches) the stage below
-from drive_emulator.plants import hexapod_kernel as _cache  # noqa: F401
-
-# constants array per axis: k_α, force per torque, then scalars
-K_ALPHA = 0
-K_FORCE = 1
-K_PHR = 2  # ripple phase
-K_PHC = 3  # cogging phase
-K_AXIS = 4  # floats per axis
-
-# state array per axis: torque state, last applied (mean) torque
-S_TAU = 0
-S_MEAN = 1
-S_AXIS = 2
+# The stage's compiled arithmetic lives in the kernel module: the compiled hexapod period
+# calls it inline (no second call per period) and its cache key covers it.
+from drive_emulator.plants.hexapod_kernel import (
+    DS_ALPHA,
+    DS_AXIS,
+    DS_FORCE,
+    DS_PHC,
+    DS_PHR,
+    DS_STATE,
+    DS_TAU,
+    measure_stage,
+    torque_stage,
+)
 
 
 @dataclass(frozen=True)
@@ -92,77 +90,6 @@ class DriveSideEffects:
         return self.encoder_bits > 0 or self.axial_stiffness > 0.0
 
 
-@numba.njit(cache=True)
-def _period_sin(a: float, b: float) -> float:  # pragma: no cover - compiled
-    """Mean of sin(a + b·s) over s ∈ [0, 1]."""
-    if abs(b) < 1e-6:
-        return math.sin(a + 0.5 * b)
-    return (math.cos(a) - math.cos(a + b)) / b
-
-
-@numba.njit(cache=True)
-def _torque_stage(  # pragma: no cover - compiled
-    cmd: np.ndarray,
-    q: np.ndarray,
-    qd: np.ndarray,
-    c: np.ndarray,
-    st: np.ndarray,
-    hist: np.ndarray,
-    p: np.ndarray,
-    dt: float,
-    out: np.ndarray,
-) -> None:
-    """One period of the torque side.
-
-    ``p`` = [ω_c, r, N_r, A_c, N_c, D, δ]; ``hist`` ((D + 2) × n) the commands of this and
-    the previous periods, newest first."""
-    n = cmd.shape[0]
-    wc = p[0]
-    r = p[1]
-    nr = p[2]
-    ac = p[3]
-    nc = p[4]
-    d = int(p[5])
-    frac = p[6]
-    for j in range(hist.shape[0] - 1, 0, -1):
-        for i in range(n):
-            hist[j, i] = hist[j - 1, i]
-    for i in range(n):
-        hist[0, i] = cmd[i]
-    a = math.exp(-wc * dt) if wc > 0.0 else 0.0
-    g = (1.0 - a) / (wc * dt) if wc > 0.0 else 0.0  # off: the command at once
-    for i in range(n):
-        u = hist[d, i]
-        if frac > 0.0:
-            u = (1.0 - frac) * u + frac * hist[d + 1, i]
-        tau0 = st[S_AXIS * i + S_TAU]
-        mean = u + (tau0 - u) * g
-        st[S_AXIS * i + S_TAU] = u + (tau0 - u) * a
-        o = K_AXIS * i
-        th = c[o + K_ALPHA] * q[i]
-        dth = c[o + K_ALPHA] * qd[i] * dt
-        if r > 0.0:
-            mean = mean * (1.0 + r * _period_sin(nr * th + c[o + K_PHR], nr * dth))
-        if ac > 0.0:
-            mean += ac * _period_sin(nc * th + c[o + K_PHC], nc * dth)
-        st[S_AXIS * i + S_MEAN] = mean
-        out[i] = mean
-
-
-@numba.njit(cache=True)
-def _measure_stage(  # pragma: no cover - compiled
-    q: np.ndarray, c: np.ndarray, st: np.ndarray, ik: float, counts: float, out: np.ndarray
-) -> None:
-    """q + F/k_ax (``ik`` = 1/k_ax, 0 = rigid), rounded to ``counts`` per revolution."""
-    for i in range(q.shape[0]):
-        o = K_AXIS * i
-        v = q[i] + ik * c[o + K_FORCE] * st[S_AXIS * i + S_MEAN]
-        if counts > 0.0:
-            step = 2.0 * math.pi / (counts * c[o + K_ALPHA])
-            v = round(v / step) * step
-        out[i] = v
-
-
 class DriveSide:
     """The stage of one plant's ``n`` axes (k_α in rad/m, force per N·m of torque)."""
 
@@ -174,10 +101,10 @@ class DriveSide:
         self.n = n
         self.torque_side = e.torque_side
         self.measure_side = e.measure_side
-        self._c = np.zeros(K_AXIS * n)
-        self._c[K_ALPHA::K_AXIS] = k_alpha
-        self._c[K_FORCE::K_AXIS] = force_per_torque
-        self._st = np.zeros(S_AXIS * n)
+        self._c = np.zeros(DS_AXIS * n)
+        self._c[DS_ALPHA::DS_AXIS] = k_alpha
+        self._c[DS_FORCE::DS_AXIS] = force_per_torque
+        self._st = np.zeros(DS_STATE * n)
         whole = math.floor(e.transport_delay)
         self._hist = np.zeros((whole + 2, n))
         self._p = np.array(
@@ -189,6 +116,9 @@ class DriveSide:
                 float(e.cogging_periods),
                 float(whole),
                 e.transport_delay - whole,
+                0.0,  # the period T the next three cache (torque_stage)
+                0.0,
+                0.0,
             ]
         )
         self._ik = 1.0 / e.axial_stiffness if e.axial_stiffness > 0.0 else 0.0
@@ -200,21 +130,27 @@ class DriveSide:
         """Zero torque state and FIFO; ripple and cogging phases from ``seed`` (a stream
         of its own, so the plant's other draws do not depend on this stage)."""
         rng = np.random.default_rng([seed, 402])
-        self._c[K_PHR::K_AXIS] = rng.uniform(0.0, 2.0 * math.pi, self.n)
-        self._c[K_PHC::K_AXIS] = rng.uniform(0.0, 2.0 * math.pi, self.n)
+        self._c[DS_PHR::DS_AXIS] = rng.uniform(0.0, 2.0 * math.pi, self.n)
+        self._c[DS_PHC::DS_AXIS] = rng.uniform(0.0, 2.0 * math.pi, self.n)
         self._st[:] = 0.0
         self._hist[:] = 0.0
         self.applied[:] = 0.0
 
     @property
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(constants, state, command history, parameters, applied torque): the arrays the
+        compiled hexapod period passes to :func:`torque_stage` itself."""
+        return self._c, self._st, self._hist, self._p, self.applied
+
+    @property
     def torque_state(self) -> np.ndarray:
         """The current-loop torque at the end of the last period (N·m), per axis."""
-        return self._st[S_TAU::S_AXIS].copy()
+        return self._st[DS_TAU::DS_STATE].copy()
 
     def torque(self, cmd: np.ndarray, q: np.ndarray, qd: np.ndarray, dt: float) -> np.ndarray:
         """The torque the mechanics receive over this period for command ``cmd`` at the
         period's start joints (q, q̇); a view, valid until the next call."""
-        _torque_stage(
+        torque_stage(
             np.asarray(cmd, dtype=float),
             q,
             qd,
@@ -229,5 +165,5 @@ class DriveSide:
 
     def measured(self, q: np.ndarray) -> np.ndarray:
         """What the encoder read sees of the (noisy) joint positions ``q``; a view."""
-        _measure_stage(q, self._c, self._st, self._ik, self._counts, self.q_out)
+        measure_stage(q, self._c, self._st, self._ik, self._counts, self.q_out)
         return self.q_out

@@ -33,6 +33,14 @@ numbers and reasons in ``hil/presets/<name>.toml``), all seeded by :meth:`reset`
   (periodic at the screw rotation frequency; phases φ_i from the seed);
 * measurement noise on q and q̇ (``noise_q``, ``noise_qdot``), drawn once per step so
   that repeated :meth:`measure` calls within a period agree; :meth:`truth` is noise-free.
+* each leg's swing about its base joint: inertia ``leg_inertia`` and the passive joints'
+  friction (``joint_friction``, ``joint_viscous_friction``), both on the swing rate
+  ω_l = S × u_B / q, integrated implicitly in the same step (``leg_swing`` of
+  ``hil.core.robots.hexapod.kinematics``, called here and compiled in the kernel);
+* the drive-side stage (current loop, ripple, cogging, transport delay, encoder
+  resolution, compliance; ``drive_emulator.plants.drive_side``, docs/design.md §2.4),
+  shared by both backends: it shapes the torque before the backend steps and the
+  measured q after.
 
 The holding brake: while ``brake[i]`` is true leg i is clamped by a stiff spring-damper
 (``brake_stiffness``, ``brake_damping``) anchored at the leg length where the brake
@@ -53,7 +61,8 @@ arrays (``drive_emulator.plants.hexapod_kernel``), agreeing with the reference t
 rounding (measured in tests/component/test_hexapod_kernel.py) at a few µs per period.
 Both draw the measurement noise from the same seeded stream, once per period.
 
-Torque and encoder quantization and the velocity estimate belong to the drive.
+The torque and position registers' quantization and the velocity estimate belong to the
+drive.
 """
 
 from __future__ import annotations
@@ -71,7 +80,13 @@ from scipy.linalg import lapack
 from drive_emulator.plants.base import JointSample, Plant, PlantTruth
 from drive_emulator.plants.drive_side import DriveSide, DriveSideEffects
 from hil.core.robots.hexapod.dynamics import HexapodModel
-from hil.core.robots.hexapod.kinematics import leg_rates, leg_state, leg_swing, leg_swing_rate2
+from hil.core.robots.hexapod.kinematics import (
+    leg_rates,
+    leg_state,
+    leg_swing,
+    leg_swing_rate2,
+    swing_matrix,
+)
 from hil.core.robots.hexapod.params import Body, HexapodParams, TruePlantDefaults, composite_body
 from hil.core.robots.hexapod.spatial import (
     rigid_body_bias,
@@ -396,9 +411,11 @@ class HexapodPlant(Plant):
             return 0.0
         t0 = time.perf_counter()
         st = self._kst.copy()
+        scratch = [a.copy() for a in self.drive_side.arrays]
         info = k.step_period(
-            st, self._kc, np.zeros(k.W_SIZE), np.zeros(6), np.zeros(6), 5e-4, self.substeps, 0
-        )
+            st, self._kc, np.zeros(k.W_SIZE), np.zeros(6), np.zeros(6), 5e-4, self.substeps, 0,
+            *scratch,
+        )  # fmt: skip
         k.joints(st, self._kc)
         elapsed = time.perf_counter() - t0
         logger.debug(
@@ -427,8 +444,11 @@ class HexapodPlant(Plant):
         else:
             st[k.S_BRK : k.S_BRK + 6] = brake
         flags = self._kflags | (k.F_TRACK if self.track_energy else 0)
+        ds = self.drive_side
+        if ds.torque_side:
+            flags |= k.F_STAGE
         info = k.step_period(
-            st, self._kc, self._kwk, tq, self.external_force, dt, self.substeps, flags
+            st, self._kc, self._kwk, tq, self.external_force, dt, self.substeps, flags, *ds.arrays
         )
         if info == -1:
             raise ValueError(f"torques {list(torques)} / external_force: must be finite")
@@ -455,11 +475,11 @@ class HexapodPlant(Plant):
         h = dt / n
         if len(torques) != 6:
             raise ValueError(f"torques has {len(torques)} entries, expected 6")
-        if self.drive_side.torque_side:
-            torques = self._drive_torque(torques, dt)
         if self._kernel is not None:
             self._step_compiled(torques, dt, brake)
             return
+        if self.drive_side.torque_side:
+            torques = self._drive_torque(torques, dt)
         ikf = 1.0 / self._kf
         F = [float(t) * ikf + x for t, x in zip(torques, self.external_force.tolist(), strict=True)]
         if not all(math.isfinite(f) for f in F):
@@ -503,8 +523,7 @@ class HexapodPlant(Plant):
         if swing:
             li, jc, jv = e.leg_inertia, e.joint_friction, e.joint_viscous_friction
             ijr = 1.0 / e.joint_regularisation_velocity
-            T = np.zeros((6, 6))
-            RJ = np.zeros(6)
+            acc = np.zeros(16)
             cjs = [0.0] * 6
         for k in range(n):
             frozen = freeze and k > 0
@@ -516,8 +535,7 @@ class HexapodPlant(Plant):
             flat: list[float] = []
             zflat: list[float] = []
             if swing:
-                T[:] = 0.0
-                RJ[:] = 0.0
+                acc[:] = 0.0
                 bq: list[tuple[float, float, float, float]] = []
             if track:
                 rec: list[tuple[float, float, float, float, float]] = []
@@ -544,10 +562,9 @@ class HexapodPlant(Plant):
                         jds_k.append(jd)
                         bs_k.append((bx, by, bz))
                 if swing:
-                    cjs[i] = leg_swing(
-                        bx, by, bz, q, qd, sx, sy, sz, cx, cy, cz,
-                        vx, vy, vz, wx, wy, wz, li, jc, jv, ijr, h, T, RJ,
-                    )[0]  # fmt: skip
+                    cjs[i], kap, fq = leg_swing(
+                        bx, by, bz, q, qd, vx, vy, vz, wx, wy, wz, li, jc, jv, ijr, h, acc
+                    )
                     bq.append((bx, by, bz, q))
                 # friction as a chord: level·tanh(q̇/v_r)/q̇ (→ level/v_r at rest)
                 level = fc
@@ -570,7 +587,11 @@ class HexapodPlant(Plant):
                     fi -= ks * (q - qmax)
                 wi = mr + h * c
                 # Δ-form: A Δẋ = Jᵀ h (f − c q̇) − h (C_pẋ + G_p); the rotor term cancels.
-                zflat += (wi * sx, wi * sy, wi * sz, wi * cx, wi * cy, wi * cz, h * (fi - c * qd))
+                zi = h * (fi - c * qd)
+                if swing:  # the j jᵀ part of the leg's swing (leg_swing)
+                    wi -= kap
+                    zi += fq
+                zflat += (wi * sx, wi * sy, wi * sz, wi * cx, wi * cy, wi * cz, zi)
                 if track:
                     rec.append((c, fi, jd, qd, F[i]))
             bias = self._bias(r, Iw)
@@ -582,8 +603,7 @@ class HexapodPlant(Plant):
             A = Mp + Q[:, :6]
             rhs = Q[:, 6] - h * bias_v
             if swing:
-                A += T
-                rhs += RJ
+                swing_matrix(acc, A, rhs)
             _, dtw, info = _dposv(A, rhs)
             if info != 0:
                 raise FloatingPointError(f"hexapod plant: step matrix not positive (info={info})")

@@ -84,6 +84,7 @@ from hil.core.robots.hexapod.kinematics import (  # noqa: E402
     leg_state,
     leg_swing,
     leg_swing_rate2,
+    swing_matrix,
 )
 
 _config = numba.config
@@ -103,6 +104,21 @@ _leg_state = numba.njit(cache=True)(leg_state)
 _leg_rates = numba.njit(cache=True)(leg_rates)
 _leg_swing = numba.njit(cache=True)(leg_swing)
 _leg_swing_rate2 = numba.njit(cache=True)(leg_swing_rate2)
+_swing_matrix = numba.njit(cache=True)(swing_matrix)
+
+# -- the drive-side stage (drive_emulator.plants.drive_side, docs/design.md §2.4) ----------
+# constants per axis: k_α, force per torque, ripple and cogging phases
+DS_ALPHA = 0
+DS_FORCE = 1
+DS_PHR = 2  # ripple phase
+DS_PHC = 3  # cogging phase
+DS_AXIS = 4  # floats per axis
+
+# state per axis: current-loop torque, the last period's mean (applied) torque
+DS_TAU = 0
+DS_MEAN = 1
+DS_STATE = 2
+
 
 # -- constants array (float64): per-leg rows, then scalars ---------------------------------
 C_LEGS = 0  # 6 x 8: A_x, A_y, B_x, B_y, f_v, F_c, F_st, φ
@@ -149,6 +165,7 @@ F_REUSE = 2  # reuse_mass_matrix or reuse_kinematics
 F_FREEZE = 4  # reuse_kinematics
 F_TRACK = 8  # energy counters
 F_JOINTS = 16  # leg swing inertia or passive-joint friction
+F_STAGE = 32  # the drive-side stage's torque side shapes the torques first
 
 # -- scratch (float64) --------------------------------------------------------------------------
 W_SIZE = 36 + 42 + 36 + 9 + 3 + 6 + 6 + 6 + 36 + 18 + 30 + 6 + 6 + 6 + 36 + 24 + 6 + 6
@@ -174,6 +191,82 @@ def _unpack(st: np.ndarray):  # type: ignore[no-untyped-def]  # pragma: no cover
         st[S_TW + 4],
         st[S_TW + 5],
     )
+
+
+@numba.njit(cache=True)
+def _period_sin(a: float, b: float) -> float:  # pragma: no cover - compiled
+    """Mean of sin(a + b·s) over s ∈ [0, 1]."""
+    if abs(b) < 1e-6:
+        return math.sin(a + 0.5 * b)
+    return (math.cos(a) - math.cos(a + b)) / b
+
+
+@numba.njit(cache=True)
+def torque_stage(  # pragma: no cover - compiled
+    cmd: np.ndarray,
+    q: np.ndarray,
+    qd: np.ndarray,
+    c: np.ndarray,
+    st: np.ndarray,
+    hist: np.ndarray,
+    p: np.ndarray,
+    dt: float,
+    out: np.ndarray,
+) -> None:
+    """One period of the torque side.
+
+    ``p`` = [ω_c, r, N_r, A_c, N_c, D, δ, T, e^(−ω_c T), (1 − e^(−ω_c T))/(ω_c T)] (the
+    last three a cache for the period T, refreshed when ``dt`` differs); ``hist``
+    ((D + 2) × n) the commands of this and the previous periods, newest first."""
+    n = cmd.shape[0]
+    wc = p[0]
+    r = p[1]
+    nr = p[2]
+    ac = p[3]
+    nc = p[4]
+    d = int(p[5])
+    frac = p[6]
+    for j in range(hist.shape[0] - 1, 0, -1):
+        for i in range(n):
+            hist[j, i] = hist[j - 1, i]
+    for i in range(n):
+        hist[0, i] = cmd[i]
+    if p[7] != dt:
+        p[7] = dt
+        p[8] = math.exp(-wc * dt) if wc > 0.0 else 0.0
+        p[9] = (1.0 - p[8]) / (wc * dt) if wc > 0.0 else 0.0  # off: the command at once
+    a = p[8]
+    g = p[9]
+    for i in range(n):
+        u = hist[d, i]
+        if frac > 0.0:
+            u = (1.0 - frac) * u + frac * hist[d + 1, i]
+        tau0 = st[DS_STATE * i + DS_TAU]
+        mean = u + (tau0 - u) * g
+        st[DS_STATE * i + DS_TAU] = u + (tau0 - u) * a
+        o = DS_AXIS * i
+        th = c[o + DS_ALPHA] * q[i]
+        dth = c[o + DS_ALPHA] * qd[i] * dt
+        if r > 0.0:
+            mean = mean * (1.0 + r * _period_sin(nr * th + c[o + DS_PHR], nr * dth))
+        if ac > 0.0:
+            mean += ac * _period_sin(nc * th + c[o + DS_PHC], nc * dth)
+        st[DS_STATE * i + DS_MEAN] = mean
+        out[i] = mean
+
+
+@numba.njit(cache=True)
+def measure_stage(  # pragma: no cover - compiled
+    q: np.ndarray, c: np.ndarray, st: np.ndarray, ik: float, counts: float, out: np.ndarray
+) -> None:
+    """q + F/k_ax (``ik`` = 1/k_ax, 0 = rigid), rounded to ``counts`` per revolution."""
+    for i in range(q.shape[0]):
+        o = DS_AXIS * i
+        v = q[i] + ik * c[o + DS_FORCE] * st[DS_STATE * i + DS_MEAN]
+        if counts > 0.0:
+            step = 2.0 * math.pi / (counts * c[o + DS_ALPHA])
+            v = round(v / step) * step
+        out[i] = v
 
 
 @numba.njit(cache=True)
@@ -386,14 +479,21 @@ def step_period(  # pragma: no cover - compiled
     dt: float,
     n: int,
     flags: int,
+    ds_c: np.ndarray,
+    ds_st: np.ndarray,
+    ds_hist: np.ndarray,
+    ds_p: np.ndarray,
+    applied: np.ndarray,
 ) -> int:
     """One servo period of ``n`` substeps under ``torques`` (N·m) held constant.
 
     ``st`` is the state (``S_*`` slots; ``st[S_BRK:]`` the brakes requested for this
     period), ``c`` the constants (``C_*``), ``wk`` scratch of ``W_SIZE`` floats, ``ext``
-    the external leg forces (N). Returns 0; −1 if a leg force is not finite (nothing
-    changed); or the ``dposv``-style ``info`` of a step matrix that is not positive
-    (the state is then partly advanced, as the Python plant's would be).
+    the external leg forces (N). With ``F_STAGE`` the torques first pass the drive-side
+    stage (:func:`torque_stage` on ``ds_*``, the mean torque into ``applied``) at the
+    period's start joints. Returns 0; −1 if a leg force is not finite (nothing changed);
+    or the ``dposv``-style ``info`` of a step matrix that is not positive (the state is
+    then partly advanced, as the Python plant's would be).
     """
     h = dt / n
     ikf = c[C_IKF]
@@ -402,6 +502,12 @@ def step_period(  # pragma: no cover - compiled
         F[i] = torques[i] * ikf + ext[i]
         if not math.isfinite(F[i]):
             return -1
+    if (flags & F_STAGE) != 0:
+        torque_stage(
+            torques, st[S_Q : S_Q + 6], st[S_QD : S_QD + 6], ds_c, ds_st, ds_hist, ds_p, dt, applied
+        )
+        for i in range(6):
+            F[i] = applied[i] * ikf + ext[i]
     for i in range(6):
         on = st[S_BRK + i] != 0.0
         if on and st[S_BRON + i] == 0.0:
@@ -435,10 +541,11 @@ def step_period(  # pragma: no cover - compiled
     rec = wk[192:222].reshape((6, 5))
     dtw = wk[222:228]
     qdn = wk[228:234]
-    T = wk[246:282].reshape((6, 6))
+    acc = wk[246:262]  # leg_swing's sums
     bq = wk[282:306].reshape((6, 4))  # b = R B_i (base frame) and q of the first substep
     cjs = wk[306:312]
-    RJ = wk[240:246]
+    kaps = wk[240:246]
+    fqs = wk[262:268]
     joints_on = (flags & F_JOINTS) != 0
     li = c[C_LI]
     jc = c[C_JC]
@@ -450,10 +557,8 @@ def step_period(  # pragma: no cover - compiled
             _mass_matrix(st, c, Mp, r, Iw)
         r00, r01, r10, r11, r20, r21, px, py, pz, vx, vy, vz, wx, wy, wz = _unpack(st)
         if joints_on:
-            for a in range(6):
-                RJ[a] = 0.0
-                for b in range(6):
-                    T[a, b] = 0.0
+            for a in range(16):
+                acc[a] = 0.0
         for i in range(6):
             o = C_LEGS + 8 * i
             fv = c[o + 4]
@@ -488,11 +593,10 @@ def step_period(  # pragma: no cover - compiled
                 bq[i, 1] = by
                 bq[i, 2] = bz
             if joints_on:
-                cjs[i] = _leg_swing(
+                cjs[i], kaps[i], fqs[i] = _leg_swing(
                     bq[i, 0], bq[i, 1], bq[i, 2], q, qd,
-                    J[i, 0], J[i, 1], J[i, 2], J[i, 3], J[i, 4], J[i, 5],
-                    vx, vy, vz, wx, wy, wz, li, jc, jv, ijr, h, T, RJ,
-                )[0]  # fmt: skip
+                    vx, vy, vz, wx, wy, wz, li, jc, jv, ijr, h, acc,
+                )  # fmt: skip
                 bq[i, 3] = q
             level = fc
             if stribeck:
@@ -513,13 +617,17 @@ def step_period(  # pragma: no cover - compiled
                 cf += ksh
                 fi -= ks * (q - qmax)
             wi = mr + h * cf
+            zi = h * (fi - cf * qd)
+            if joints_on:  # the j jᵀ part of the leg's swing (leg_swing)
+                wi -= kaps[i]
+                zi += fqs[i]
             Z[i, 0] = wi * sx
             Z[i, 1] = wi * sy
             Z[i, 2] = wi * sz
             Z[i, 3] = wi * cx
             Z[i, 4] = wi * cy
             Z[i, 5] = wi * cz
-            Z[i, 6] = h * (fi - cf * qd)
+            Z[i, 6] = zi
             if track:
                 rec[i, 0] = cf
                 rec[i, 1] = fi
@@ -539,10 +647,7 @@ def step_period(  # pragma: no cover - compiled
                 s += J[i, a] * Z[i, 6]
             rhs[a] = s - h * bias[a]
         if joints_on:
-            for a in range(6):
-                for b in range(6):
-                    A[a, b] += T[a, b]
-                rhs[a] += RJ[a]
+            _swing_matrix(acc, A, rhs)
         info = _cholesky_solve(A, rhs, dtw)
         if info != 0:
             return info

@@ -13,7 +13,8 @@ Torque ripple and cogging make the open-loop plant sensitive in the same way: th
 torque's negative stiffness on half of its period lets a 1e-15 relative difference in the
 torque grow e-fold in about 30 ms (1.5e-9 m after 4000 periods, compiled against itself,
 measured in :func:`test_cogging_amplifies_rounding_in_open_loop`), so the long trajectory
-runs with those two off and every effect is compared on over 1000 periods.
+and the fall onto the end stops run with those two off, and every effect is compared on
+over 1000 periods.
 """
 
 from __future__ import annotations
@@ -85,7 +86,9 @@ def test_compiled_matches_reference_over_a_moving_trajectory():
 def test_compiled_matches_reference_through_brakes_and_end_stops():
     """Brakes on half the legs with torque off, released, then a fall onto the stops."""
     p = load_hexapod_preset("foehn")
-    ref, fast = _pair("foehn", 5)
+    # cogging moves the legs' landings earlier and amplifies them (module docstring):
+    # with it on the gap reached 1.3e-12 m at period 1926, with it off 3e-15 m there
+    ref, fast = _pair("foehn", 5, torque_ripple=0.0, cogging_torque=0.0)
     worst = landing = 0.0
     half = np.array([True, False, True, False, True, False])
     for k in range(4500):

@@ -111,16 +111,22 @@ def leg_rates(
 
 def leg_swing(
     bx: float, by: float, bz: float, q: float, qd: float,
-    sx: float, sy: float, sz: float, cx: float, cy: float, cz: float,
     vx: float, vy: float, vz: float, wx: float, wy: float, wz: float,
-    li: float, jc: float, jv: float, ijr: float, h: float, T: Any, R: Any,
-) -> tuple[float, float]:  # fmt: skip
+    li: float, jc: float, jv: float, ijr: float, h: float, acc: Any,
+) -> tuple[float, float, float]:  # fmt: skip
     """One leg's swing inertia and passive-joint friction in the true plant's step
-    (docs/design.md §2.1; also compiled in its kernel): the leg's swing rate
-    ω_l = s × u_B / q (u_B the platform joint's velocity) gives the generalised
-    inertia and damping (I_l + h c_j) Gᵀ(I − s sᵀ)G / q² added to ``T`` and the explicit
-    part −h c_j Gᵀ(I − s sᵀ) u_B / q² added to ``R``, with c_j the chord of the joint
-    friction at the substep's start (as the legs' c). Returns (c_j, ω_l²)."""
+    (docs/design.md §2.1; also compiled in its kernel).
+
+    The leg's swing rate ω_l = S × u_B / q (u_B = v + ω × b the platform joint's
+    velocity) gives the generalised inertia and damping (I_l + h c_j) W W with
+    WᵀW = (GᵀG − j jᵀ) / q², G = [I, −[b]×], j the leg's J row, and the explicit force
+    −h c_j WᵀW ẋ; c_j is the chord of the joint friction at the substep's start (as
+    the legs' c). The GᵀG parts are summed into ``acc`` (16 floats: Σκ, Σκ b, Σκ(|b|²I −
+    bbᵀ) as xx yy zz xy xz yz, −Σ f Gᵀu_B), which :func:`swing_matrix` adds to the step
+    matrix once per substep; the j jᵀ parts go with the leg's own row of the step:
+    returns (c_j, κ, f q̇) with κ = (I_l + h c_j)/q² to subtract from the leg's weight
+    and f q̇ = h c_j q̇/q² to add to its explicit term.
+    """
     ux = vx + wy * bz - wz * by
     uy = vy + wz * bx - wx * bz
     uz = vz + wx * by - wy * bx
@@ -129,20 +135,64 @@ def leg_swing(
     if w2 < 0.0:
         w2 = 0.0
     y = math.sqrt(w2) * ijr
-    cj = jv + (jc * ijr * math.tanh(y) / y if y > 1e-8 else jc * ijr)
+    if y > 20.0:  # tanh(y) rounds to 1.0 beyond 19.1: skip the call in the sliding regime
+        cj = jv + jc * ijr / y
+    else:
+        cj = jv + (jc * ijr * math.tanh(y) / y if y > 1e-8 else jc * ijr)
     kap = (li + h * cj) * iq2
-    # G = [I, −[b]×] (3 x 6) in rows, the leg's J row j = [s; b × s]
-    g0 = (1.0, 0.0, 0.0, 0.0, bz, -by)
-    g1 = (0.0, 1.0, 0.0, -bz, 0.0, bx)
-    g2 = (0.0, 0.0, 1.0, by, -bx, 0.0)
-    j = (sx, sy, sz, cx, cy, cz)
-    gu = (ux, uy, uz, by * uz - bz * uy, bz * ux - bx * uz, bx * uy - by * ux)
     f = h * cj * iq2
+    acc[0] += kap
+    acc[1] += kap * bx
+    acc[2] += kap * by
+    acc[3] += kap * bz
+    acc[4] += kap * (by * by + bz * bz)
+    acc[5] += kap * (bx * bx + bz * bz)
+    acc[6] += kap * (bx * bx + by * by)
+    acc[7] -= kap * bx * by
+    acc[8] -= kap * bx * bz
+    acc[9] -= kap * by * bz
+    acc[10] -= f * ux
+    acc[11] -= f * uy
+    acc[12] -= f * uz
+    acc[13] -= f * (by * uz - bz * uy)
+    acc[14] -= f * (bz * ux - bx * uz)
+    acc[15] -= f * (bx * uy - by * ux)
+    return cj, kap, f * qd
+
+
+def swing_matrix(acc: Any, A: Any, rhs: Any) -> None:
+    """Add Σκ GᵀG = Σκ [[I, −[b]×], [[b]×, |b|²I − bbᵀ]] and −Σ f Gᵀu_B (the sums
+    :func:`leg_swing` collected in ``acc``) to the step matrix ``A`` and ``rhs``."""
+    kk = acc[0]
+    sx = acc[1]
+    sy = acc[2]
+    sz = acc[3]
+    A[0, 0] += kk
+    A[1, 1] += kk
+    A[2, 2] += kk
+    A[0, 4] += sz
+    A[4, 0] += sz
+    A[0, 5] -= sy
+    A[5, 0] -= sy
+    A[1, 3] -= sz
+    A[3, 1] -= sz
+    A[1, 5] += sx
+    A[5, 1] += sx
+    A[2, 3] += sy
+    A[3, 2] += sy
+    A[2, 4] -= sx
+    A[4, 2] -= sx
+    A[3, 3] += acc[4]
+    A[4, 4] += acc[5]
+    A[5, 5] += acc[6]
+    A[3, 4] += acc[7]
+    A[4, 3] += acc[7]
+    A[3, 5] += acc[8]
+    A[5, 3] += acc[8]
+    A[4, 5] += acc[9]
+    A[5, 4] += acc[9]
     for a in range(6):
-        for b in range(6):
-            T[a, b] += kap * (g0[a] * g0[b] + g1[a] * g1[b] + g2[a] * g2[b] - j[a] * j[b])
-        R[a] -= f * (gu[a] - qd * j[a])
-    return cj, w2
+        rhs[a] += acc[10 + a]
 
 
 def leg_swing_rate2(
