@@ -35,7 +35,7 @@ from controller_rt.trajectories.machine_tool import path_from_preset, reference_
 from drive_emulator.plants.machine_tool import LiftingAxisPlant, MachineToolPlant
 from hil.apps.analysis.reader import field_array, read_recording
 from hil.apps.inprocess import run_closed_loop
-from hil.apps.run import EXIT_FAULT_STOP
+from hil.apps.run import EXIT_FAULT_STOP, WIRE_TIMEOUTS
 from hil.apps.tasks import Executor, Task
 from hil.core import config as hcfg
 from hil.core.lpe import LpeResult, lpe_from_runs, peak_deviation, resample, rms_deviation
@@ -182,9 +182,6 @@ def envelope(e: np.ndarray, w: int) -> np.ndarray:
 
 # ------------------------------------------------------------------ over the wire
 
-#: Run-config fields of every study run: the two processes share a loaded 2-core machine
-#: with the other runs, so a lockstep cycle can stall for a while without being a fault.
-WIRE_TIMEOUTS = {"reply_timeout": 10.0, "heartbeat_consumer_ms": 10000, "lockstep_watchdog": 10.0}
 
 #: Control periods of the lifting-axis mismatch runs (s): the direct period, and either
 #: side of where the largest root of the scaled lifting axis leaves the unit circle

@@ -47,6 +47,11 @@ from protocols.canopen import EmcyCode
 
 log = logging.getLogger(__name__)
 
+#: Run-config fields of study runs (hil study, hil lpe): the two processes share a loaded
+#: 2-core machine with the other runs, so a lockstep cycle can stall for a while without
+#: being a fault.
+WIRE_TIMEOUTS = {"reply_timeout": 10.0, "heartbeat_consumer_ms": 10000, "lockstep_watchdog": 10.0}
+
 EXIT_FAULT_STOP = 3
 # the controller's phase file in the run folder (hil.core.reports.RunStatus)
 STATUS_FILE = "status.json"

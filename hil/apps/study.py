@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from hil.apps.run import launch
+from hil.apps.run import WIRE_TIMEOUTS, launch
 from hil.apps.tasks import Executor, SchedulerError, Task, add_cluster_options, executor_from_args
 from hil.core import config as hcfg
 from hil.core.metrics import (
@@ -181,6 +181,8 @@ def run_matrix(
                 "duration": d,
                 "seed": seed,
                 "run_id": f"{full.name}-{ctl}",
+                # lockstep on a loaded shared machine: a stalled cycle is not a fault
+                **WIRE_TIMEOUTS,
             }
         )
         run_dir = out / cfg.run_id
