@@ -15,6 +15,13 @@ sums differently from BLAS/LAPACK); tests/component/test_hexapod_kernel.py measu
 Measurement noise is not drawn here: the plant draws it from its seeded numpy stream
 after the kernel, exactly as the Python plant does.
 
+The drive-side stage's arithmetic (:func:`torque_stage`, :func:`measure_stage`; the
+wrapper is ``drive_emulator.plants.drive_side``, docs/design.md §2.4) is compiled here
+too: :func:`step_period` runs the torque side inline before the substeps, and the Python
+plant and the machine tool call the same compiled functions, so the stage is one piece
+of code for every backend. The legs' swing (inertia and passive-joint friction) is the
+shared ``leg_swing`` / ``swing_matrix`` of the kinematics module, compiled here.
+
 Cache: numba writes compiled code next to the source unless ``NUMBA_CACHE_DIR`` says
 otherwise; an installed package may not be writable, so if the variable is unset this
 module sets it, before importing numba, to ``$XDG_CACHE_HOME/pkm-hil/numba`` (else
