@@ -113,7 +113,7 @@ PARAMETERS: tuple[Bound, ...] = (
         "seeing it, beyond the structural one cycle (docs/design.md §2.4): the drive's "
         "RPDO processing, setpoint interpolation and PWM update take between nothing "
         "and one more servo cycle",
-        start=0.5,  # the preset's 0 is the effect switched off, not an estimate
+        start=0.3,  # the preset's 0 is the effect switched off, not an estimate
     ),
 )
 PARAMETER_NAMES = tuple(b.name for b in PARAMETERS)

@@ -62,13 +62,25 @@ def payload_switcher(scenario: Scenario, period: float) -> Callable[[int, Plant]
 
 
 def encoder_quantizer(
-    k_alpha: float, counts_per_rev: int
+    k_alpha: float, counts_per_rev: int, period: float = PERIOD
 ) -> Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
-    """``measure`` hook: leg lengths rounded to encoder counts, speed to counts/s."""
+    """``measure`` hook as the drive reads the encoder (docs/design.md §1.1): leg lengths
+    rounded to encoder counts, and the velocity the drive reports, the difference of two
+    successive counts over the period (``period``; rounded to counts/s), which lags the
+    true rate by about half a period. The first sample has no previous count and reports
+    the rounded true rate. One hook per run: it keeps the previous count."""
     dq = 2.0 * math.pi / counts_per_rev / k_alpha
+    last: list[np.ndarray] = []
 
     def measure(q: np.ndarray, qdot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return np.round(q / dq) * dq, np.round(qdot / dq) * dq
+        counts = np.round(q / dq)
+        if last:
+            vel = np.round((counts - last[0]) / period) * dq
+            last[0] = counts
+        else:
+            vel = np.round(qdot / dq) * dq
+            last.append(counts)
+        return counts * dq, vel
 
     return measure
 
