@@ -171,3 +171,19 @@ def test_machine_tool_gets_the_drive_side_stage():
         lagged.step(tq, T)
     assert np.array_equal(lagged.measure().q, plain.measure().q)
     assert np.array_equal(lagged.truth().q, plain.truth().q)
+
+
+def test_inprocess_encoder_hook_reports_the_drive_velocity():
+    """The one-process harness reads the encoder as the drive does: whole counts, and the
+    velocity as the difference of successive counts over the period (counts/s)."""
+    from hil.apps.study_inprocess import encoder_quantizer
+
+    dq = 2 * math.pi / 2**20 / KA
+    hook = encoder_quantizer(KA, 2**20, T)
+    q0, v = np.array([0.1, -0.2]), 0.0123  # m, m/s
+    first = hook(q0, np.full(2, v))
+    assert np.allclose(first[0] / dq, np.round(first[0] / dq), atol=1e-6)
+    q1 = q0 + v * T
+    qm, vel = hook(q1, np.full(2, 99.0))  # the true rate is not what it reports
+    expect = np.round((np.round(q1 / dq) - np.round(q0 / dq)) / T) * dq
+    assert np.array_equal(vel, expect) and abs(vel[0] - v) < dq / T
