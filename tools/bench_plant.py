@@ -79,7 +79,9 @@ def bench_plant(steps: int) -> None:
     times: dict[str, list[float]] = {name: [] for name, _ in plants}
     for k in range(steps):
         tq = G + 0.1 * p.rated_torque * np.sin(2 * np.pi * freq * k * 5e-4)
-        for name, plant in plants:
+        # the two compiled plants swap places every period: the one right after the
+        # Python step runs on a colder cache (most of a 10 µs gap otherwise, at load 8)
+        for name, plant in plants if k % 2 else (plants[0], plants[2], plants[1]):
             t = time.perf_counter()
             plant.step(tq, 5e-4)
             times[name].append(time.perf_counter() - t)
