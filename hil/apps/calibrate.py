@@ -8,7 +8,8 @@ seen by the fit: they are the validation, run afterwards with the calibrated pre
 (``hil study --robot mistral_calibrated``).
 
 Each evaluation runs the robot's nominal scenario once per controller in the one-process
-harness (:mod:`hil.apps.study_inprocess`, encoder quantization on as in the drive), for
+harness (:mod:`hil.apps.study_inprocess`, the encoder read as the drive reads it: counts and
+their difference over the period as the velocity), on the compiled plant, for
 ``--duration`` seconds; the objective is the mean squared log ratio of RMSE_q to its target,
 so 25 % too high and 25 % too low weigh alike. ``scipy.optimize.minimize`` (bounded
 Nelder–Mead in coordinates scaled to [0, 1]) runs for at most ``--budget`` evaluations.
