@@ -184,6 +184,6 @@ def test_inprocess_encoder_hook_reports_the_drive_velocity():
     first = hook(q0, np.full(2, v))
     assert np.allclose(first[0] / dq, np.round(first[0] / dq), atol=1e-6)
     q1 = q0 + v * T
-    qm, vel = hook(q1, np.full(2, 99.0))  # the true rate is not what it reports
+    _, vel = hook(q1, np.full(2, 99.0))  # the true rate is not what it reports
     expect = np.round((np.round(q1 / dq) - np.round(q0 / dq)) / T) * dq
     assert np.array_equal(vel, expect) and abs(vel[0] - v) < dq / T
