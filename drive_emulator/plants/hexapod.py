@@ -33,6 +33,14 @@ numbers and reasons in ``hil/presets/<name>.toml``), all seeded by :meth:`reset`
   (periodic at the screw rotation frequency; phases φ_i from the seed);
 * measurement noise on q and q̇ (``noise_q``, ``noise_qdot``), drawn once per step so
   that repeated :meth:`measure` calls within a period agree; :meth:`truth` is noise-free.
+* each leg's swing about its base joint: inertia ``leg_inertia`` and the passive joints'
+  friction (``joint_friction``, ``joint_viscous_friction``), both on the swing rate
+  ω_l = S × u_B / q, integrated implicitly in the same step (``leg_swing`` of
+  ``hil.core.robots.hexapod.kinematics``, called here and compiled in the kernel);
+* the drive-side stage (current loop, ripple, cogging, transport delay, encoder
+  resolution, compliance; ``drive_emulator.plants.drive_side``, docs/design.md §2.4),
+  shared by both backends: it shapes the torque before the backend steps and the
+  measured q after.
 
 The holding brake: while ``brake[i]`` is true leg i is clamped by a stiff spring-damper
 (``brake_stiffness``, ``brake_damping``) anchored at the leg length where the brake
@@ -53,7 +61,8 @@ arrays (``drive_emulator.plants.hexapod_kernel``), agreeing with the reference t
 rounding (measured in tests/component/test_hexapod_kernel.py) at a few µs per period.
 Both draw the measurement noise from the same seeded stream, once per period.
 
-Torque and encoder quantization and the velocity estimate belong to the drive.
+The torque and position registers' quantization and the velocity estimate belong to the
+drive.
 """
 
 from __future__ import annotations
@@ -69,8 +78,15 @@ import numpy as np
 from scipy.linalg import lapack
 
 from drive_emulator.plants.base import JointSample, Plant, PlantTruth
+from drive_emulator.plants.drive_side import DriveSide, DriveSideEffects
 from hil.core.robots.hexapod.dynamics import HexapodModel
-from hil.core.robots.hexapod.kinematics import leg_rates, leg_state
+from hil.core.robots.hexapod.kinematics import (
+    leg_rates,
+    leg_state,
+    leg_swing,
+    leg_swing_rate2,
+    swing_matrix,
+)
 from hil.core.robots.hexapod.params import Body, HexapodParams, TruePlantDefaults, composite_body
 from hil.core.robots.hexapod.spatial import (
     rigid_body_bias,
@@ -99,6 +115,15 @@ def effects_off(defaults: TruePlantDefaults) -> TruePlantDefaults:
         screw_disturbance=0.0,
         noise_q=0.0,
         noise_qdot=0.0,
+        leg_inertia=0.0,
+        joint_friction=0.0,
+        joint_viscous_friction=0.0,
+        current_loop_bandwidth=0.0,
+        torque_ripple=0.0,
+        cogging_torque=0.0,
+        encoder_bits=0,
+        transport_delay=0.0,
+        axial_stiffness=0.0,
     )
 
 
@@ -156,6 +181,10 @@ class HexapodPlant(Plant):
             self._kz = st[k.S_Z : k.S_Z + 12]
         self.model = HexapodModel(params)  # geometry + nominal helpers (not in the hot path)
         self.k_alpha = np.full(6, params.k_alpha)
+        # the drive-side stage, shared by both backends (docs/design.md §2.4)
+        self.drive_side = DriveSide(
+            DriveSideEffects.of(self.effects), self.k_alpha, np.full(6, 1.0 / params.k_f)
+        )
         self.rated_torque = np.full(6, params.rated_torque)
         self.max_torque = np.full(6, params.max_torque)
         # the joint-space mass matrix's diagonal at home without payload, torque units
@@ -234,6 +263,7 @@ class HexapodPlant(Plant):
         self.fc = p.dry_friction * (1.0 + e.friction_error * u_fs)
         self.fst = self.fc * (e.stiction_ratio if e.stribeck else 1.0)
         self.phases = phases
+        self.drive_side.reset(seed)
         # per-leg constants of the hot loop: A_x, A_y, B_x, B_y, f_v, F_c, F_st, φ
         self._leg_consts = [
             (a[0], a[1], b[0], b[1], fv_i, fc_i, fst_i, ph_i)
@@ -365,7 +395,13 @@ class HexapodPlant(Plant):
         c[k.C_D : k.C_D + 3] = self._d
         c[k.C_IC : k.C_IC + 9] = np.array(self._Ic_l, dtype=float).reshape(-1)
         c[k.C_IKF] = 1.0 / self._kf
+        c[k.C_LI] = e.leg_inertia
+        c[k.C_JC] = e.joint_friction
+        c[k.C_JV] = e.joint_viscous_friction
+        c[k.C_IJR] = 1.0 / e.joint_regularisation_velocity
         flags = k.F_STRIBECK if e.stribeck else 0
+        if e.leg_inertia > 0.0 or e.joint_friction > 0.0 or e.joint_viscous_friction > 0.0:
+            flags |= k.F_JOINTS
         if e.reuse_mass_matrix or e.reuse_kinematics:
             flags |= k.F_REUSE
         if e.reuse_kinematics:
@@ -380,9 +416,11 @@ class HexapodPlant(Plant):
             return 0.0
         t0 = time.perf_counter()
         st = self._kst.copy()
+        scratch = [a.copy() for a in self.drive_side.arrays]
         info = k.step_period(
-            st, self._kc, np.zeros(k.W_SIZE), np.zeros(6), np.zeros(6), 5e-4, self.substeps, 0
-        )
+            st, self._kc, np.zeros(k.W_SIZE), np.zeros(6), np.zeros(6), 5e-4, self.substeps, 0,
+            *scratch,
+        )  # fmt: skip
         k.joints(st, self._kc)
         elapsed = time.perf_counter() - t0
         logger.debug(
@@ -392,6 +430,14 @@ class HexapodPlant(Plant):
             k.cache_dir(),
         )
         return elapsed
+
+    def _drive_torque(self, torques: np.ndarray, dt: float) -> np.ndarray:
+        """The drive-side stage's torque for this period (non-finite commands are passed
+        through unchanged, so the step refuses them as it would without the stage)."""
+        tq = np.asarray(torques, dtype=float)
+        if not np.all(np.isfinite(tq)):
+            return tq
+        return self.drive_side.torque(tq, self._q_true, self._qd_true, dt)
 
     def _step_compiled(self, torques: np.ndarray, dt: float, brake: np.ndarray | None) -> None:
         """:meth:`step` through the kernel; the state lives in ``self._kst``."""
@@ -403,8 +449,11 @@ class HexapodPlant(Plant):
         else:
             st[k.S_BRK : k.S_BRK + 6] = brake
         flags = self._kflags | (k.F_TRACK if self.track_energy else 0)
+        ds = self.drive_side
+        if ds.torque_side:
+            flags |= k.F_STAGE
         info = k.step_period(
-            st, self._kc, self._kwk, tq, self.external_force, dt, self.substeps, flags
+            st, self._kc, self._kwk, tq, self.external_force, dt, self.substeps, flags, *ds.arrays
         )
         if info == -1:
             raise ValueError(f"torques {list(torques)} / external_force: must be finite")
@@ -434,6 +483,8 @@ class HexapodPlant(Plant):
         if self._kernel is not None:
             self._step_compiled(torques, dt, brake)
             return
+        if self.drive_side.torque_side:
+            torques = self._drive_torque(torques, dt)
         ikf = 1.0 / self._kf
         F = [float(t) * ikf + x for t, x in zip(torques, self.external_force.tolist(), strict=True)]
         if not all(math.isfinite(f) for f in F):
@@ -472,6 +523,13 @@ class HexapodPlant(Plant):
         rows_k: list[tuple[float, ...]] = []
         qs_k: list[float] = []
         jds_k: list[float] = []
+        bs_k: list[tuple[float, float, float]] = []
+        swing = e.leg_inertia > 0.0 or e.joint_friction > 0.0 or e.joint_viscous_friction > 0.0
+        if swing:
+            li, jc, jv = e.leg_inertia, e.joint_friction, e.joint_viscous_friction
+            ijr = 1.0 / e.joint_regularisation_velocity
+            acc = np.zeros(16)
+            cjs = [0.0] * 6
         for k in range(n):
             frozen = freeze and k > 0
             if k == 0 or not reuse:
@@ -481,6 +539,9 @@ class HexapodPlant(Plant):
             vx, vy, vz, wx, wy, wz = tw = self._tw
             flat: list[float] = []
             zflat: list[float] = []
+            if swing:
+                acc[:] = 0.0
+                bq: list[tuple[float, float, float, float]] = []
             if track:
                 rec: list[tuple[float, float, float, float, float]] = []
             for i, (ax, ay, bx0, by0, fv, fc, fst, ph) in enumerate(legs):
@@ -492,6 +553,7 @@ class HexapodPlant(Plant):
                     q = qs_k[i] + h * qd
                     qs_k[i] = q
                     jd = jds_k[i]
+                    bx, by, bz = bs_k[i]
                 else:
                     bx, by, bz, _, _, _, q, iq, sx, sy, sz, cx, cy, cz = leg_state(
                         r00, r01, r10, r11, r20, r21, px, py, pz, ax, ay, bx0, by0
@@ -503,6 +565,12 @@ class HexapodPlant(Plant):
                         rows_k.append(row)
                         qs_k.append(q)
                         jds_k.append(jd)
+                        bs_k.append((bx, by, bz))
+                if swing:
+                    cjs[i], kap, fq = leg_swing(
+                        bx, by, bz, q, qd, vx, vy, vz, wx, wy, wz, li, jc, jv, ijr, h, acc
+                    )
+                    bq.append((bx, by, bz, q))
                 # friction as a chord: level·tanh(q̇/v_r)/q̇ (→ level/v_r at rest)
                 level = fc
                 if stribeck:
@@ -524,7 +592,11 @@ class HexapodPlant(Plant):
                     fi -= ks * (q - qmax)
                 wi = mr + h * c
                 # Δ-form: A Δẋ = Jᵀ h (f − c q̇) − h (C_pẋ + G_p); the rotor term cancels.
-                zflat += (wi * sx, wi * sy, wi * sz, wi * cx, wi * cy, wi * cz, h * (fi - c * qd))
+                zi = h * (fi - c * qd)
+                if swing:  # the j jᵀ part of the leg's swing (leg_swing)
+                    wi -= kap
+                    zi += fq
+                zflat += (wi * sx, wi * sy, wi * sz, wi * cx, wi * cy, wi * cz, zi)
                 if track:
                     rec.append((c, fi, jd, qd, F[i]))
             bias = self._bias(r, Iw)
@@ -533,12 +605,18 @@ class HexapodPlant(Plant):
             else:
                 buf[:] = flat + zflat + bias
             Q = Jv.T @ Zv
-            _, dtw, info = _dposv(Mp + Q[:, :6], Q[:, 6] - h * bias_v)
+            A = Mp + Q[:, :6]
+            rhs = Q[:, 6] - h * bias_v
+            if swing:
+                swing_matrix(acc, A, rhs)
+            _, dtw, info = _dposv(A, rhs)
             if info != 0:
                 raise FloatingPointError(f"hexapod plant: step matrix not positive (info={info})")
             new = [a + b for a, b in zip(tw, dtw.tolist(), strict=True)]
             if track:
                 self._track(Jv, new, h, mr, rec)
+                if swing:
+                    self._track_swing(Jv, new, h, cjs, bq)
             self._advance(new, h)
         self._t += dt
         self._update_measurement()
@@ -558,6 +636,33 @@ class HexapodPlant(Plant):
             # The scheme applies on the leg the force c·q̇⁺ + F_d + F_b, where
             # F_d + F_b = F − m_r J̇ẋ − f_i (the explicit part).
             self.work_friction += h * qn * (c * qn + F - mr * jd - fi)
+
+    def _swing_rates(self, tw: Sequence[float]) -> list[float]:
+        """ω_l² per leg (the legs' squared swing rates) at the current pose and ``tw``."""
+        r00, r01, _, r10, r11, _, r20, r21, _ = self._R
+        px, py, pz = self._P
+        vx, vy, vz, wx, wy, wz = tw
+        out = []
+        for (ax, ay, _), (bx0, by0, _) in zip(self._A, self._B, strict=True):
+            bx, by, bz, _, _, _, q, _, sx, sy, sz, cx, cy, cz = leg_state(
+                r00, r01, r10, r11, r20, r21, px, py, pz, ax, ay, bx0, by0
+            )
+            qn = sx * vx + sy * vy + sz * vz + cx * wx + cy * wy + cz * wz
+            out.append(leg_swing_rate2(bx, by, bz, q, qn, *tw))
+        return out
+
+    def _track_swing(
+        self,
+        J: np.ndarray,
+        tw: list[float],
+        h: float,
+        cjs: list[float],
+        bq: list[tuple[float, float, float, float]],
+    ) -> None:
+        """Work of the passive-joint friction over one substep at the new twist, with the
+        joints' b and q the friction was evaluated at (as the kernel)."""
+        for cj, (bx, by, bz, q), qn in zip(cjs, bq, (J @ np.array(tw)).tolist(), strict=True):
+            self.work_friction += h * cj * leg_swing_rate2(bx, by, bz, q, qn, *tw)
 
     def _advance(self, tw: list[float], h: float) -> None:
         """Pose update with the new twist: P += h v, R ← exp(h ω̂) R (Rodrigues)."""
@@ -604,6 +709,8 @@ class HexapodPlant(Plant):
             if noisy:
                 self._rng.standard_normal(out=self._kz)
                 k.add_noise(st, e.noise_q, e.noise_qdot)
+            if self.drive_side.measure_side:
+                self._q_seen = self.drive_side.measured(self._q_meas)
             return
         qs, qds = self._joints()
         self._q_true = np.array(qs)
@@ -615,10 +722,14 @@ class HexapodPlant(Plant):
         else:
             self._q_meas = self._q_true
             self._qd_meas = self._qd_true
+        if self.drive_side.measure_side:
+            self._q_seen = self.drive_side.measured(self._q_meas)
 
     def measure(self) -> JointSample:
-        """Leg lengths q = IK(X) and rates q̇ = J ẋ now, plus measurement noise."""
-        return JointSample(q=self._q_meas.copy(), qdot=self._qd_meas.copy())
+        """Leg lengths q = IK(X) and rates q̇ = J ẋ now, plus measurement noise, through
+        the drive-side stage's compliance and encoder resolution when they are on."""
+        q = self._q_seen if self.drive_side.measure_side else self._q_meas
+        return JointSample(q=q.copy(), qdot=self._qd_meas.copy())
 
     def truth(self) -> PlantTruth:
         """Noise-free joints, true pose and twist, and the energy counters."""
@@ -641,6 +752,7 @@ class HexapodPlant(Plant):
         Mp, r, _ = self._platform()
         tw = np.array(self._tw)
         kin = 0.5 * float(tw @ Mp @ tw) + 0.5 * self._mr * float(self._qd_true @ self._qd_true)
+        kin += 0.5 * self.effects.leg_inertia * sum(self._swing_rates(self._tw))
         return kin + self._m * self._g * (self._P[2] + r[2])
 
     def friction_force(self, qdot: np.ndarray) -> np.ndarray:

@@ -8,7 +8,8 @@ seen by the fit: they are the validation, run afterwards with the calibrated pre
 (``hil study --robot mistral_calibrated``).
 
 Each evaluation runs the robot's nominal scenario once per controller in the one-process
-harness (:mod:`hil.apps.study_inprocess`, encoder quantization on as in the drive), for
+harness (:mod:`hil.apps.study_inprocess`, the encoder read as the drive reads it: counts and
+their difference over the period as the velocity), on the compiled plant, for
 ``--duration`` seconds; the objective is the mean squared log ratio of RMSE_q to its target,
 so 25 % too high and 25 % too low weigh alike. ``scipy.optimize.minimize`` (bounded
 Nelder–Mead in coordinates scaled to [0, 1]) runs for at most ``--budget`` evaluations.
@@ -65,6 +66,10 @@ class Bound:
     high: float
     unit: str
     reason: str
+    start: float | None = None  # where the fit starts if not at the preset's value
+
+    def start_from(self, preset_value: float) -> float:
+        return preset_value if self.start is None else self.start
 
 
 PARAMETERS: tuple[Bound, ...] = (
@@ -101,11 +106,15 @@ PARAMETERS: tuple[Bound, ...] = (
         "peak) to 2 (a dry start)",
     ),
     Bound(
-        "screw_disturbance",
+        "transport_delay",
         0.0,
-        20.0,
-        "N",
-        "screw-misalignment force: 0 up to ~20 % of the 95 N dry friction",
+        1.0,
+        "cycles",
+        "latency between the SYNC a torque command is latched at and the current loop "
+        "seeing it, beyond the structural one cycle (docs/design.md §2.4): the drive's "
+        "RPDO processing, setpoint interpolation and PWM update take between nothing "
+        "and one more servo cycle",
+        start=0.3,  # the preset's 0 is the effect switched off, not an estimate
     ),
 )
 PARAMETER_NAMES = tuple(b.name for b in PARAMETERS)
@@ -154,7 +163,8 @@ class NominalFit:
         effects = dataclasses.replace(self.params.plant, **fields)
         payloads = [to_body(b) for b in self.case.scenario.payloads_at(0.0)]
         case = dataclasses.replace(
-            self.case, plant=HexapodPlant(self.params, payloads, effects=effects)
+            self.case,
+            plant=HexapodPlant(self.params, payloads, effects=effects, backend="compiled"),
         )
         rmse: dict[str, float] = {}
         terms = []
@@ -183,7 +193,7 @@ def fit(
     if budget < 1:
         raise ValueError(f"--budget must be at least 1 evaluation, got {budget}")
     obj = NominalFit(robot, duration, controllers)
-    start_values = [float(getattr(obj.params.plant, b.name)) for b in PARAMETERS]
+    start_values = [b.start_from(float(getattr(obj.params.plant, b.name))) for b in PARAMETERS]
     for v, b in zip(start_values, PARAMETERS, strict=True):
         if not b.low <= v <= b.high:
             raise ValueError(f"{robot} preset plant.{b.name} = {v} is outside [{b.low}, {b.high}]")
