@@ -58,6 +58,11 @@ SDO_CASES = [
 
 
 def test_sdo_writes_to_the_402_objects(drive: dict[str, Any]) -> None:
+    check_402_sdo_writes(drive)
+
+
+def check_402_sdo_writes(drive: dict[str, Any]) -> None:
+    """SDO_CASES: modes, option codes, limits and read-only objects, with their aborts."""
     node: canopen.BaseNode402 = drive["node"]
     got = []
     for index, sub, value, _abort in SDO_CASES:
@@ -116,6 +121,12 @@ def sync(network: canopen.Network, q: queue.Queue[tuple[int, int, int]]) -> tupl
 def test_csp_by_pdo_after_canopen_remaps_rpdo1_to_the_target_position(
     drive: dict[str, Any],
 ) -> None:
+    check_csp_after_rpdo_remap(drive)
+
+
+def check_csp_after_rpdo_remap(drive: dict[str, Any]) -> None:
+    """canopen remaps RPDO1 to controlword + target position, 0x6060 := CSP, then a
+    1 mm move by PDO settles without following error."""
     node: canopen.BaseNode402 = drive["node"]
     network: canopen.Network = drive["network"]
     node.tpdo.read()
@@ -181,6 +192,12 @@ def test_mode_changes_on_the_fly_and_0x6061_follows_at_the_next_sync(
 
 
 def test_quick_stop_at_rest_brings_no_torque_chatter(drive: dict[str, Any]) -> None:
+    check_quick_stop_at_rest(drive)
+
+
+def check_quick_stop_at_rest(drive: dict[str, Any]) -> None:
+    """Quick stop option 6 in CST at rest: Quick Stop Active with target reached, and
+    the torque stays within a tenth of 0x6072 over 40 SYNCs."""
     node: canopen.BaseNode402 = drive["node"]
     network: canopen.Network = drive["network"]
     node.sdo[0x605A].raw = 6  # ramp, then stay in Quick Stop Active (holding)

@@ -131,6 +131,15 @@ def test_sdo_writes_to_the_communication_objects(drive: dict[str, Any]) -> None:
 def test_stopped_nodes_keep_their_heartbeat_which_follows_1017_at_once(
     drive: dict[str, Any],
 ) -> None:
+    check_heartbeat_follows_1017(drive)
+    proc: subprocess.Popen[bytes] = drive["proc"]
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(WAIT_S) == 0
+
+
+def check_heartbeat_follows_1017(drive: dict[str, Any]) -> None:
+    """0x1017 = 0 silences the producer, a new period applies at once; every node
+    stopped keeps its heartbeat and the process serves on; every node started again."""
     node: canopen.BaseNode402 = drive["node"]
     network: canopen.Network = drive["network"]
     proc: subprocess.Popen[bytes] = drive["proc"]
@@ -151,8 +160,6 @@ def test_stopped_nodes_keep_their_heartbeat_which_follows_1017_at_once(
     while beats.get(timeout=WAIT_S) != b"\x05":
         pass
     assert node.sdo[0x1017].raw == 20
-    proc.send_signal(signal.SIGTERM)
-    assert proc.wait(WAIT_S) == 0
 
 
 # (index, sub, value written before the reset, the value read after it)
@@ -167,6 +174,12 @@ RESET_CASES = [
 
 
 def test_reset_node_restores_the_dictionary_and_restarts_402(drive: dict[str, Any]) -> None:
+    check_reset_node_restores(drive)
+
+
+def check_reset_node_restores(drive: dict[str, Any]) -> None:
+    """The objects of RESET_CASES and 0x6072 written, operation enabled, NMT reset node:
+    the power-on values, and switch on disabled even after NMT start and a SYNC."""
     node: canopen.BaseNode402 = drive["node"]
     network: canopen.Network = drive["network"]
     max_torque = node.sdo[0x6072].raw
@@ -205,6 +218,12 @@ def test_store_then_reset_brings_the_stored_values_back_load_the_defaults(
 
 
 def test_fault_emcy_register_history_and_error_reset(drive: dict[str, Any]) -> None:
+    check_fault_emcy_and_error_reset(drive)
+
+
+def check_fault_emcy_and_error_reset(drive: dict[str, Any]) -> None:
+    """A communication fault in operation enabled: EMCY, 0x1001, 0x1003, 0x603F, and a
+    statusword read at once that says fault; then the fault reset and its EMCY 0x0000."""
     node: canopen.BaseNode402 = drive["node"]
     network: canopen.Network = drive["network"]
     node.nmt.state = "OPERATIONAL"
@@ -214,6 +233,8 @@ def test_fault_emcy_register_history_and_error_reset(drive: dict[str, Any]) -> N
     node.nmt.state = "PRE-OPERATIONAL"
     emcy = logged_emcy(node, 0x8100)
     assert emcy.register == 0x11  # generic + communication
+    # an SDO read right after the fault, before any SYNC, shows it
+    assert node.sdo[0x6041].raw & 0x4F == 0x08
     assert node.sdo[0x1001].raw == 0x11
     assert [node.sdo[0x1003][i].raw for i in (0, 1)] == [1, 0x8100]
     assert node.sdo[0x603F].raw == 0x8100

@@ -100,6 +100,12 @@ def remap_and_check(node: canopen.BaseNode402, network: canopen.Network) -> None
 def test_invalid_tpdo_is_not_sent_and_an_invalid_rpdo_not_received(
     drive: dict[str, Any],
 ) -> None:
+    check_valid_bit(drive)
+
+
+def check_valid_bit(drive: dict[str, Any]) -> None:
+    """An invalid TPDO1 is not sent, an invalid RPDO1 not received; valid again: sent.
+    Every node is started (node 2 keeps its defaults and sends TPDO2 on each SYNC)."""
     node: canopen.BaseNode402 = drive["node"]
     network: canopen.Network = drive["network"]
     tpdo1 = frames_on(network, 0x181)
@@ -120,6 +126,11 @@ def test_invalid_tpdo_is_not_sent_and_an_invalid_rpdo_not_received(
 
 
 def test_segmented_sdo_strings_identity_and_current_statusword(drive: dict[str, Any]) -> None:
+    check_segmented_sdo(drive)
+
+
+def check_segmented_sdo(drive: dict[str, Any]) -> None:
+    """Segmented and block SDO transfers both ways, before any SYNC."""
     node: canopen.BaseNode402 = drive["node"]
     assert node.sdo[0x6041].raw & 0x4F == 0x40  # before any SYNC: switch on disabled
     # canopen uploads strings longer than 4 bytes by segmented transfer

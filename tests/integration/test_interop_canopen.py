@@ -49,26 +49,59 @@ def canopen_and_drives(
 
     ``by_name``: canopen opens the bus itself, ``Network().connect(interface=...,
     channel=...)``, through python-can's interface registry (``hil_fast`` specs)."""
+    eds = write_run_config(spec, tmp_path, watchdog)
+    with (
+        canopen_master(spec, eds, by_name) as (network, node),
+        drive_emulator_process(tmp_path) as (proc, log),
+    ):
+        node.nmt.wait_for_bootup(WAIT_S)
+        yield {"node": node, "network": network, "proc": proc, "log": log, "dir": tmp_path}
+
+
+def write_run_config(spec: BusSpec, tmp_path: Path, watchdog: float = WATCHDOG_S) -> Path:
+    """``run.json`` (demo2 on ``spec``) for the drive emulator in ``tmp_path``; returns the
+    EDS of node 1 written beside it, exported from the dictionary the emulator builds."""
     cfg = resolve(
         RunConfig(robot="demo2", buses=(str(spec),), record=False, lockstep_watchdog=watchdog)
     )
     (tmp_path / "run.json").write_text(cfg.to_json())
     eds = tmp_path / "drive1.eds"
     eds.write_text(build_group(cfg).drives[NODE].od.to_eds())
+    return eds
+
+
+@contextlib.contextmanager
+def canopen_master(
+    spec: BusSpec, eds: Path, by_name: bool = False
+) -> Iterator[tuple[canopen.Network, canopen.BaseNode402]]:
+    """A connected canopen network on ``spec`` with node 1 as ``BaseNode402`` from ``eds``
+    (canopen's timeouts widened in the VM); disconnected on exit."""
     if by_name:
         network = canopen.Network()
         network.connect(interface=spec.interface, channel=f"{spec.channel}:{spec.port}", fd=True)
     else:
         network = canopen.Network(make_bus(spec))
         network.connect()  # with a bus given: only starts canopen's notifier on it
-    node = canopen.BaseNode402(NODE, str(eds))
-    network.add_node(node)
-    if VM:  # canopen's timeouts (0.2-0.8 s) are tight for the emulated guest
-        node.sdo.RESPONSE_TIMEOUT = 10.0
-        node.TIMEOUT_SWITCH_OP_MODE = 20.0
-        node.TIMEOUT_SWITCH_STATE_SINGLE = 20.0
-        node.TIMEOUT_SWITCH_STATE_FINAL = 60.0
-        node.TIMEOUT_CHECK_TPDO = 5.0
+    try:
+        node = canopen.BaseNode402(NODE, str(eds))
+        network.add_node(node)
+        if VM:  # canopen's timeouts (0.2-0.8 s) are tight for the emulated guest
+            node.sdo.RESPONSE_TIMEOUT = 10.0
+            node.TIMEOUT_SWITCH_OP_MODE = 20.0
+            node.TIMEOUT_SWITCH_STATE_SINGLE = 20.0
+            node.TIMEOUT_SWITCH_STATE_FINAL = 60.0
+            node.TIMEOUT_CHECK_TPDO = 5.0
+        yield network, node
+    finally:
+        # (no second network.sync.stop(): on SocketCAN the kernel's BCM refuses to
+        # delete a cyclic task twice, and canopen's SyncProducer does not forget it)
+        network.disconnect()
+
+
+@contextlib.contextmanager
+def drive_emulator_process(tmp_path: Path) -> Iterator[tuple[subprocess.Popen[bytes], Path]]:
+    """``python -m drive_emulator`` on ``tmp_path/run.json`` (report ``drives.json``, output
+    in ``drive_emulator.log`` beside it); SIGTERM (then kill) on exit if still running."""
     log = tmp_path / "drive_emulator.log"
     with open(log, "wb") as out:
         proc = subprocess.Popen(
@@ -77,11 +110,8 @@ def canopen_and_drives(
             stdout=out, stderr=subprocess.STDOUT, env=_children_env(),
         )  # fmt: skip
         try:
-            node.nmt.wait_for_bootup(WAIT_S)
-            yield {"node": node, "network": network, "proc": proc, "log": log, "dir": tmp_path}
+            yield proc, log
         finally:
-            # (no second network.sync.stop(): on SocketCAN the kernel's BCM refuses to
-            # delete a cyclic task twice, and canopen's SyncProducer does not forget it)
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
                 try:
@@ -89,7 +119,6 @@ def canopen_and_drives(
                 except subprocess.TimeoutExpired:
                     proc.kill()
                     proc.wait()
-            network.disconnect()
 
 
 @pytest.fixture(params=["udp_multicast", "hil_fast", "hil_fast by name"])
