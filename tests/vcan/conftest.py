@@ -91,6 +91,13 @@ def canfd() -> None:
     _require(need_fd=True)
 
 
+@pytest.fixture(scope="module")
+def canfd_module() -> None:
+    """``canfd`` for a module-scoped fixture (module fixtures are set up before the
+    function-scoped autouse check, so they must ask themselves)."""
+    _require(need_fd=True)
+
+
 @pytest.fixture
 def open_bus() -> Iterator[Callable[..., can.BusABC]]:
     """Factory for python-can SocketCAN buses (kernel sockets); all shut down afterwards.
