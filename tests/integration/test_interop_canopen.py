@@ -45,7 +45,8 @@ def canopen_and_drives(
 ) -> Iterator[dict[str, Any]]:
     """A canopen network on ``spec``, with ``python -m drive_emulator`` serving demo2
     (nodes 1 and 2) on it; the EDS of node 1 exported from the same object dictionary
-    the emulator builds. (Also used by tests/vcan with ``socketcan:vcan0``.)
+    the emulator builds. (tests/vcan composes the three parts below itself: one process
+    on ``socketcan:vcan0`` serves several tests there, each with a fresh master.)
 
     ``by_name``: canopen opens the bus itself, ``Network().connect(interface=...,
     channel=...)``, through python-can's interface registry (``hil_fast`` specs)."""

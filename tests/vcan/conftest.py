@@ -13,9 +13,13 @@ everything is about 20x slower: wait on conditions with generous timeouts
 
 from __future__ import annotations
 
+import contextlib
 import errno
+import json
 import os
+import signal
 import socket
+import subprocess
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -23,11 +27,26 @@ from typing import Any
 import can
 import pytest
 
+from hil.core.bus import BusSpec
+from tests.conformance.test_conformance_nmt_emcy_canopen import heartbeats_of
+from tests.integration.test_interop_canopen import (
+    WAIT_S,
+    canopen_master,
+    drive_emulator_process,
+    write_run_config,
+)
+
 CHANNELS = ("vcan0", "vcan1")
 ARPHRD_CAN = 280
 CANFD_MTU = 72
 # Generous: in the TCG guest a frame takes milliseconds, and a passing wait returns early.
 RECV_TIMEOUT_S = 10.0 if os.environ.get("HIL_VCAN_MODE") == "vm" else 2.0
+
+DEMO2_SPEC = BusSpec("socketcan", "vcan0")
+DEMO2_NODES = (1, 2)
+# the shared drive emulator's lockstep SYNC watchdog (wall time): short, for the SYNC-loss
+# test, yet longer than any gap between SYNCs while a node is OPERATIONAL
+DEMO2_WATCHDOG_S = 5.0 if os.environ.get("HIL_VCAN_MODE") == "vm" else 1.0
 
 _RUN_HINT = "run them with `python3 tools/vcan_run.py tests/vcan` (boots a VM if needed)"
 
@@ -91,13 +110,6 @@ def canfd() -> None:
     _require(need_fd=True)
 
 
-@pytest.fixture(scope="module")
-def canfd_module() -> None:
-    """``canfd`` for a module-scoped fixture (module fixtures are set up before the
-    function-scoped autouse check, so they must ask themselves)."""
-    _require(need_fd=True)
-
-
 @pytest.fixture
 def open_bus() -> Iterator[Callable[..., can.BusABC]]:
     """Factory for python-can SocketCAN buses (kernel sockets); all shut down afterwards.
@@ -128,3 +140,94 @@ def recv() -> Callable[[can.BusABC, str], can.Message]:
         return msg
 
     return _recv
+
+
+class SharedDrives:
+    """ONE ``python -m drive_emulator`` (demo2, nodes 1 and 2) on vcan0 for the session:
+    every Python start costs 10–20 s in the VM (docs/vcan.md), so the checks of
+    test_conformance_socketcan.py and then test_interop_canopen_socketcan.py (which ends
+    it with a SYNC loss and reads its report: ``end``) share it; after the last of
+    consecutive users it is stopped (``pytest_runtest_teardown``). A process that ended
+    by itself fails every later user with its log; after ``end`` or ``stop`` the next
+    user gets a new one (only when files are run in another order)."""
+
+    def __init__(self, base: Path) -> None:
+        self.base = base
+        self.starts = 0
+        self.ctx: dict[str, Any] | None = None
+        self._stack = contextlib.ExitStack()
+
+    def running(self) -> dict[str, Any]:
+        """The process's context (``proc``, ``log``, ``dir``, ``eds``), started if needed."""
+        ctx = self.ctx
+        if ctx is not None and not ctx["ended"]:
+            proc: subprocess.Popen[bytes] = ctx["proc"]
+            if proc.poll() is not None:
+                pytest.fail(
+                    f"the drive emulator ended ({proc.returncode}):\n{ctx['log'].read_text()}"
+                )
+            return ctx
+        self.starts += 1
+        out = self.base / f"demo2_{self.starts}"
+        out.mkdir(parents=True, exist_ok=True)
+        eds = write_run_config(DEMO2_SPEC, out, DEMO2_WATCHDOG_S)
+        with canopen_master(DEMO2_SPEC, eds) as (_network, node):  # to see the boot-up
+            proc, log = self._stack.enter_context(drive_emulator_process(out))
+            node.nmt.wait_for_bootup(WAIT_S)
+        self.ctx = {"proc": proc, "log": log, "dir": out, "eds": eds, "ended": False}
+        return self.ctx
+
+    def end(self) -> dict[str, Any]:
+        """SIGTERM; asserts exit code 0 and returns the process's report (drives.json)."""
+        ctx = self.running()
+        ctx["ended"] = True
+        ctx["proc"].send_signal(signal.SIGTERM)
+        assert ctx["proc"].wait(WAIT_S) == 0, ctx["log"].read_text()
+        report: dict[str, Any] = json.loads((ctx["dir"] / "drives.json").read_text())
+        return report
+
+    def stop(self) -> None:
+        """End the process, if running, without judging it (no later test needs it)."""
+        if self.ctx is not None and not self.ctx["ended"]:
+            self.ctx["ended"] = True
+            self._stack.close()
+
+    def close(self) -> None:
+        self._stack.close()
+
+
+def pytest_runtest_teardown(item: pytest.Item, nextitem: pytest.Item | None) -> None:
+    """After the last of consecutive tests using ``demo2``, the shared drive emulator
+    ends: its nodes 1 and 2 and heartbeats must not be on vcan0 during other tests."""
+    uses = "demo2" in getattr(item, "fixturenames", ())
+    if uses and (nextitem is None or "demo2" not in getattr(nextitem, "fixturenames", ())):
+        shared = getattr(item, "funcargs", {}).get("demo2_drives")  # None: it was skipped
+        if shared is not None:
+            shared.stop()
+
+
+@pytest.fixture(scope="session")
+def demo2_drives(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SharedDrives]:
+    """The session's shared demo2 drive emulator on vcan0 (started by the first user)."""
+    _require(need_fd=True)  # (session fixtures come before the per-test autouse check)
+    out = os.environ.get("HIL_VCAN_OUT")  # the drive's log and report survive the VM there
+    shared = SharedDrives(Path(out) if out else tmp_path_factory.mktemp("demo2"))
+    try:
+        yield shared
+    finally:
+        shared.close()
+
+
+@pytest.fixture
+def demo2(demo2_drives: SharedDrives) -> Iterator[dict[str, Any]]:
+    """A fresh canopen network and node 1 (``network``, ``node``) on the shared process,
+    after an NMT reset of every node: the power-on dictionary and 402 state, and no PDO
+    callbacks or subscriptions left over from the test before; ``drives`` to ``end`` it."""
+    ctx = demo2_drives.running()
+    with canopen_master(DEMO2_SPEC, ctx["eds"]) as (network, node):
+        beats = [heartbeats_of(network, n) for n in DEMO2_NODES]
+        network.nmt.state = "RESET"
+        for q in beats:  # the boot-up frame of each node; heartbeats before it pass
+            while q.get(timeout=WAIT_S) != b"\x00":
+                pass
+        yield {**ctx, "node": node, "network": network, "drives": demo2_drives}

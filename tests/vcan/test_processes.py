@@ -137,8 +137,9 @@ def run_pair(cfg: RunConfig, d: Path, can_log: Path | None = None) -> RunOutcome
 def mistral_run(tmp_path_factory: pytest.TempPathFactory, vcan_fd: None) -> RunOutcome:
     """One short MISTRAL run, 6 drives, 3 on vcan0 and 3 on vcan1, with a frame log:
     bring-up, 30 ms of tracking, then 200 kN down on leg 1 (node 2), far more than
-    its motor holds: a following-error fault-stop (one pair of processes for both,
-    as each Python start costs 10-20 s in the guest)."""
+    its motor holds: the leg runs away, node 2 faults on overspeed (EMCY 0x8400, max
+    motor speed 0x6080, docs/design.md §1.7) and the controller fault-stops (one pair
+    of processes for both, as each Python start costs 10-20 s in the guest)."""
     d = _out_dir(tmp_path_factory, "mistral")
     cfg = RunConfig(
         robot="mistral",
@@ -164,9 +165,14 @@ def test_mistral_two_buses_bring_up_track_then_fault_stop(
     assert out.config.buses == ("socketcan:vcan0", "socketcan:vcan1")
     assert r.enable_cycles == 3  # shutdown, switch on, enable operation: one SYNC each
     trip = r.trip
-    assert trip.kind == "following_error" and trip.node == 2 and trip.axis == 1
-    assert abs(trip.value) > out.config.following_error_window
-    assert 0.03 < trip.t < 0.05
+    # the drive's own overspeed fault comes before the controller's following-error
+    # check (5 mm): its EMCY crossed vcan0, and the statusword said FAULT
+    assert trip.kind == "drive_fault" and trip.node == 2 and trip.axis == 1
+    assert [(e.node, e.code) for e in r.emcy] == [(2, "0x8400")]
+    # the step lands at 30 ms of plant time, counted from the first SYNC: the
+    # controller's t = 0.03 - its 3 enable cycles; the fault within 10 cycles of it
+    step_t = 0.03 - r.enable_cycles * out.config.period
+    assert step_t <= trip.t < step_t + 10 * out.config.period
     s = np.load(out.run_dir / "samples.npz")
     sw = s["statusword"]
     assert sw.shape == (r.cycles, 6)
@@ -180,8 +186,10 @@ def test_mistral_two_buses_bring_up_track_then_fault_stop(
         drive = d.drives[node]
         assert drive.syncs == syncs, node
         assert drive.rpdo_length_errors == 0, node
-        assert drive.state == "SWITCH_ON_DISABLED" and drive.nmt == "STOPPED", node
-        assert drive.brake is True, node
+        faulted = node == "2"
+        assert drive.state == ("FAULT" if faulted else "SWITCH_ON_DISABLED"), node
+        assert drive.emcy == (["0x8400"] if faulted else []), node
+        assert drive.nmt == "STOPPED" and drive.brake is True, node
     assert d.plant_events[0].what.startswith("load step -200000 N on axis 1")
     assert d.unknown_frames == 0 and d.malformed_frames == 0
     assert d.sync_losses == 0
