@@ -76,6 +76,7 @@ class FrameLog:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._writer = make_writer(self.path)
         self._lock = threading.Lock()
+        self._last = 0.0  # the last timestamp written
         self.counts: Counter[tuple[str, int]] = Counter()
         self.errors: list[Exception] = []
         self._buses: list[can.BusABC] = []
@@ -95,6 +96,11 @@ class FrameLog:
     def write(self, msg: can.Message, channel: str) -> None:
         msg.channel = channel
         with self._lock:
+            # datagrams of two senders can reach the listening socket out of order by a
+            # µs of their receive stamps (seen in a CI run); the log stays in time order,
+            # as candump's does and canplayer expects
+            msg.timestamp = max(msg.timestamp, self._last)
+            self._last = msg.timestamp
             self._writer.on_message_received(msg)
             self.counts[(channel, msg.arbitration_id)] += 1
 
