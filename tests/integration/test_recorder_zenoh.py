@@ -56,7 +56,8 @@ def test_recording_equals_what_was_published(tmp_path, endpoint):
         report = rec.wait_report(60.0)
     finally:
         rec.close()
-    assert report["lost"] == 0 and report["dropped"] == 0 and report["gaps"] == 0
+    short = [s for s in report["streams"] if s.get("lost") or s["gaps"] or s["dropped"]]
+    assert (report["lost"], report["dropped"], report["gaps"]) == (0, 0, 0), short
     per_topic = {s["topic"]: s for s in report["streams"]}
     assert set(per_topic) == set(run.topics()) | {"events"}
     for topic in run.topics():

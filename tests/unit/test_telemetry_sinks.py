@@ -107,6 +107,10 @@ def test_zenoh_options_round_trip_and_defaults():
     assert ZenohOptions.from_json(o.to_json()) == o
     cfg = o.build()
     assert '"enabled":false' in cfg.get_json("scouting/multicast").replace(" ", "")
+    # large puts must not ride the sender's shared memory, which dies with the forwarder
+    assert cfg.get_json("transport/shared_memory/enabled") == "false"
+    on = ZenohOptions(extra={"transport/shared_memory/enabled": True}).build()
+    assert on.get_json("transport/shared_memory/enabled") == "true"
     with pytest.raises(ValueError, match="mode"):
         ZenohOptions(mode="broker")
 

@@ -65,6 +65,14 @@ class ZenohOptions:
         # interface, which is neither needed on loopback nor wanted on a shared host.
         cfg.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
         cfg.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        # Zenoh's implicit shared-memory transport off (``extra`` may turn it back on):
+        # by default it moves every put above 3 KiB (a batch of controller samples) through
+        # the sender's shared-memory pool, which dies with the forwarder process when its
+        # sink closes. A recorder still behind then could not resolve the last batches:
+        # test_recording_equals_what_was_published lost the tail of the controller topic
+        # (50 of 600 samples, no gap, the other topics complete) in 1 of 10 runs, and in a
+        # fresh-clone CI run; 0 of 25 with it off. Loopback TCP carries these rates.
+        cfg.insert_json5("transport/shared_memory/enabled", "false")
         for key, value in self.extra.items():
             cfg.insert_json5(key, json.dumps(value))
         return cfg
