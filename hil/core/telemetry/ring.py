@@ -50,7 +50,10 @@ class ShmRing:
                 raise ValueError(f"{path} is not a telemetry ring (size {capacity + HEADER})")
         self.path = path
         self.capacity = capacity
-        self._mm = mmap.mmap(fd, HEADER + capacity)
+        # MAP_POPULATE: the mapping's pages are this process's from the start, so its
+        # resident memory does not grow by the ring's size as the writes wrap around it
+        flags = mmap.MAP_SHARED | getattr(mmap, "MAP_POPULATE", 0)
+        self._mm = mmap.mmap(fd, HEADER + capacity, flags=flags)
         os.close(fd)
         # The positions are read and written through a memoryview of native u64: that
         # is one aligned 8-byte load or store. Not struct.pack_into: CPython zeroes the
