@@ -41,6 +41,9 @@ from protocols.drive_od import default_maps
 log = logging.getLogger(__name__)
 
 START_RETRIES = 1
+# a kill_process entry's run lasts at least KILL_RTF_MAX * at_s + 1 s of emulated time, so
+# that the process is still running at_s of wall time into the loop (run_entry)
+KILL_RTF_MAX = 20.0
 # Run settings the campaign changes from the run defaults (``--set`` overrides them).
 # In lockstep the drives' SYNC timeout is the wall-clock ``lockstep_watchdog`` and the
 # master's heartbeat consumer and reply timeout are wall clocks too: the only ones a
@@ -187,6 +190,14 @@ def run_entry(
     killer = None
     if isinstance(fault, OtherFault) and fault.kind == FaultKind.KILL_PROCESS:
         killer = Killer(fault, run_dir)
+        # the kill lands at_s of *wall* time into the cyclic loop, and a lockstep run of
+        # `duration` emulated seconds lasts duration / RTF of wall: a fresh-clone CI run
+        # did demo2's 1000 cycles in 0.075 s (RTF 6.7), done before the kill was due.
+        # The kill ends the run anyway, so give it emulated time to spare for any RTF up
+        # to KILL_RTF_MAX.
+        need = KILL_RTF_MAX * killer.at_s + 1.0
+        if cfg.duration < need:
+            cfg = hcfg.from_mapping({"duration": need}, cfg)
     t0 = time.monotonic()
     notes = []
     for attempt in range(1 + START_RETRIES):
