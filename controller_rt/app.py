@@ -75,7 +75,7 @@ def _hexapod(cfg: RunConfig, params: HexapodParams) -> ControlSetup:
     from controller_rt.controllers.registry import controller_names, make_controller
     from controller_rt.trajectories.reference import build_reference
     from hil.core.robots.hexapod.dynamics import HexapodModel
-    from hil.core.scenarios import resolve_scenario
+    from hil.core.scenarios import passes_to_cover, resolve_scenario
 
     if cfg.controller not in controller_names():
         raise ValueError(
@@ -84,7 +84,11 @@ def _hexapod(cfg: RunConfig, params: HexapodParams) -> ControlSetup:
         )
     sc = resolve_scenario(cfg.robot, cfg.scenario)
     model = HexapodModel(params)  # nominal: the controller knows no payload
-    ref = build_reference(sc.path, model, cfg.period, duration=min(cfg.duration, sc.duration))
+    # reference_repeats passes of the path back to back (1: one pass, the run ends with it)
+    passes = passes_to_cover(sc.duration, cfg.duration, cfg.reference_repeats)
+    ref = build_reference(
+        sc.path, model, cfg.period, min(cfg.duration, passes * sc.duration), passes
+    )
     ctl = make_controller(cfg.controller, model, cfg.period)
     home = model.home_pose()
     _, _, g = model.joint_dynamics(home, np.zeros(6))

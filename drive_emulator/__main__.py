@@ -28,7 +28,7 @@ from hil.core.robots.hexapod.params import Body
 from hil.core.robots.kinds import RobotKind
 from hil.core.robots.presets import preset_kind
 from hil.core.rt import RtSettings, apply_rt_settings, revert_rt_settings
-from hil.core.scenarios import resolve_scenario, to_body
+from hil.core.scenarios import resolve_scenario, run_scenario, to_body
 from hil.core.telemetry.loop_publish import DriveTelemetry, make_sink
 
 log = logging.getLogger("drive_emulator")
@@ -48,9 +48,10 @@ def plant_events(cfg: hcfg.RunConfig) -> list[PlantEvent]:
 
         events.append((step.t, apply, f"load step {step.force:+.0f} N on axis {step.axis}"))
     if preset_kind(cfg.robot) == RobotKind.HEXAPOD:
-        sc = resolve_scenario(cfg.robot, cfg.scenario)
-        if cfg.duration < sc.duration:
-            sc = sc.shortened(cfg.duration)
+        # the payload schedule of the passes the controller's reference plays
+        sc = run_scenario(
+            resolve_scenario(cfg.robot, cfg.scenario), cfg.duration, cfg.reference_repeats
+        )
         for ph in sc.phases:
             bodies = [to_body(b) for b in ph.bodies]
 

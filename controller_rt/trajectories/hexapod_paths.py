@@ -242,6 +242,44 @@ class PeriodicPath(CartesianPath):
         return w * g, wd * g + w * gd, wdd * g + 2.0 * wd * gd + w * gdd
 
 
+class RepeatedPath(CartesianPath):
+    """``base`` played ``repeats`` times back to back (a soak keeps moving past one pass).
+
+    X(t) = base(t − k·D) on pass k = 0 .. repeats−1 (D the base's duration); the last
+    instant belongs to the last pass. The run configuration's ``reference_repeats`` picks
+    the passes (:func:`hil.core.scenarios.passes_to_cover`, docs/design.md §4). A join is
+    C² only where the base ends in the state it starts in (position, velocity,
+    acceleration): every path of :data:`PATHS` starts and ends at home at rest, and a base
+    that does not is refused.
+    """
+
+    def __init__(self, base: CartesianPath, repeats: int) -> None:
+        if repeats < 1:
+            raise ValueError(f"repeats must be >= 1, got {repeats}")
+        ends = base.evaluate(np.array([0.0, base.duration]))
+        if any(np.max(np.abs(a[1] - a[0])) > 1e-12 for a in ends):
+            raise ValueError(
+                f"path {base.name} does not end in the state it starts in: its passes "
+                "would not join C²"
+            )
+        self.base = base
+        self.repeats = repeats
+        self.name = f"{base.name}x{repeats}"
+        self.duration = base.duration * repeats
+
+    def evaluate(self, t: Array | float) -> tuple[Array, Array, Array]:
+        tc = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), 0.0, self.duration)
+        d = self.base.duration
+        k = np.minimum(np.floor(tc / d), self.repeats - 1)
+        return self.base.evaluate(np.clip(tc - k * d, 0.0, d))
+
+
+def repeated(path: CartesianPath, repeats: int) -> CartesianPath:
+    """``path`` itself for one pass (the reference of every run so far, unchanged), else
+    a :class:`RepeatedPath`."""
+    return path if repeats == 1 else RepeatedPath(path, repeats)
+
+
 def _circle_raw(f: float, r: float, z_amp: float, rot_amp: float):
     w = 2.0 * np.pi * f
     wz = w / 2.0

@@ -20,7 +20,7 @@ from controller_rt.controllers.common import (
     batch_kinematics,
     euler_rate_matrices,
 )
-from controller_rt.trajectories.hexapod_paths import CartesianPath, make_path
+from controller_rt.trajectories.hexapod_paths import CartesianPath, make_path, repeated
 
 log = logging.getLogger(__name__)
 
@@ -30,6 +30,7 @@ def build_reference(
     model: Any,
     period: float,
     duration: float | None = None,
+    repeats: int = 1,
 ) -> ReferenceTable:
     """Sample ``path`` at ``period`` into a joint reference for ``model``.
 
@@ -40,12 +41,14 @@ def build_reference(
         duration: sample only the first ``duration`` s (tests, demos); default the
             whole path. The path itself is not compressed: a shortened reference is the
             beginning of the full one.
+        repeats: passes of the path, back to back (:class:`~controller_rt.trajectories.
+            hexapod_paths.RepeatedPath`); ``duration`` may then reach their sum.
 
     Returns:
         ReferenceTable with N = floor(duration/T) + 1 samples from t = 0 and the
         absolute pose in ``pose``.
     """
-    p = make_path(path) if isinstance(path, str) else path
+    p = repeated(make_path(path) if isinstance(path, str) else path, repeats)
     if period <= 0.0:
         raise ValueError(f"period must be positive, got {period}")
     d = p.duration if duration is None else float(duration)

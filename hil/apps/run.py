@@ -576,7 +576,11 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--scenario", help=f"scenario, by robot: {sc_help}")
     p.add_argument(
-        "--duration", type=float, help=f"seconds of emulated time (default {d.duration:g})"
+        "--duration",
+        type=float,
+        help=f"seconds of emulated time (default {d.duration:g}); a hexapod run ends with its "
+        "scenario's path unless --set reference_repeats=0 (as many passes as cover the "
+        "duration) or =N (N passes); docs/design.md §4",
     )
     p.add_argument("--seed", type=int, help=f"seed of every random plant effect (default {d.seed})")
     p.add_argument("--mode", choices=hcfg.MODES, help=f"clock mode (default {d.mode})")

@@ -59,6 +59,9 @@ class RunConfig:
     controller: str = ""  # "" = the robot's default (afbsmc for a hexapod, pd for demo axes)
     scenario: str = ""  # "" = the robot's default (nominal for a hexapod)
     duration: float = 3.0
+    # hexapod: passes of the scenario's path the reference plays (docs/design.md §4):
+    # 1 one pass (a longer run ends with it), 0 as many as cover duration, N N passes
+    reference_repeats: int = 1
     rate_hz: float = 2000.0
     mode: str = "lockstep"
     mode_of_operation: str = "cst"  # CiA 402 mode the drives run: cst, csp or csv (§1.7)
@@ -146,6 +149,8 @@ def _coerce(name: str, value: Any) -> Any:
         if isinstance(value, str):
             return boolean("configuration", name, value, ConfigError)
         return bool(value)
+    if typ is int and isinstance(value, float) and not value.is_integer():
+        raise ConfigError(name, value, "a whole number")  # int() would truncate it
     try:
         return typ(value)
     except (TypeError, ValueError):
@@ -167,6 +172,13 @@ def validate(cfg: RunConfig) -> RunConfig:
         raise ConfigError("rate_hz", cfg.rate_hz, "a rate whose period is a whole number of µs")
     if not cfg.duration > 0:
         raise ConfigError("duration", cfg.duration, "a positive number of seconds")
+    if cfg.reference_repeats < 0:
+        raise ConfigError(
+            "reference_repeats",
+            cfg.reference_repeats,
+            "0 (as many passes of the scenario's path as cover duration s) or a number of "
+            "passes >= 1 (1: one pass, a run longer than the path's s ends with it)",
+        )
     if any(not 1 <= n <= 126 for n in cfg.node_ids):
         raise ConfigError("node_ids", cfg.node_ids, "one or more node ids in 1..126")
     if len(set(cfg.node_ids)) != len(cfg.node_ids):
@@ -418,6 +430,15 @@ def preflight(cfg: RunConfig) -> RunConfig:
     except ValueError:
         raise ConfigError("robot", cfg.robot, f"one of {', '.join(known_robots())}") from None
     out = resolve(cfg)
+    from hil.core.robots.kinds import RobotKind
+
+    if record.kind != RobotKind.HEXAPOD and out.reference_repeats not in (0, 1):
+        raise ConfigError(
+            "reference_repeats",
+            out.reference_repeats,
+            f"0 or 1 for {out.robot}: its reference covers the whole duration already "
+            "(passes of a path are a hexapod scenario's)",
+        )
     controllers = allowed_controllers(out.robot)
     if out.mode_of_operation != "cst":
         controllers = [SETPOINT_CONTROLLER]

@@ -9,6 +9,7 @@ plant builder and the controller's reference builder read the same definition.
 from __future__ import annotations
 
 import logging
+import math
 import tomllib
 from dataclasses import dataclass, replace
 from functools import cache
@@ -84,6 +85,50 @@ class Scenario:
         r = duration / self.duration
         phases = tuple(replace(ph, t=ph.t * r) for ph in self.phases)
         return replace(self, duration=duration, phases=phases)
+
+    def repeated(self, passes: int) -> Scenario:
+        """The scenario played ``passes`` times back to back: ``passes`` × its duration,
+        the payload schedule restarting with each pass (phase times + k × duration on
+        pass k), as the controller's reference repeats the path (run configuration
+        field ``reference_repeats``, docs/design.md §4). ``passes`` = 1 is ``self``."""
+        if passes < 1:
+            raise ValueError(f"passes must be >= 1, got {passes}")
+        if passes == 1:
+            return self
+        d = self.duration
+        phases = tuple(replace(ph, t=ph.t + k * d) for k in range(passes) for ph in self.phases)
+        return replace(self, duration=d * passes, phases=phases)
+
+
+def passes_to_cover(pass_s: float, duration: float, repeats: int) -> int:
+    """Passes of a ``pass_s`` s scenario a run of ``duration`` s plays: ``repeats`` as
+    asked (the run configuration's ``reference_repeats``), or for 0 as many as cover the
+    run (at least one)."""
+    if repeats < 0:
+        raise ValueError(f"repeats must be >= 0, got {repeats}")
+    if not pass_s > 0.0:
+        raise ValueError(f"pass duration must be positive, got {pass_s}")
+    if repeats:
+        return repeats
+    return max(1, math.ceil(duration / pass_s - 1e-9))
+
+
+def run_scenario(sc: Scenario, duration: float, repeats: int) -> Scenario:
+    """What a run of ``duration`` s with ``reference_repeats`` = ``repeats`` plays of
+    ``sc``; its duration is the controller reference's, min(duration, passes ×
+    sc.duration), and the drive side takes its payload schedule.
+
+    A run no longer than one pass plays it as every run always has, whatever
+    ``repeats``: :meth:`Scenario.shortened` (the payload switches scaled into the run). A
+    longer one plays its passes (:meth:`Scenario.repeated`), cut at the run's end, not
+    scaled: the reference is not compressed either.
+    """
+    if duration <= sc.duration:
+        return sc.shortened(duration) if duration < sc.duration else sc
+    out = sc.repeated(passes_to_cover(sc.duration, duration, repeats))
+    if duration >= out.duration:
+        return out
+    return replace(out, duration=duration, phases=tuple(p for p in out.phases if p.t < duration))
 
 
 def to_body(p: PayloadBody) -> Body:
