@@ -146,7 +146,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeat", type=int, default=1, help="runs, one after the other")
     ap.add_argument(
-        "--short", type=float, default=0.0, metavar="D0",
+        "--short",
+        type=float,
+        default=0.0,
+        metavar="D0",
         help="also run with --duration D0 and print marginal per-cycle figures",
     )
     ap.add_argument("--show-output", action="store_true", help="print each run's report")
