@@ -179,7 +179,6 @@ def main(argv: list[str] | None = None) -> int:
             heartbeat_ms=hb_ms,
             following_error=(cfg.following_error_window, cfg.following_error_timeout),
         )
-        master.nmt(co.NmtCommand.START)
         nodes = [n for g in bus_nodes for n in g]
         sup = Supervisor(nodes, cfg.following_error_window, cfg.following_error_timeout, cfg.period)
         setup.controller.prepare(setup.reference, cfg.period)
@@ -218,6 +217,11 @@ def main(argv: list[str] | None = None) -> int:
             )
         elif realtime:
             log.info("real-time settings off (rt_settings = false)")
+        # NMT start only now, with everything built: from here the drives judge the master's
+        # heartbeat, and the setup above (the recorder's match, the per-cycle records of a
+        # long run: 0.8 GiB faulted in for 600 s) outlasted the 5 s lockstep consumer time
+        # (a 10-minute soak logged "master heartbeat lost" on both buses before cycle 0)
+        master.nmt(co.NmtCommand.START)
         try:
             res = loop.run()
         finally:

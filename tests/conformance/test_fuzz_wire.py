@@ -6,12 +6,15 @@ from a plain python-can bus onto the in-host ``hil_fast`` bus at a bounded rate 
 connected. The process must survive them, still answer NMT, and after a reset node pass
 the PDO conformance sequence through canopen; it then ends on SIGTERM with exit code 0
 and counts the frames that were none of its drives' as unknown. (100,000 frames in
-process, with a check of every frame's effect: test_fuzz_unit.py.)
+process, with a check of every frame's effect: test_fuzz_unit.py.) ``HIL_FUZZ_WIRE_FRAMES``
+sets another count for a longer campaign, e.g. ``HIL_FUZZ_WIRE_FRAMES=100000 pytest
+tests/conformance/test_fuzz_wire.py`` (about 20 s of frames at the rate bound).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import time
@@ -28,7 +31,8 @@ from tests.conformance.fuzz_frames import frames
 from tests.conformance.test_conformance_pdo_sdo_canopen import remap_and_check
 from tests.integration.test_interop_canopen import WAIT_S, canopen_and_drives
 
-SEED, COUNT, BURST = 12, 10_000, 50
+SEED, BURST = 12, 50
+COUNT = int(os.environ.get("HIL_FUZZ_WIRE_FRAMES", "10000"))
 
 
 @pytest.fixture
