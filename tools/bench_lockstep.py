@@ -4,9 +4,10 @@
 on python-can's virtual bus, against the number of axes (demo2, demo6, demo12, demo24:
 2, 6, 12, 24 axes on as many buses as the bus-load check needs).
 
-Prints, per configuration, the median and p99 cycle time split into the wait for the
-drives' TPDOs (bus + drive emulator + plant), the controller's compute and the RPDO
-send, and the resulting cycles per second. Medians over ``--repeat`` runs. Figures
+Prints, per configuration, the median, p99 and mean cycle time, the median split into
+the wait for the drives' TPDOs (bus + drive emulator + plant), the controller's compute
+and the RPDO send, and cycles per second from the mean cycle (a median would hide the
+slow tail). Medians over ``--repeat`` runs. Figures
 depend on the machine and its load: compare the rows of one run, not across runs.
 
     python3 tools/bench_lockstep.py [--duration 2] [--repeat 3]
@@ -117,6 +118,7 @@ def main() -> int:
                     "compute": [],
                     "send": [],
                     "cycle": [],
+                    "mean": [],
                     "p99": [],
                 }
                 iface = where.split(", ")[1]
@@ -143,6 +145,7 @@ def main() -> int:
                     for k in ("wait", "compute", "send"):
                         per[k].append(float(np.median(t[k])) / 1e3)
                     per["cycle"].append(float(np.median(cyc)) / 1e3)
+                    per["mean"].append(float(np.mean(cyc)) / 1e3)
                     per["p99"].append(float(np.percentile(cyc, 99)) / 1e3)
                 med = {k: statistics.median(v) for k, v in per.items()}
                 rows.append((robot, len(nodes), where, med))
@@ -154,21 +157,25 @@ def main() -> int:
         "where",
         "cycle p50",
         "p99",
+        "mean",
         "bus+drives",
         "compute",
         "send",
         "per axis",
         "cycles/s",
     )
-    print("{:>7} {:>4}  {:<30} {:>9} {:>7} {:>10} {:>8} {:>6} {:>8} {:>9}".format(*head))
+    print("{:>7} {:>4}  {:<30} {:>9} {:>7} {:>6} {:>10} {:>8} {:>6} {:>8} {:>9}".format(*head))
     for n, axes, where, m in rows:
         print(
-            f"{n:>7} {axes:>4}  {where:<30} {m['cycle']:>9.0f} {m['p99']:>7.0f} {m['wait']:>10.0f} "
-            f"{m['compute']:>8.0f} {m['send']:>6.0f} {m['cycle'] / axes:>8.1f} "
-            f"{1e6 / m['cycle']:>9.0f}"
+            f"{n:>7} {axes:>4}  {where:<30} {m['cycle']:>9.0f} {m['p99']:>7.0f} {m['mean']:>6.0f} "
+            f"{m['wait']:>10.0f} {m['compute']:>8.0f} {m['send']:>6.0f} {m['cycle'] / axes:>8.1f} "
+            f"{1e6 / m['mean']:>9.0f}"
         )
     print(subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
-    print("real-time factor = cycles/s x period (0.5 ms): 1.0 would be real time")
+    print(
+        "cycles/s = 1 / mean cycle (the loop's own time; the run's start and end excluded);"
+        " real-time factor = cycles/s x period (0.5 ms): 1.0 would be real time"
+    )
     return 0
 
 

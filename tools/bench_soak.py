@@ -32,12 +32,18 @@ once a second, and prints
 The per-second samples go to OUT/<run id>/rss.csv (t_s, pid, process, rss_kib), beside
 the recording. The soak of issue #11 is the default ``--duration 600``: 1.2 M cycles at
 2 kHz. It keeps two CPUs busy; run it on a quiet machine, under ``nice -n 19`` beside other
-work. Figures depend on the machine and its load (``uptime``). Measured on 2 vCPUs beside
-other work (load average 4.4 to 5.3): 130 s emulated took 135 to 158 s of wall time, wrote
-a 260 MB run.mcap, the controller held 268 MiB (160 MiB for 30 s: its run log and
-reference are preallocated per cycle, about 0.55 kB each, so flat once the loop runs) and
-the drive emulator 229 MiB; 600 s would then take about 11 to 13 min, 1.2 GB of MCAP and
-some 0.8 GiB in the controller (extrapolated, not run).
+work. Figures depend on the machine and its load (``uptime``). Measured on the 2-vCPU
+development VM, alone (load average 0.4 before, 2.2 after), ``--duration 600``: 1,200,001 of
+1,200,001 cycles, loop wall 802.8 s (real-time factor 0.75), command 833.8 s; no TPDO missed,
+0 RPDOs missed, 0 SYNC losses; 10,800,082 of 10,800,082 samples received (0 lost, dropped,
+gaps); a 1.2 GB run.mcap. RSS growth after 60 s: drive emulator 228.1 MiB +0.00 %, controller
+778.3 MiB +0.00 % (its run log and reference are preallocated, about 0.55 kB per cycle: flat
+in a run, proportional to its duration), forwarders +0.03 %, recorder +5.6 % (45.6 to 48.2
+MiB; mean of the first minute after 60 s 45.6, of the loop's last minute 47.6 MiB): the
+recorder holds one MCAP chunk index per chunk for the file's summary, 2.18 MiB for the 2,190
+chunks of that file (measured with tracemalloc reading its summary back), about 1 kB per
+chunk of 0.84 MiB of messages: the size of the growth. That run also logged "master heartbeat lost" on both
+buses: NMT start then came before the controller's 9 s set-up, since moved after it.
 
     python3 tools/bench_soak.py [--duration 600] [--settle 60] [--out runs]
 """
