@@ -295,6 +295,14 @@ class NominalModel:
         M, Cqd, G = self.model.joint_dynamics(X, twist)
         return np.asarray(M), np.asarray(Cqd), np.asarray(G)
 
+    def dynamics_from_rates(
+        self, X: np.ndarray, qdot: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(M, C q̇, G) at pose X with the twist of the joint rates q̇: :meth:`twist` then
+        :meth:`dynamics` in one pass (J built and factorised once, compiled)."""
+        _, M, Cqd, G = self.model.joint_dynamics_from_rates(X, qdot)
+        return np.asarray(M), np.asarray(Cqd), np.asarray(G)
+
     def feedforward(self, ref: ReferenceTable) -> np.ndarray:
         """Γ_ff = M(q_d) q̈_d + C(q_d, q̇_d) q̇_d + G(q_d) + Γ_f(q̇_d) for every sample, (N, 6)."""
         if ref.pose is None:

@@ -79,7 +79,7 @@ class SMC(ReferenceController):
         a += b
         nm = self.nominal
         self.pose[:] = nm.forward_kinematics(q, self.pose)
-        M, Cqd, G = nm.dynamics(self.pose, nm.twist(self.pose, qdot))
+        M, Cqd, G = nm.dynamics_from_rates(self.pose, qdot)
         t = self.torque
         np.dot(M, a, out=t)
         t += Cqd

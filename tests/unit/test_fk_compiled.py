@@ -79,3 +79,36 @@ def test_compiled_fk_does_not_touch_its_inputs():
     X0c, qc = X0.copy(), q.copy()
     m.fk(q, X0)
     assert np.array_equal(X0, X0c) and np.array_equal(q, qc)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_compiled_rates_pass_matches_twist_then_joint_dynamics(name):
+    """SMC's per-cycle model terms from one compiled pass (J once, one LU) equal the
+    LAPACK path they replace: twist_from_joint_rates, then joint_dynamics at that twist,
+    to 1e-12 relative along a servo series with rates up to 0.2 m/s."""
+    m = HexapodModel(load_hexapod_preset(name))
+    X = _series(m, n=1000)
+    rng = np.random.default_rng(5)
+    worst = {"twist": 0.0, "M": 0.0, "Cqd": 0.0, "G": 0.0}
+    for k in range(X.shape[0]):
+        qdot = rng.uniform(-0.2, 0.2, 6)
+        tw_ref = np.asarray(m.twist_from_joint_rates(X[k], qdot))
+        ref = dict(zip(("M", "Cqd", "G"), m.joint_dynamics(X[k], tw_ref), strict=True))
+        tw, M, Cqd, G = m.joint_dynamics_from_rates(X[k], qdot)
+        got = {"twist": tw, "M": M, "Cqd": Cqd, "G": G}
+        ref["twist"] = tw_ref
+        for key in worst:
+            scale = max(float(np.abs(ref[key]).max()), 1e-300)
+            worst[key] = max(worst[key], float(np.abs(got[key] - ref[key]).max()) / scale)
+    assert max(worst.values()) < 1e-12, worst
+
+
+def test_rates_pass_falls_back_to_lapack_on_a_zero_pivot():
+    """A pose whose J has a zero pivot in the kernel's LU gives None (the caller takes the
+    LAPACK path, which names the singularity)."""
+    m = HexapodModel(load_hexapod_preset("mistral"))
+    X = m.home_pose()
+    assert m.rates_terms(X, np.zeros(6)) is not None
+    m._A6[:] = 0.0  # every base joint at the origin and a platform of one point:
+    m._B6[:] = 0.0  # six equal legs [S, b × S] = [S, 0], J of rank 1
+    assert m.rates_terms(X, np.zeros(6)) is None

@@ -16,7 +16,11 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg import lapack
 
-from hil.core.robots.hexapod.kinematics import HexapodKinematics, SingularPoseError
+from hil.core.robots.hexapod.kinematics import (
+    HexapodKinematics,
+    SingularPoseError,
+    _joint_terms_kernel,
+)
 from hil.core.robots.hexapod.params import Body, HexapodParams, composite_body
 from hil.core.robots.hexapod.spatial import _cross3, rigid_body_bias, rigid_body_inertia, rotation
 
@@ -63,6 +67,7 @@ class HexapodModel(HexapodKinematics):
         self._body_com_l = self.body.com.tolist()
         self._body_inertia_l = self.body.inertia.tolist()
         self._rotor_I = self.rotor * np.eye(6)
+        self._jt_K = np.zeros((6, 6))  # scratch of the compiled joint-space products
         # G_p = g·M_p[:, 2] holds for the rigid body with gravity along −z
         self._gravity_from_mass = True
         self._build_pinocchio()
@@ -229,6 +234,43 @@ class HexapodModel(HexapodKinematics):
         Cqd = self.k_f * (JiT @ Cp) - K @ (Ji @ np.array(jds))
         G = self.g * K[:, 2] if self._gravity_from_mass else self.k_f * (JiT @ Gp)
         return M, Cqd, G
+
+    def joint_dynamics_from_rates(
+        self, X: np.ndarray, qdot: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(ẋ, M, C q̇, G): the twist from J ẋ = q̇, then :meth:`joint_dynamics` at it.
+
+        What a law evaluated at the measured state needs each cycle (SMC). The rotation,
+        the legs, J⁻¹ and ẋ come from one compiled pass (:meth:`rates_terms`), so J is
+        built and factorised once instead of twice; the platform terms are Pinocchio's (or
+        the closed form) as in :meth:`joint_dynamics`, which this equals to rounding
+        (tested to 1e-12). Without numba it is :meth:`twist_from_joint_rates` then
+        :meth:`joint_dynamics`.
+        """
+        got = self.rates_terms(X, qdot)
+        if got is None:
+            twist = np.asarray(self.twist_from_joint_rates(X, qdot))
+            return (twist, *self.joint_dynamics(X, twist))
+        R, Ji, tw, jd = got
+        twist = tw.copy()
+        Mp, Cp, Gp = self._platform(X, twist, R)
+        M, Cqd, G = np.empty((6, 6)), np.empty(6), np.empty(6)
+        _joint_terms_kernel()(
+            Ji,
+            np.ascontiguousarray(Mp, dtype=float),
+            np.ascontiguousarray(Cp, dtype=float),
+            np.ascontiguousarray(Gp, dtype=float),
+            jd,
+            self.k_f,
+            self.rotor,
+            self.g,
+            self._gravity_from_mass,
+            self._jt_K,
+            M,
+            Cqd,
+            G,
+        )
+        return twist, M, Cqd, G
 
     def inverse_dynamics(
         self, X: np.ndarray, twist: np.ndarray, twist_dot: np.ndarray

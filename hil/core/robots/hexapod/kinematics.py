@@ -237,6 +237,9 @@ class HexapodKinematics:
         self._B6 = np.ascontiguousarray(self.B, dtype=float)
         self._fk_q = np.zeros(6)
         self._fk_work = (np.zeros((6, 14)), np.zeros(6, dtype=np.int64))
+        # the compiled rates kernel's outputs and scratch (see _rates_kernel_py)
+        self._rates_out = (np.zeros((3, 3)), np.zeros((6, 6)), np.zeros(6), np.zeros(6))
+        self._rates_work = (np.zeros((6, 14)), np.zeros(6, dtype=np.int64))
 
     # -- kinematics ----------------------------------------------------------------------
     def home_pose(self) -> np.ndarray:
@@ -319,6 +322,31 @@ class HexapodKinematics:
         if info != 0:
             raise SingularPoseError(f"twist_from_joint_rates: J is singular at pose {X}")
         return _dgetrs(lu, piv, np.asarray(qdot, dtype=float))[0]
+
+    def rates_terms(
+        self, X: np.ndarray, qdot: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """(R, J⁻¹, ẋ, J̇ẋ) at pose X for joint rates q̇ (J ẋ = q̇) in one compiled pass:
+        one rotation, one pass over the legs, one LU for both J⁻¹ and ẋ. None without
+        numba or when J's LU meets a zero pivot (the caller takes the LAPACK path, which
+        raises). The arrays are this instance's scratch, overwritten by the next call.
+
+        Agrees with ``rotation``, ``twist_from_joint_rates`` and ``_kin``'s J̇ẋ to the
+        last bits (the same operations, J⁻¹ by LU solves instead of LAPACK's dgetri)."""
+        kernel = _rates_kernel()
+        if kernel is None:
+            return None
+        R, Ji, tw, jd = self._rates_out
+        qa = self._fk_q
+        qa[:] = qdot
+        if (
+            kernel(
+                np.asarray(X, dtype=float), qa, self._A6, self._B6, *self._rates_work, R, Ji, tw, jd
+            )
+            != 0
+        ):
+            return None
+        return R, Ji, tw, jd
 
     def jacobian_dot(self, X: np.ndarray, twist: np.ndarray) -> np.ndarray:
         """J̇ (6,6) along the twist: row i = [Ṡ_iᵀ, ((ω×b_i)×S_i + b_i×Ṡ_i)ᵀ]."""
@@ -686,8 +714,166 @@ def _lu_solve_py(lu: np.ndarray, piv: np.ndarray, b: np.ndarray) -> None:
         b[i] = s / lu[i, i]
 
 
+def _rates_kernel_py(
+    X: np.ndarray,
+    qdot: np.ndarray,
+    A: np.ndarray,
+    B: np.ndarray,
+    work: np.ndarray,
+    piv: np.ndarray,
+    R: np.ndarray,
+    Ji: np.ndarray,
+    twist: np.ndarray,
+    jd: np.ndarray,
+) -> int:
+    """R (3,3), J⁻¹ (6,6), ẋ = J⁻¹q̇ and J̇ẋ (6,) at pose X, in place; 0, or 1 on a zero
+    pivot. ``work`` (6, 14): the LU (cols 0-5), per leg b, S and 1/q (6-12), a column
+    (13); ``piv`` (6,) int64. Operations in the order of :func:`rotation`,
+    :func:`leg_state` and ``HexapodKinematics._kin``. Nothing is allocated."""
+    cf, sf = math.cos(X[3]), math.sin(X[3])
+    ct, st = math.cos(X[4]), math.sin(X[4])
+    cp, sp = math.cos(X[5]), math.sin(X[5])
+    R[0, 0], R[0, 1], R[0, 2] = cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf
+    R[1, 0], R[1, 1], R[1, 2] = sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf
+    R[2, 0], R[2, 1], R[2, 2] = -st, ct * sf, ct * cf
+    r00, r01, r10, r11, r20, r21 = R[0, 0], R[0, 1], R[1, 0], R[1, 1], R[2, 0], R[2, 1]
+    px, py, pz = X[0], X[1], X[2]
+    lu = work[:, 0:6]
+    for i in range(6):
+        ax, ay, bx0, by0 = A[i, 0], A[i, 1], B[i, 0], B[i, 1]
+        bx = r00 * bx0 + r01 * by0
+        by = r10 * bx0 + r11 * by0
+        bz = r20 * bx0 + r21 * by0
+        lx, ly, lz = px + bx - ax, py + by - ay, pz + bz
+        iq = 1.0 / math.sqrt(lx * lx + ly * ly + lz * lz)
+        sx, sy, sz = lx * iq, ly * iq, lz * iq
+        lu[i, 0], lu[i, 1], lu[i, 2] = sx, sy, sz
+        lu[i, 3] = by * sz - bz * sy
+        lu[i, 4] = bz * sx - bx * sz
+        lu[i, 5] = bx * sy - by * sx
+        work[i, 6], work[i, 7], work[i, 8] = bx, by, bz
+        work[i, 9], work[i, 10], work[i, 11], work[i, 12] = sx, sy, sz, iq
+    for c in range(6):  # LU with partial pivoting, rows swapped in place
+        p = c
+        big = abs(lu[c, c])
+        for i in range(c + 1, 6):
+            if abs(lu[i, c]) > big:
+                big = abs(lu[i, c])
+                p = i
+        piv[c] = p
+        if big == 0.0:
+            return 1
+        if p != c:
+            for j in range(6):
+                t = lu[c, j]
+                lu[c, j] = lu[p, j]
+                lu[p, j] = t
+        d = 1.0 / lu[c, c]
+        for i in range(c + 1, 6):
+            lu[i, c] *= d
+            f = lu[i, c]
+            for j in range(c + 1, 6):
+                lu[i, j] -= f * lu[c, j]
+    w = work[:, 13]
+    for col in range(6):
+        for i in range(6):
+            w[i] = 0.0
+        w[col] = 1.0
+        _lu_solve(lu, piv, w)
+        for i in range(6):
+            Ji[i, col] = w[i]
+    for i in range(6):
+        w[i] = qdot[i]
+    _lu_solve(lu, piv, w)
+    for i in range(6):
+        twist[i] = w[i]
+    vx, vy, vz, wx, wy, wz = twist[0], twist[1], twist[2], twist[3], twist[4], twist[5]
+    for i in range(6):
+        bx, by, bz = work[i, 6], work[i, 7], work[i, 8]
+        sx, sy, sz, iq = work[i, 9], work[i, 10], work[i, 11], work[i, 12]
+        wbx, wby, wbz = wy * bz - wz * by, wz * bx - wx * bz, wx * by - wy * bx
+        ux, uy, uz = vx + wbx, vy + wby, vz + wbz
+        qd = sx * ux + sy * uy + sz * uz
+        jd[i] = (
+            (ux * ux + uy * uy + uz * uz - qd * qd) * iq
+            + sx * (wy * wbz - wz * wby)
+            + sy * (wz * wbx - wx * wbz)
+            + sz * (wx * wby - wy * wbx)
+        )
+    return 0
+
+
+def _joint_terms_py(
+    Ji: np.ndarray,
+    Mp: np.ndarray,
+    Cp: np.ndarray,
+    Gp: np.ndarray,
+    jd: np.ndarray,
+    k_f: float,
+    rotor: float,
+    g: float,
+    gravity_from_mass: bool,
+    K: np.ndarray,
+    M: np.ndarray,
+    Cqd: np.ndarray,
+    G: np.ndarray,
+) -> None:
+    """The joint-space products of ``HexapodModel.joint_dynamics`` in place:
+    K = k_f J⁻ᵀ M_p, M = K J⁻¹ + rotor I, C q̇ = k_f J⁻ᵀ C_p − K (J⁻¹ J̇ẋ), G = g K[:, 2]
+    (or k_f J⁻ᵀ G_p). ``K`` (6,6) is scratch."""
+    for i in range(6):
+        for j in range(6):
+            s = 0.0
+            for m in range(6):
+                s += Ji[m, i] * (k_f * Mp[m, j])
+            K[i, j] = s
+    for i in range(6):
+        for j in range(6):
+            s = 0.0
+            for m in range(6):
+                s += K[i, m] * Ji[m, j]
+            M[i, j] = s
+        M[i, i] += rotor
+    a = np.empty(6)
+    for m in range(6):
+        s = 0.0
+        for j in range(6):
+            s += Ji[m, j] * jd[j]
+        a[m] = s
+    for i in range(6):
+        s1 = 0.0
+        s2 = 0.0
+        s3 = 0.0
+        for m in range(6):
+            s1 += Ji[m, i] * Cp[m]
+            s2 += K[i, m] * a[m]
+            s3 += Ji[m, i] * Gp[m]
+        Cqd[i] = k_f * s1 - s2
+        G[i] = g * K[i, 2] if gravity_from_mass else k_f * s3
+
+
 _lu_solve = _lu_solve_py
 _KERNEL: list[Any] = []  # [the compiled kernel, or None without numba], once looked up
+_RATES: list[Any] = []  # [the compiled rates kernel, or None], once looked up
+
+
+def _rates_kernel() -> Any:
+    """The compiled :func:`_rates_kernel_py`, or None without numba (loaded at first use)."""
+    if not _RATES:
+        if _fk_kernel() is None:  # imports numba and compiles _lu_solve first
+            _RATES.append(None)
+        else:
+            import numba
+
+            _RATES.append(numba.njit(cache=True)(_rates_kernel_py))
+            _RATES.append(numba.njit(cache=True)(_joint_terms_py))
+    return _RATES[0]
+
+
+def _joint_terms_kernel() -> Any:
+    """The compiled :func:`_joint_terms_py`, or None without numba."""
+    _rates_kernel()
+    return _RATES[1] if _RATES[0] is not None else None
 
 
 def _fk_kernel() -> Any:
