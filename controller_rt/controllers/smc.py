@@ -5,7 +5,8 @@ s = ė + λ e,  Γ = M(q)(q̈_d + λ ė + K tanh(s/φ)) + C(q, q̇) q̇ + G(q) +
 The model terms are evaluated at the *measured* state, so every cycle needs the
 measured pose: forward kinematics by Newton warm-started from the previous cycle's
 pose, then the twist from J·twist = q̇. This is the expensive law (one FK and one
-dynamics evaluation per cycle); it is a baseline and is not held to the AFbSMC budget.
+dynamics evaluation per cycle, both compiled around Pinocchio's platform terms; measured
+cost in docs/design.md §3.1).
 
 Friction term (ours, docs/design.md §3.1): with ``friction_state = "desired"`` (preset)
 Γ_f is evaluated at q̇_d, as in the feedforward, instead of the measured q̇. The
