@@ -75,7 +75,10 @@ class SpinGate:
     sooner than a spinner gets its turn back. The load average also counts background
     work at low priority (``nice 19``) that a spinner would not wait for: on a machine
     kept busy that way, "on" spins anyway. "off" never spins (config ``busy_poll``,
-    docs/design.md §5.1)."""
+    docs/design.md §5.1). A process under ``SCHED_FIFO`` or ``SCHED_RR`` (``rt_settings``:
+    each side pinned to a CPU of its own) always spins in "auto": its peer is on another
+    CPU, and the load average counts the pinned pair itself (a pinned process also sees a
+    single CPU, so it would spin only below a load of 1)."""
 
     def __init__(self, period_s: float = 1.0, mode: str = "auto") -> None:
         if mode not in BUSY_POLL_MODES:
@@ -94,13 +97,25 @@ class SpinGate:
         if now >= self._next:
             self._next = now + self.period_s
             try:
-                was, self._open = self._open, os.getloadavg()[0] < self.cpus
+                was = self._open
+                self._open = _realtime_policy() or os.getloadavg()[0] < self.cpus
             except OSError:
                 return self._open
             if was != self._open:
                 log.debug("busy-polling %s (load %.1f on %d CPUs)",
                           "on" if self._open else "off", os.getloadavg()[0], self.cpus)  # fmt: skip
         return self._open
+
+
+_RT_POLICIES = tuple(getattr(os, name) for name in ("SCHED_FIFO", "SCHED_RR") if hasattr(os, name))
+
+
+def _realtime_policy() -> bool:
+    """Whether this process runs under a realtime scheduling policy."""
+    try:
+        return os.sched_getscheduler(0) in _RT_POLICIES
+    except (AttributeError, OSError):
+        return False
 
 
 def _spin_then_block(port: FramePort, timeout_s: float, spin_s: float) -> list[Frame]:
