@@ -17,6 +17,9 @@ drove the errors to ~0.9 mm on a plant with every unmodelled effect off.
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
 import numpy as np
 
 from controller_rt.controllers.base import ReferenceTable
@@ -68,6 +71,22 @@ class SMC(ReferenceController):
 
     def update(self, k: int, q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
         """Computed torque at the measured pose (FK warm-started). Real-time safe."""
+        law = _law_kernel()
+        if law is not None and self.friction_state == "desired":
+            nm = self.nominal
+            i = k if k < self._last else self._last
+            self.pose[:] = nm.forward_kinematics(q, self.pose)
+            M, Cqd, G = nm.dynamics_from_rates(self.pose, qdot)
+            law(
+                self._qd[i], self._qdd[i], self._qddd[i], self._fric_d[i], q, qdot,
+                self.lam, self.k, self.phi, M, Cqd, G,
+                self.e, self.edot, self.s, self.torque,
+            )  # fmt: skip
+            return self.torque.copy()
+        return self._update_numpy(k, q, qdot)
+
+    def _update_numpy(self, k: int, q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
+        """:meth:`update` in numpy (without numba, or with the friction at q̇)."""
         i = self._errors(k, q, qdot)
         s, a, b = self.s, self._acc, self._buf
         np.multiply(self.e, self.lam, out=s)
@@ -90,3 +109,52 @@ class SMC(ReferenceController):
 
     def diagnostics(self) -> dict[str, np.ndarray]:
         return {"s": self.s.copy(), "pose": self.pose.copy()}
+
+
+def _law_py(
+    qd: np.ndarray,
+    qdd: np.ndarray,
+    qddd: np.ndarray,
+    fric: np.ndarray,
+    q: np.ndarray,
+    qdot: np.ndarray,
+    lam: float,
+    k: float,
+    phi: float,
+    M: np.ndarray,
+    Cqd: np.ndarray,
+    G: np.ndarray,
+    e: np.ndarray,
+    edot: np.ndarray,
+    s: np.ndarray,
+    torque: np.ndarray,
+) -> None:
+    """SMC's law after the model terms, in place, in the order of
+    :meth:`SMC._update_numpy`: e, ė, s = λe + ė, a = (λė + q̈_d) + K tanh(s/φ),
+    Γ = ((M a + C q̇) + G) + Γ_f(q̇_d)."""
+    a = np.empty(6)
+    for j in range(6):
+        e[j] = qd[j] - q[j]
+        edot[j] = qdd[j] - qdot[j]
+        s[j] = e[j] * lam + edot[j]
+        a[j] = (edot[j] * lam + qddd[j]) + math.tanh(s[j] / phi) * k
+    for j in range(6):
+        t = 0.0
+        for m in range(6):
+            t += M[j, m] * a[m]
+        torque[j] = ((t + Cqd[j]) + G[j]) + fric[j]
+
+
+_LAW: list[Any] = []
+
+
+def _law_kernel() -> Any:
+    """The compiled :func:`_law_py`, or None without numba (loaded at first use)."""
+    if not _LAW:
+        try:
+            import numba
+        except ImportError:
+            _LAW.append(None)
+        else:
+            _LAW.append(numba.njit(cache=True)(_law_py))
+    return _LAW[0]
