@@ -31,33 +31,10 @@ import sys
 import time
 from pathlib import Path
 
+from bench_soak import children  # the /proc process tree, one reader for both tools
+
 ROOT = Path(__file__).resolve().parent.parent
 TICK = os.sysconf("SC_CLK_TCK")
-
-
-def _children() -> dict[int, list[int]]:
-    kids: dict[int, list[int]] = {}
-    for d in os.listdir("/proc"):
-        if not d.isdigit():
-            continue
-        try:
-            with open(f"/proc/{d}/stat") as f:
-                st = f.read()
-        except OSError:
-            continue
-        ppid = int(st[st.rindex(")") + 2 :].split()[1])
-        kids.setdefault(ppid, []).append(int(d))
-    return kids
-
-
-def _tree(root: int) -> list[int]:
-    kids = _children()
-    out, todo = [], [root]
-    while todo:
-        p = todo.pop()
-        out.append(p)
-        todo.extend(kids.get(p, []))
-    return out
 
 
 def _cpu(pid: int) -> tuple[float, str] | None:
@@ -96,7 +73,7 @@ def one_run(args: list[str]) -> dict:
     last: dict[int, tuple[float, str]] = {}
     parent: dict[int, int] = {}
     while proc.poll() is None:
-        kids = _children()
+        kids = children()
         todo = [proc.pid]
         while todo:
             p = todo.pop()

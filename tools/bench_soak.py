@@ -72,7 +72,7 @@ def _uptime() -> str:
     return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
 
 
-def _children() -> dict[int, list[int]]:
+def children() -> dict[int, list[int]]:
     """ppid -> pids, from /proc/<pid>/stat."""
     out: dict[int, list[int]] = {}
     for d in os.listdir("/proc"):
@@ -99,7 +99,7 @@ def _ppid(pid: int) -> int:
 
 def tree(root: int) -> list[int]:
     """``root`` and all its descendants."""
-    kids = _children()
+    kids = children()
     pids, todo = [], [root]
     while todo:
         p = todo.pop()
