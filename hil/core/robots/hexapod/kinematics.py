@@ -646,28 +646,8 @@ def _fk_kernel_py(
                     s += abs(lu[i, j])
                 if s > anorm:
                     anorm = s
-            # LU with partial pivoting, rows swapped in place
-            for c in range(6):
-                p = c
-                big = abs(lu[c, c])
-                for i in range(c + 1, 6):
-                    if abs(lu[i, c]) > big:
-                        big = abs(lu[i, c])
-                        p = i
-                piv[c] = p
-                if big == 0.0:
-                    return FK_GUARD
-                if p != c:
-                    for j in range(6):
-                        t = lu[c, j]
-                        lu[c, j] = lu[p, j]
-                        lu[p, j] = t
-                d = 1.0 / lu[c, c]
-                for i in range(c + 1, 6):
-                    lu[i, c] *= d
-                    f = lu[i, c]
-                    for j in range(c + 1, 6):
-                        lu[i, j] -= f * lu[c, j]
+            if not _lu_factor(lu, piv):
+                return FK_GUARD
             # the guard: exact ‖A⁻¹‖₁ from the LU, column by column
             ainv = 0.0
             for col in range(6):
@@ -692,6 +672,33 @@ def _fk_kernel_py(
         for i in range(6):
             X[i] += w[i]
     return FK_NO_CONVERGENCE
+
+
+def _lu_factor_py(lu: np.ndarray, piv: np.ndarray) -> bool:
+    """LU of the 6×6 ``lu`` in place, partial pivoting, row swaps into ``piv``; False on a
+    zero pivot. The factorisation :func:`_lu_solve_py` solves with."""
+    for c in range(6):
+        p = c
+        big = abs(lu[c, c])
+        for i in range(c + 1, 6):
+            if abs(lu[i, c]) > big:
+                big = abs(lu[i, c])
+                p = i
+        piv[c] = p
+        if big == 0.0:
+            return False
+        if p != c:
+            for j in range(6):
+                t = lu[c, j]
+                lu[c, j] = lu[p, j]
+                lu[p, j] = t
+        d = 1.0 / lu[c, c]
+        for i in range(c + 1, 6):
+            lu[i, c] *= d
+            f = lu[i, c]
+            for j in range(c + 1, 6):
+                lu[i, j] -= f * lu[c, j]
+    return True
 
 
 def _lu_solve_py(lu: np.ndarray, piv: np.ndarray, b: np.ndarray) -> None:
@@ -753,27 +760,8 @@ def _rates_kernel_py(
         lu[i, 5] = bx * sy - by * sx
         work[i, 6], work[i, 7], work[i, 8] = bx, by, bz
         work[i, 9], work[i, 10], work[i, 11], work[i, 12] = sx, sy, sz, iq
-    for c in range(6):  # LU with partial pivoting, rows swapped in place
-        p = c
-        big = abs(lu[c, c])
-        for i in range(c + 1, 6):
-            if abs(lu[i, c]) > big:
-                big = abs(lu[i, c])
-                p = i
-        piv[c] = p
-        if big == 0.0:
-            return 1
-        if p != c:
-            for j in range(6):
-                t = lu[c, j]
-                lu[c, j] = lu[p, j]
-                lu[p, j] = t
-        d = 1.0 / lu[c, c]
-        for i in range(c + 1, 6):
-            lu[i, c] *= d
-            f = lu[i, c]
-            for j in range(c + 1, 6):
-                lu[i, j] -= f * lu[c, j]
+    if not _lu_factor(lu, piv):
+        return 1
     w = work[:, 13]
     for col in range(6):
         for i in range(6):
@@ -852,6 +840,7 @@ def _joint_terms_py(
         G[i] = g * K[i, 2] if gravity_from_mass else k_f * s3
 
 
+_lu_factor = _lu_factor_py
 _lu_solve = _lu_solve_py
 _KERNEL: list[Any] = []  # [the compiled kernel, or None without numba], once looked up
 _RATES: list[Any] = []  # [the compiled rates kernel, or None], once looked up
@@ -860,7 +849,7 @@ _RATES: list[Any] = []  # [the compiled rates kernel, or None], once looked up
 def _rates_kernel() -> Any:
     """The compiled :func:`_rates_kernel_py`, or None without numba (loaded at first use)."""
     if not _RATES:
-        if _fk_kernel() is None:  # imports numba and compiles _lu_solve first
+        if _fk_kernel() is None:  # imports numba and compiles _lu_factor, _lu_solve first
             _RATES.append(None)
         else:
             import numba
@@ -880,7 +869,7 @@ def _fk_kernel() -> Any:
     """The compiled FK kernel, or None without numba. numba is imported (and the kernel
     loaded from its cache, or compiled) at the first call only: a process that never
     runs FK (the drive emulator, every law but SMC) does not pay for it."""
-    global _lu_solve
+    global _lu_factor, _lu_solve
     if not _KERNEL:
         try:
             import numba
@@ -888,6 +877,7 @@ def _fk_kernel() -> Any:
             logger.debug("numba not importable: forward kinematics runs in Python")
             _KERNEL.append(None)
         else:
+            _lu_factor = numba.njit(cache=True)(_lu_factor_py)
             _lu_solve = numba.njit(cache=True)(_lu_solve_py)
             _KERNEL.append(numba.njit(cache=True)(_fk_kernel_py))
     return _KERNEL[0]
