@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from controller_rt.controllers.base import Controller, ReferenceTable
+from controller_rt.controllers.base import Controller, ReferenceTable, desired_rate_as_measured
 
 log = logging.getLogger(__name__)
 
@@ -346,6 +346,7 @@ class ReferenceController(Controller):
         self._qd = np.zeros((1, self.n))
         self._qdd = np.zeros((1, self.n))
         self._qddd = np.zeros((1, self.n))
+        self._qdv = np.zeros((1, self.n))
         self._last = 0
         self.e = np.zeros(self.n)
         self.edot = np.zeros(self.n)
@@ -363,6 +364,8 @@ class ReferenceController(Controller):
         self._qd = np.ascontiguousarray(ref.q, dtype=float)
         self._qdd = np.ascontiguousarray(ref.qdot, dtype=float)
         self._qddd = np.ascontiguousarray(ref.qddot, dtype=float)
+        # the q̇_d of ė, sampled as the measured velocity is (not the feedforward's q̇_d)
+        self._qdv = desired_rate_as_measured(ref, period, self.velocity_measurement)
         self._last = len(ref) - 1
         self._prepare(ref)
 
@@ -370,8 +373,10 @@ class ReferenceController(Controller):
         """Law-specific precomputation (feedforward)."""
 
     def _errors(self, k: int, q: np.ndarray, qdot: np.ndarray) -> int:
-        """e = q_d − q, ė = q̇_d − q̇ into preallocated arrays; returns the clamped index."""
+        """e = q_d − q, ė = q̇_d − q̇ into preallocated arrays (q̇_d as the velocity is
+        measured, :func:`~controller_rt.controllers.base.desired_rate_as_measured`); returns
+        the clamped index."""
         i = k if k < self._last else self._last
         np.subtract(self._qd[i], q, out=self.e)
-        np.subtract(self._qdd[i], qdot, out=self.edot)
+        np.subtract(self._qdv[i], qdot, out=self.edot)
         return i

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from controller_rt.controllers.base import Controller, ReferenceTable
+from controller_rt.controllers.base import Controller, ReferenceTable, desired_rate_as_measured
 from hil.core.robots.single_axis import SingleAxesParams
 
 
@@ -45,7 +45,7 @@ class PdGravityController(Controller):
 
     def prepare(self, ref: ReferenceTable, period: float) -> None:
         self._qd = ref.q
-        self._vd = ref.qdot
+        self._vd = desired_rate_as_measured(ref, period, self.velocity_measurement)
         force = (
             self.m * ref.qddot + self.fv * ref.qdot + self.fc * np.tanh(ref.qdot / self.v_phi)
         ) - self.fg

@@ -64,13 +64,23 @@ def controller_preset(name: str) -> dict[str, Any]:
     return dict(presets[name])
 
 
-def make_controller(name: str, model: Any, period: float, **overrides: Any) -> ReferenceController:
+def make_controller(
+    name: str,
+    model: Any,
+    period: float,
+    *,
+    velocity_measurement: str = "difference",
+    **overrides: Any,
+) -> ReferenceController:
     """Build controller ``name`` with its published gains, ``overrides`` replacing some.
 
     Args:
         name: a preset name (``controller_names()``).
         model: the nominal ``HexapodModel`` or a :class:`NominalModel`.
         period: servo period T (s); the adaptive laws integrate with it.
+        velocity_measurement: what the measured velocity will be
+            (:data:`~controller_rt.controllers.base.VELOCITY_MEASUREMENTS`): the drive's
+            count difference (default, the wire) or the true rate (``"instant"``).
         **overrides: preset parameters to replace (``phi_friction`` included).
     """
     params = controller_preset(name)
@@ -98,5 +108,6 @@ def make_controller(name: str, model: Any, period: float, **overrides: Any) -> R
     if missing:
         raise ValueError(f"preset {name!r} lacks parameter(s) {missing} of {cls.__name__}")
     ctrl = cls(nominal, period, **params)
+    ctrl.velocity_measurement = velocity_measurement
     log.debug("built controller %s (%s) with %s", name, cls.__name__, params)
     return ctrl

@@ -78,7 +78,7 @@ class SMC(ReferenceController):
             self.pose[:] = nm.forward_kinematics(q, self.pose)
             M, Cqd, G = nm.dynamics_from_rates(self.pose, qdot)
             law(
-                self._qd[i], self._qdd[i], self._qddd[i], self._fric_d[i], q, qdot,
+                self._qd[i], self._qdv[i], self._qddd[i], self._fric_d[i], q, qdot,
                 self.lam, self.k, self.phi, M, Cqd, G,
                 self.e, self.edot, self.s, self.torque,
             )  # fmt: skip

@@ -4,7 +4,8 @@ This is the reference against which the two-process runs are compared (benchmark
 fidelity studies, LPE checks). It reproduces the synchronous cycle of docs/design.md §1.4
 exactly: at cycle k the drive samples the plant and applies the torque computed at
 cycle k−1 (one-cycle delay), then the plant evolves over one period under it.
-Drive-side quantization is the caller's business (pass ``quantize``).
+Drive-side quantization is the caller's business (pass ``measure``); the controller is told
+what the velocity it gets is (the hook's count difference, or the true rate without one).
 """
 
 from __future__ import annotations
@@ -38,12 +39,21 @@ def run_closed_loop(
     n_cycles: int | None = None,
     measure: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None,
     on_cycle: Callable[[int, Plant], None] | None = None,
+    velocity: str | None = None,
 ) -> ClosedLoopLog:
-    """Run ``n_cycles`` (default: the whole reference) with the one-cycle torque delay."""
+    """Run ``n_cycles`` (default: the whole reference) with the one-cycle torque delay.
+
+    ``velocity`` is what the measured velocity is (``"difference"`` or ``"instant"``,
+    :data:`~controller_rt.controllers.base.VELOCITY_MEASUREMENTS`); by default the true
+    rate (``"instant"``) without ``measure``, the drive's count difference with it.
+    """
     n = len(ref) if n_cycles is None else n_cycles
     if n > len(ref):
         raise ValueError(f"n_cycles={n} exceeds the reference length {len(ref)}")
     plant.reset(seed)
+    if velocity is None:
+        velocity = "instant" if measure is None else "difference"
+    controller.velocity_measurement = velocity
     controller.prepare(ref, period)
     controller.reset()
     m = plant.n_axes

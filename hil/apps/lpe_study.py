@@ -89,7 +89,9 @@ def run_machine_tool(
     def noisy(q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return q + rng.normal(0.0, noise, q.shape), qd
 
-    log = run_closed_loop(plant, ctl, ref, period, measure=noisy if noise > 0 else None)
+    log = run_closed_loop(
+        plant, ctl, ref, period, measure=noisy if noise > 0 else None, velocity="instant"
+    )
     return log.t, log.q_d - log.q
 
 

@@ -153,10 +153,11 @@ def run_case(
     seed: int = 0,
     quantize: bool = False,
     cartesian: bool = True,
-    **overrides: object,
+    **overrides: Any,
 ) -> tuple[CaseResult, ClosedLoopLog]:
     """Run one controller on a built case; returns the figures and the log."""
     nominal = NominalModel(case.model) if nominal is None else nominal
+    # run_closed_loop tells it what velocity it gets (the hook's count difference or the true rate)
     ctrl = make_controller(controller, nominal, PERIOD, **overrides)
     p = case.model.params
     measure = encoder_quantizer(p.k_alpha, p.encoder_counts_per_rev) if quantize else None

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from controller_rt.controllers.afbsmc import AFbSMC
+from controller_rt.controllers.base import Controller, desired_rate_as_measured
 from controller_rt.controllers.common import (
     NominalModel,
     batch_joint_dynamics,
@@ -16,13 +17,21 @@ from controller_rt.controllers.mrac import MRAC
 from controller_rt.controllers.registry import (
     controller_names,
     controller_preset,
-    make_controller,
+)
+from controller_rt.controllers.registry import (
+    make_controller as _make,
 )
 from controller_rt.trajectories.reference import build_reference
 from hil.core.robots.hexapod.dynamics import HexapodModel
 from hil.core.robots.hexapod.params import Body, load_hexapod_preset
 
 T = 0.0005
+
+
+def make_controller(name: str, model: HexapodModel, period: float, **kw: object) -> Controller:
+    """These tests hand the controller the reference's own q̇_d as the measured velocity:
+    the true rate, not the drive's count difference."""
+    return _make(name, model, period, velocity_measurement="instant", **kw)
 
 
 @pytest.fixture(scope="module")
@@ -216,4 +225,42 @@ def test_past_the_end_the_last_sample_is_held(mistral: HexapodModel, ref) -> Non
 def test_prepare_rejects_a_period_mismatch(mistral: HexapodModel, ref) -> None:  # type: ignore[no-untyped-def]
     c = make_controller("ffpd", mistral, 0.001)
     with pytest.raises(ValueError, match="period"):
+        c.prepare(ref, T)
+
+
+@pytest.mark.parametrize("name", ["ffsmc", "afbsmc", "ffmrac", "ffpd", "mrac", "smc"])
+def test_on_the_reference_measured_as_the_drive_measures_the_rate_error_is_zero(
+    name: str,
+    mistral: HexapodModel,
+    ref,  # type: ignore[no-untyped-def]
+) -> None:
+    # the drive's velocity is the count difference over the period, the rate at t_k − T/2;
+    # the default measurement pairs it with the reference differenced the same way
+    c = _make(name, mistral, T)
+    assert c.velocity_measurement == "difference"
+    c.prepare(ref, T)
+    c.reset()
+    v = desired_rate_as_measured(ref, T, "difference")
+    np.testing.assert_allclose(v[1:], np.diff(ref.q, axis=0) / T, rtol=1e-12, atol=0)
+    # the reference's own q̇_d differs from it by (T/2) q̈_d on this 1.6 Hz circle
+    skew = ref.qdot[1:] - v[1:]
+    assert np.max(np.abs(skew)) > 2e-4  # m/s: not vacuous
+    assert np.max(np.abs(skew - 0.5 * T * ref.qddot[1:])) < 0.01 * np.max(np.abs(skew))
+    for k in range(1, 1500):
+        c.update(k, ref.q[k], v[k])
+    np.testing.assert_allclose(c.edot, 0.0, atol=1e-15)
+    np.testing.assert_allclose(c.e, 0.0, atol=1e-15)
+    # paired with q̇_d(t_k) instead, the same measurement leaves ė = (T/2) q̈_d
+    d = _make(name, mistral, T, velocity_measurement="instant")
+    d.prepare(ref, T)
+    d.reset()
+    for k in range(1, 1500):
+        d.update(k, ref.q[k], v[k])
+    np.testing.assert_allclose(d.edot, skew[1498], rtol=1e-9)
+
+
+def test_velocity_measurement_must_be_known(mistral: HexapodModel, ref) -> None:  # type: ignore[no-untyped-def]
+    c = _make("ffpd", mistral, T)
+    c.velocity_measurement = "filtered"
+    with pytest.raises(ValueError, match="allowed: difference, instant"):
         c.prepare(ref, T)

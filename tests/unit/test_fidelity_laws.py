@@ -43,7 +43,7 @@ def test_mm_scales_only_the_adaptation_by_a_million(foehn: HexapodModel, ref) ->
     ed = np.array([1e-4, 0.0, -2e-4, 0.0, 5e-5, 0.0])
     steps = {}
     for unit in ("m", "mm"):
-        c = make_controller("ffmrac", foehn, T, error_unit=unit)
+        c = make_controller("ffmrac", foehn, T, velocity_measurement="instant", error_unit=unit)
         assert isinstance(c, MRAC)
         c.prepare(ref, T)
         c.reset()
@@ -80,7 +80,7 @@ def test_smc_friction_at_the_desired_velocity(foehn: HexapodModel, ref) -> None:
     qd_err = np.array([2e-4, -2e-4, 5e-4, 0.0, 1e-4, -5e-4])  # m/s off the reference
     out = {}
     for state in ("measured", "desired"):
-        c = make_controller("smc", foehn, T, friction_state=state)
+        c = make_controller("smc", foehn, T, velocity_measurement="instant", friction_state=state)
         c.prepare(ref, T)
         c.reset()
         for k in range(20):
