@@ -184,10 +184,11 @@ class CycleStep:
         zeros = np.zeros(n)
         words = np.zeros(n, dtype=np.int64)
         states = [State.OPERATION_ENABLED] * n
-        t = CycleTimes(0, 0, 0)
         cycle = self.core.cycle  # rpdo_frames counts the cycles: the warm-up's are none
         for _ in range(rounds):
-            self._run(1, t, q, zeros, words, states, 0, _discard, None)
+            # times of now: a zero deadline made the monitor log a bogus trip (reset below)
+            now = clock()
+            self._run(1, CycleTimes(now, now, now), q, zeros, words, states, 0, _discard, None)
         self.core.cycle = cycle
         self.controller.reset()
         self.supervisor.reset()
@@ -366,8 +367,8 @@ class CyclicLoop:
         try:
             self.pacer.begin()
             enable_cycles = self.enable()
-            self._start_tracking(enable_cycles)
-            k, trip = self.track()
+            self.step.first_sync = enable_cycles
+            k, trip = self.track(enable_cycles)
         finally:
             if self._sidecar is not None:
                 self._sidecar.close()
@@ -453,10 +454,11 @@ class CyclicLoop:
 
     # -- tracking phase --------------------------------------------------------------
     def _start_tracking(self, enable_cycles: int) -> None:
-        """The transition, between the last enable SYNC and SYNC_1: announce the cyclic
+        """The transition, after cycle 0's command and before SYNC_1: announce the cyclic
         phase (log line and status file: inline in lockstep, handed to the status helper
-        in realtime) and on the telemetry."""
-        self.step.first_sync = enable_cycles
+        in realtime) and on the telemetry. Done before cycle 0's command, its 82–133 µs
+        (the event's first encoding, the helper's pipe) delayed that command (realtime
+        MISTRAL, 2-vCPU VM, load 0.4)."""
         msg = f"all drives operation enabled after {enable_cycles} cycles: cyclic loop started"
         if self._sidecar is not None:
             self._sidecar.announce(enable_cycles, msg)
@@ -472,10 +474,11 @@ class CyclicLoop:
                 f"cyclic loop started after {enable_cycles} enable cycles",
             )
 
-    def track(self) -> tuple[int, Trip | None]:
+    def track(self, enable_cycles: int = 0) -> tuple[int, Trip | None]:
         """Cycles 0..N−1 of the reference, each opened by the pacer (SYNC_k, TPDO_k) and
         run by the step (controller, supervisor, RPDO_k); returns the cycle the phase
-        ended at and the trip that ended it early, if any.
+        ended at and the trip that ended it early, if any. The cyclic phase is announced
+        (:meth:`_start_tracking`) once cycle 0's command is out.
 
         Cycle 0 sends no SYNC of its own: its command answers the last enable TPDO.
         """
@@ -491,6 +494,8 @@ class CyclicLoop:
                 times = opened
                 self.log.wait_ns[k] = times.wait_ns
             trip = step(k, times)
+            if k == 0:
+                self._start_tracking(enable_cycles)
             if trip is not None:
                 return k, trip
             k = pacer.next_cycle(k, self.monitor)

@@ -297,7 +297,12 @@ def apply_rt_settings(settings: RtSettings) -> list[str]:
     if settings.sched_fifo:
         try:
             before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(settings.priority))
+            # reset on fork: a helper the loop starts (the status sidecar) begins under the
+            # default policy instead of inheriting SCHED_FIFO at the loop's priority on the
+            # loop's CPU, where it kept the loop from running until it blocked (cycle 1
+            # woke 208-218 µs late here, docs/design.md §5.1)
+            policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
+            os.sched_setscheduler(0, policy, os.sched_param(settings.priority))
         except (OSError, AttributeError) as exc:
             log.warning(
                 "SCHED_FIFO priority %d not applied (%s); the loop runs under the default "

@@ -16,6 +16,7 @@ log line on the other CPU or when the loop sleeps. The helper ends when the pipe
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
@@ -69,10 +70,23 @@ class StatusSidecar:
             return None
 
 
+def _off_the_loops_cpu() -> None:
+    """Run on any CPU at the lowest normal priority: the helper inherits the loop's CPU
+    pin (and, where the loop did not ask for a reset on fork, its realtime policy), and on
+    that CPU it would delay the loop's wake-up by its file write and log line."""
+    with contextlib.suppress(AttributeError, OSError):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    with contextlib.suppress(AttributeError, OSError):
+        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+    with contextlib.suppress(OSError):
+        os.nice(19)
+
+
 def main(argv: list[str] | None = None) -> int:
     """The helper: one ``CYCLE<TAB>MESSAGE`` line per announcement on stdin."""
     args = sys.argv[1:] if argv is None else argv
     status_path, prefix = [*args, "", ""][:2]
+    _off_the_loops_cpu()
     print("ready", flush=True)
     for line in sys.stdin:
         cycle, _, message = line.rstrip("\n").partition("\t")

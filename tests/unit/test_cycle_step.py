@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numpy as np
@@ -57,13 +58,19 @@ def feedback(core: MasterCore, q: list[float | None], sw: list[int]) -> None:
             core.receive(0, co.tpdo_id(1, node), data, 0.0)
 
 
-def rig(ref: ReferenceTable, overrun=None, leaky_limit: int = 10):
+def rig(ref: ReferenceTable, overrun=None, leaky_limit: int = 10, realtime: bool = False):
     core = MasterCore([[1, 2]], [2 * math.pi] * 2)
     core.rated_torque[:] = 2.0
     core.max_torque[:] = 1.5
-    pacer = LockstepPacer(T)
+    pacer = RealtimePacer(T) if realtime else LockstepPacer(T)
     mon = DeadlineMonitor(
-        T, len(ref), leaky_limit, 2.0, lockstep=True, lockstep_figure="compute", judge=pacer.judge
+        T,
+        len(ref),
+        leaky_limit,
+        2.0,
+        lockstep=not realtime,
+        lockstep_figure="compute",
+        judge=pacer.judge,
     )
     sent: list = []
     sink = MemorySink()
@@ -195,6 +202,17 @@ def test_realtime_does_not_record_the_unpaced_cycle_0():
 def test_a_modelled_judge_needs_lockstep():
     with pytest.raises(ValueError, match="MODELLED_COMPUTE needs lockstep"):
         DeadlineMonitor(T, 1, 0, judge=Judge.MODELLED_COMPUTE)
+
+
+def test_the_realtime_warm_up_judges_no_cycle(caplog):
+    # the warm-up's cycles are timed from now: a zero deadline made the monitor log a trip
+    # of "9911441328 µs" (the machine's uptime) in every realtime run
+    ref = reference([[0.5, 1.25], [0.5, 1.25], [0.5, 1.25]])
+    _, step, sent, _, mon, _ = rig(ref, leaky_limit=0, realtime=True)
+    with caplog.at_level(logging.ERROR, logger="controller_rt.deadline"):
+        step.warm_up(np.array([0.5, 1.0]))
+    assert [r.getMessage() for r in caplog.records] == []
+    assert mon.n == 0 and mon.trip is None and sent == []
 
 
 def test_the_warm_up_runs_the_cycle_and_leaves_no_trace():

@@ -6,6 +6,8 @@ import errno
 import gc
 import logging
 import os
+import subprocess
+import sys
 import time
 
 import pytest
@@ -194,8 +196,15 @@ def test_settings_apply_when_permitted_and_revert(caplog, reverted):
     with caplog.at_level(logging.WARNING, logger="hil.core.rt"):
         applied = apply_rt_settings(RtSettings.full(priority=1, cpu=cpu))
     try:
-        assert os.sched_getscheduler(0) == os.SCHED_FIFO
+        reset = getattr(os, "SCHED_RESET_ON_FORK", 0)
+        assert os.sched_getscheduler(0) == os.SCHED_FIFO | reset
         assert os.sched_getparam(0).sched_priority == 1
+        # a child starts under the default policy, not at the loop's realtime priority
+        child = subprocess.run(
+            [sys.executable, "-c", "import os; print(os.sched_getscheduler(0))"],
+            capture_output=True, text=True, check=True,
+        )  # fmt: skip
+        assert int(child.stdout) == (os.SCHED_OTHER if reset else os.SCHED_FIFO)
         assert os.sched_getaffinity(0) == {cpu}
         assert not gc.isenabled()
     finally:

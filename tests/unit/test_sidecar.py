@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -34,3 +35,23 @@ def test_without_a_status_path_only_the_line_is_written(
     assert helper.close() == 0
     assert "x: hello" in capfd.readouterr().err
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="needs two CPUs to see the pin lifted")
+def test_the_helper_leaves_the_loops_cpu_and_priority() -> None:
+    # the loop pins itself to one CPU; its helper must not stay there at its priority,
+    # where its file write and log line kept the loop from waking (docs/design.md §5.1)
+    before = os.sched_getaffinity(0)
+    cpu = min(before)
+    os.sched_setaffinity(0, {cpu})
+    try:
+        helper = StatusSidecar(None, "x: ")
+    finally:
+        os.sched_setaffinity(0, before)
+    try:
+        pid = helper._proc.pid
+        assert len(os.sched_getaffinity(pid)) > 1
+        assert os.sched_getscheduler(pid) == os.SCHED_OTHER
+        assert os.getpriority(os.PRIO_PROCESS, pid) == 19
+    finally:
+        assert helper.close() == 0

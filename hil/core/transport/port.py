@@ -113,7 +113,8 @@ _RT_POLICIES = tuple(getattr(os, name) for name in ("SCHED_FIFO", "SCHED_RR") if
 def _realtime_policy() -> bool:
     """Whether this process runs under a realtime scheduling policy."""
     try:
-        return os.sched_getscheduler(0) in _RT_POLICIES
+        policy = os.sched_getscheduler(0) & ~getattr(os, "SCHED_RESET_ON_FORK", 0)
+        return policy in _RT_POLICIES
     except (AttributeError, OSError):
         return False
 
