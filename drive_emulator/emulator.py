@@ -137,6 +137,7 @@ class DriveGroup:
         self._synced = [False] * len(self.bus_nodes)
         self.step_due = False  # every bus has seen SYNC_k; the plant step waits for the send
         self._sample: tuple[list[float], list[float]] | None = None
+        self._truth_logged = False  # this cycle's truth is in truth_log
         self._truth: PlantTruth | None = None
         self._events = sorted(events, key=lambda e: e[0])
         self.telemetry = telemetry
@@ -341,8 +342,9 @@ class DriveGroup:
         0. a second SYNC on this bus before the other buses saw theirs: cycle k−1 is
            over for it, the plant steps (4.) first;
         1. the plant events due at t_k fire;
-        2. the first SYNC_k on any bus samples the plant at t_k, once for all buses
-           (encoder with the injected sensor faults, and the ground truth);
+        2. the plant's sample at t_k, once for all buses (encoder with the injected
+           sensor faults, and the ground truth): taken as the plant reached t_k (4. of
+           cycle k−1), or here on the first cycle and after an event of 1.;
         3. each drive of this bus applies its latched RPDO, samples its axis and
            answers its TPDO(s);
         4. once every bus has seen SYNC_k the cycle is due (:attr:`step_due`): once the
@@ -360,11 +362,12 @@ class DriveGroup:
                 self.telemetry.event(self.cycle * self._period_ns, "EVENT_OTHER", what)
             log.info("plant event at t=%.4f s: %s", t, what)
         if self._sample is None:  # 2.
-            s = self.plant.measure()
-            self._sample = (self._faulty(t, s.q).tolist(), s.qdot.tolist())
-            truth = self._truth = self.plant.truth()
+            self._take_sample(t)
+        truth = self._truth
+        if not self._truth_logged and truth is not None:
             self.truth_log.append(t, truth.q, truth.pose)
-        q, qdot = self._sample
+            self._truth_logged = True
+        q, qdot = self._sample  # type: ignore[misc]
         if data and self._counting[bus_index]:  # a TPDO waits for its SYNC start value
             for d in self._counting[bus_index]:
                 d.sync_counter = data[0]
@@ -399,6 +402,21 @@ class DriveGroup:
             synced[b] = False
         self._sample = None
         self._truth = None
+        self._truth_logged = False
+        t = self.t
+        if not (self._events and self._events[0][0] <= t + 1e-12):
+            # sampled now, in the slack, instead of at SYNC_{k+1} before the first bus's
+            # TPDOs (22 µs of that bus's answer for MISTRAL here): the plant does not move
+            # until then, its noise is drawn once per step, and no event is due at t_{k+1}
+            # (one that is fires at that SYNC, which samples after it)
+            self._take_sample(t)
+
+    def _take_sample(self, t: float) -> None:
+        """The encoder reading (with the injected sensor faults) and the ground truth at
+        ``t``, the plant's present time, for every drive of cycle ``t / T``."""
+        s = self.plant.measure()
+        self._sample = (self._faulty(t, s.q).tolist(), s.qdot.tolist())
+        self._truth = self.plant.truth()
 
     def _faulty(self, t: float, q: np.ndarray) -> np.ndarray:
         """The encoder reading with the injected sensor faults (none: ``q`` itself)."""
