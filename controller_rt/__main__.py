@@ -212,9 +212,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         if realtime and cfg.rt_settings:
             cpu = cfg.rt_cpu if cfg.rt_cpu >= 0 else (os.cpu_count() or 1) - 1
-            log.info(
-                "real-time settings: %s", ", ".join(apply_rt_settings(RtSettings.full(cpu=cpu)))
-            )
+            apply_rt_settings(RtSettings.full(cpu=cpu))  # logs what it applied, once
         elif realtime:
             log.info("real-time settings off (rt_settings = false)")
         # NMT start only now, with everything built: from here the drives judge the master's

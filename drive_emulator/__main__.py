@@ -192,14 +192,13 @@ def main(argv: list[str] | None = None) -> int:
         # memory locked, gc frozen: after start-up, before the boot-up frames
         cpu = cfg.rt_cpu_emulator if cfg.rt_cpu_emulator >= 0 else 0
         try:
-            applied = apply_rt_settings(RtSettings.full(cpu=cpu))
+            apply_rt_settings(RtSettings.full(cpu=cpu))  # logs what it applied, once
         except ValueError as exc:  # a CPU this machine does not have
             print(f"drive_emulator: rt_cpu_emulator: {exc}", file=sys.stderr)
             for b in buses:
                 b.shutdown()
             sink.close()
             return 2
-        log.info("real-time settings: %s", ", ".join(applied))
     elif realtime:
         log.info("real-time settings off (rt_settings = false)")
     log.info(

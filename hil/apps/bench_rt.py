@@ -86,7 +86,8 @@ def _rt_line(run_dir: Path) -> str:
         return ""
     for line in path.read_text(errors="replace").splitlines():
         if "real-time settings" in line:
-            return line.split("real-time settings", 1)[1].lstrip(": ").strip()
+            rest = line.split("real-time settings", 1)[1].strip()
+            return rest.removeprefix("applied").lstrip(": ").strip()
     return ""
 
 
