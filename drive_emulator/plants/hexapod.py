@@ -185,6 +185,16 @@ class HexapodPlant(Plant):
         self.drive_side = DriveSide(
             DriveSideEffects.of(self.effects), self.k_alpha, np.full(6, 1.0 / params.k_f)
         )
+        if self._kernel is not None:
+            # what the compiled step reads or writes every period, looked up once: the
+            # brake request, the pose/twist/work block it reads back in one go, the drive
+            # side's arrays (filled in place, never replaced) and the fixed flags
+            k = self._kernel
+            self._kbrk = self._kst[k.S_BRK : k.S_BRK + 6]
+            self._khead = self._kst[k.S_P : k.S_WORK + 2]
+            self._kds = self.drive_side.arrays
+            self._kstage = k.F_STAGE if self.drive_side.torque_side else 0
+            self._knoisy = noisy
         self.rated_torque = np.full(6, params.rated_torque)
         self.max_torque = np.full(6, params.max_torque)
         # the joint-space mass matrix's diagonal at home without payload, torque units
@@ -441,27 +451,23 @@ class HexapodPlant(Plant):
 
     def _step_compiled(self, torques: np.ndarray, dt: float, brake: np.ndarray | None) -> None:
         """:meth:`step` through the kernel; the state lives in ``self._kst``."""
-        k, st = self._kernel, self._kst
+        k = self._kernel
         tq = self._ktorques
         tq[:] = torques
         if brake is None:
-            st[k.S_BRK : k.S_BRK + 6] = 0.0
+            self._kbrk.fill(0.0)
         else:
-            st[k.S_BRK : k.S_BRK + 6] = brake
-        flags = self._kflags | (k.F_TRACK if self.track_energy else 0)
-        ds = self.drive_side
-        if ds.torque_side:
-            flags |= k.F_STAGE
+            self._kbrk[:] = brake
+        flags = self._kflags | self._kstage | (k.F_TRACK if self.track_energy else 0)
         info = k.step_period(
-            st, self._kc, self._kwk, tq, self.external_force, dt, self.substeps, flags, *ds.arrays
-        )
+            self._kst, self._kc, self._kwk, tq, self.external_force, dt, self.substeps, flags,
+            *self._kds,
+        )  # fmt: skip
         if info == -1:
             raise ValueError(f"torques {list(torques)} / external_force: must be finite")
-        self._P = st[k.S_P : k.S_P + 3].tolist()
-        self._R = st[k.S_R : k.S_R + 9].tolist()
-        self._tw = st[k.S_TW : k.S_TW + 6].tolist()
-        self.work_motor = float(st[k.S_WORK])
-        self.work_friction = float(st[k.S_WORK + 1])
+        v = self._khead.tolist()  # S_P, S_R, S_TW, S_WORK are one block
+        self._P, self._R, self._tw = v[0:3], v[3:12], v[12:18]
+        self.work_motor, self.work_friction = v[18], v[19]
         if info != 0:
             raise FloatingPointError(f"hexapod plant: step matrix not positive (info={info})")
         self._t += dt
@@ -475,14 +481,14 @@ class HexapodPlant(Plant):
         """
         if not dt > 0.0:
             raise ValueError(f"dt={dt!r}: must be > 0 s")
-        e = self.effects
-        n = self.substeps
-        h = dt / n
         if len(torques) != 6:
             raise ValueError(f"torques has {len(torques)} entries, expected 6")
         if self._kernel is not None:
             self._step_compiled(torques, dt, brake)
             return
+        e = self.effects
+        n = self.substeps
+        h = dt / n
         if self.drive_side.torque_side:
             torques = self._drive_torque(torques, dt)
         ikf = 1.0 / self._kf
@@ -703,15 +709,14 @@ class HexapodPlant(Plant):
 
     def _update_measurement(self) -> None:
         e = self.effects
-        noisy = e.noise_q > 0.0 or e.noise_qdot > 0.0
         if self._kernel is not None:  # the kernel has written (q, q̇) into its state
-            k, st = self._kernel, self._kst
-            if noisy:
+            if self._knoisy:
                 self._rng.standard_normal(out=self._kz)
-                k.add_noise(st, e.noise_q, e.noise_qdot)
+                self._kernel.add_noise(self._kst, e.noise_q, e.noise_qdot)
             if self.drive_side.measure_side:
                 self._q_seen = self.drive_side.measured(self._q_meas)
             return
+        noisy = e.noise_q > 0.0 or e.noise_qdot > 0.0
         qs, qds = self._joints()
         self._q_true = np.array(qs)
         self._qd_true = np.array(qds)
