@@ -31,7 +31,7 @@ class ReferenceTable:
         return int(self.t.shape[0])
 
 
-#: What the measured velocity handed to :meth:`Controller.update` is (docs/design.md §3.0):
+#: What the measured velocity handed to :meth:`Controller.update` is (docs/design.md §3, notation):
 #: ``"difference"``, the drive's 0x606C, two successive encoder counts differenced over the
 #: period, which is the rate at t_k − T/2; ``"instant"``, the true rate at t_k (the
 #: in-process loop without the encoder hook).
@@ -40,7 +40,7 @@ VELOCITY_MEASUREMENTS = ("difference", "instant")
 
 def desired_rate_as_measured(ref: ReferenceTable, period: float, measurement: str) -> np.ndarray:
     """q̇_d sampled as the measured velocity samples q̇, so that ė = q̇_d − q̇ compares rates
-    of the same instant (docs/design.md §3.0).
+    of the same instant (docs/design.md §3, notation).
 
     ``"difference"``: (q_d,k − q_d,k−1)/T, the reference differenced exactly as the drive
     differences its counts (the first row keeps q̇_d,0: the drive has no previous count
