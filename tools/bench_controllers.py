@@ -69,7 +69,8 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=2.0, help="reference seconds per law")
     ap.add_argument("--controllers", default="", help="comma-separated presets (default: all)")
     args = ap.parse_args()
-    names = [c for c in args.controllers.split(",") if c] or controller_names()
+    asked = [c.strip().lower() for c in args.controllers.split(",")]
+    names = [c for c in asked if c] or controller_names()
     print(subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
     print(f"controller update(), {args.duration:g} s of reference at 2 kHz, fixed inputs (µs)")
     print(f"{'robot':>8} {'controller':>10} {'p50':>8} {'p99':>8} {'max':>9}")

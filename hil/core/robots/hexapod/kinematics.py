@@ -555,42 +555,6 @@ class HexapodKinematics:
 FK_OK, FK_NO_CONVERGENCE, FK_GUARD = 0, 1, 2
 
 
-def _leg_row_py(
-    work: np.ndarray,
-    i: int,
-    c0: int,
-    ax: float,
-    ay: float,
-    bx0: float,
-    by0: float,
-    r00: float,
-    r01: float,
-    r10: float,
-    r11: float,
-    r20: float,
-    r21: float,
-    px: float,
-    py: float,
-    pz: float,
-) -> tuple[float, float, float, float, float, float, float, float]:
-    """Leg i at the pose (P, the rotation's first two columns): its inverse-Jacobian row
-    [S_i, b_i × S_i] into ``work[i, c0:c0 + 6]``, in :func:`leg_state`'s order of operations
-    (``HexapodKinematics._kin``); returns (b, S, q_i, 1/q_i). The one copy of that row for
-    the FK and the rates kernels (compiled with them)."""
-    bx = r00 * bx0 + r01 * by0
-    by = r10 * bx0 + r11 * by0
-    bz = r20 * bx0 + r21 * by0
-    lx, ly, lz = px + bx - ax, py + by - ay, pz + bz
-    qi = math.sqrt(lx * lx + ly * ly + lz * lz)
-    iq = 1.0 / qi
-    sx, sy, sz = lx * iq, ly * iq, lz * iq
-    work[i, c0], work[i, c0 + 1], work[i, c0 + 2] = sx, sy, sz
-    work[i, c0 + 3] = by * sz - bz * sy
-    work[i, c0 + 4] = bz * sx - bx * sz
-    work[i, c0 + 5] = bx * sy - by * sx
-    return bx, by, bz, sx, sy, sz, qi, iq
-
-
 def _fk_kernel_py(
     q: np.ndarray,
     X: np.ndarray,
@@ -625,10 +589,11 @@ def _fk_kernel_py(
         err = 0.0
         for i in range(6):
             ax, ay, bx0, by0 = A[i, 0], A[i, 1], B[i, 0], B[i, 1]
-            if need_rows:  # the Jacobian row into inv (cols 6-11 of work)
-                qi = _leg_row(
-                    work, i, 6, ax, ay, bx0, by0, r00, r01, r10, r11, r20, r21, px, py, pz
-                )[6]
+            if need_rows:  # the Jacobian row [S, c] into inv (cols 6-11 of work)
+                ls = _leg_state(r00, r01, r10, r11, r20, r21, px, py, pz, ax, ay, bx0, by0)
+                qi = ls[6]
+                inv[i, 0], inv[i, 1], inv[i, 2] = ls[8], ls[9], ls[10]
+                inv[i, 3], inv[i, 4], inv[i, 5] = ls[11], ls[12], ls[13]
             else:  # HexapodKinematics._ik_list's order of operations
                 lx = px + r00 * bx0 + r01 * by0 - ax
                 ly = py + r10 * bx0 + r11 * by0 - ay
@@ -645,10 +610,11 @@ def _fk_kernel_py(
         if have_lu and err > 1e-3 * prev_err:
             have_lu = False  # far from the solution: refresh the Jacobian, full Newton
             for i in range(6):
-                _leg_row(
-                    work, i, 6, A[i, 0], A[i, 1], B[i, 0], B[i, 1],
-                    r00, r01, r10, r11, r20, r21, px, py, pz,
-                )  # fmt: skip
+                ls = _leg_state(
+                    r00, r01, r10, r11, r20, r21, px, py, pz, A[i, 0], A[i, 1], B[i, 0], B[i, 1]
+                )
+                inv[i, 0], inv[i, 1], inv[i, 2] = ls[8], ls[9], ls[10]
+                inv[i, 3], inv[i, 4], inv[i, 5] = ls[11], ls[12], ls[13]
         if not have_lu:
             # ∂q/∂X = J·blkdiag(I, E(η)) (HexapodKinematics._fk_factor), rows in `inv`
             e00, e01 = cp * ct, -sp
@@ -768,10 +734,10 @@ def _rates_kernel_py(
     px, py, pz = X[0], X[1], X[2]
     lu = work[:, 0:6]
     for i in range(6):
-        bx, by, bz, sx, sy, sz, _, iq = _leg_row(
-            work, i, 0, A[i, 0], A[i, 1], B[i, 0], B[i, 1],
-            r00, r01, r10, r11, r20, r21, px, py, pz,
-        )  # fmt: skip
+        bx, by, bz, _, _, _, _, iq, sx, sy, sz, cx, cy, cz = _leg_state(
+            r00, r01, r10, r11, r20, r21, px, py, pz, A[i, 0], A[i, 1], B[i, 0], B[i, 1]
+        )
+        lu[i, 0], lu[i, 1], lu[i, 2], lu[i, 3], lu[i, 4], lu[i, 5] = sx, sy, sz, cx, cy, cz
         work[i, 6], work[i, 7], work[i, 8] = bx, by, bz
         work[i, 9], work[i, 10], work[i, 11], work[i, 12] = sx, sy, sz, iq
     if not _lu_factor(lu, piv):
@@ -856,7 +822,7 @@ def _joint_terms_py(
 
 _lu_factor = _lu_factor_py
 _lu_solve = _lu_solve_py
-_leg_row = _leg_row_py
+_leg_state = leg_state  # rebound to its compiled form with the kernels
 _KERNEL: list[Any] = []  # [the compiled kernel, or None without numba], once looked up
 _RATES: list[Any] = []  # [the compiled rates kernel, or None], once looked up
 
@@ -884,7 +850,7 @@ def _fk_kernel() -> Any:
     """The compiled FK kernel, or None without numba. numba is imported (and the kernel
     loaded from its cache, or compiled) at the first call only: a process that never
     runs FK (the drive emulator, every law but SMC) does not pay for it."""
-    global _lu_factor, _lu_solve, _leg_row
+    global _lu_factor, _lu_solve, _leg_state
     if not _KERNEL:
         try:
             import numba
@@ -894,6 +860,6 @@ def _fk_kernel() -> Any:
         else:
             _lu_factor = numba.njit(cache=True)(_lu_factor_py)
             _lu_solve = numba.njit(cache=True)(_lu_solve_py)
-            _leg_row = numba.njit(cache=True)(_leg_row_py)
+            _leg_state = numba.njit(cache=True)(leg_state)
             _KERNEL.append(numba.njit(cache=True)(_fk_kernel_py))
     return _KERNEL[0]
