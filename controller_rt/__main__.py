@@ -189,6 +189,7 @@ def main(argv: list[str] | None = None) -> int:
             "controller",
             cfg.telemetry_mode,
             cfg.telemetry_router,
+            cfg.telemetry_batch,
         )
         if cfg.telemetry_endpoint and not sink.wait_matched(30.0):  # type: ignore[attr-defined]
             log.warning("no recorder matched %s within 30 s", cfg.telemetry_endpoint)

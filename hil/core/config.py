@@ -99,6 +99,7 @@ class RunConfig:
     telemetry_endpoint: str = ""  # the recorder's Zenoh endpoint (hil run picks one)
     telemetry_mode: str = "peer"  # how the publishers join Zenoh: peer or client
     telemetry_router: str = ""  # a Zenoh router the publishers connect to instead
+    telemetry_batch: int = 100  # samples per Zenoh message per topic (docs/design.md §10)
     has_brake: bool = True
     brake_delay: float = 0.0
     run_id: str = field(default_factory=lambda: uuid.uuid4().hex[:8])
@@ -228,6 +229,8 @@ def validate(cfg: RunConfig) -> RunConfig:
         raise ConfigError("plant_backend", cfg.plant_backend, "compiled or python")
     if cfg.telemetry_mode not in TELEMETRY_MODES:
         raise ConfigError("telemetry_mode", cfg.telemetry_mode, " or ".join(TELEMETRY_MODES))
+    if not 1 <= cfg.telemetry_batch <= 1000:
+        raise ConfigError("telemetry_batch", cfg.telemetry_batch, "1..1000 samples")
     for name in ("telemetry_endpoint", "telemetry_router"):
         v = getattr(cfg, name)
         if v and not _ENDPOINT.match(v):

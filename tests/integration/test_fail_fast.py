@@ -27,6 +27,7 @@ CASES = [
     (["run", "--set", "nope=1"], "nope = '1'"),
     (["run", "--set", "duration=abc"], "duration = 'abc'"),
     (["run", "--set", "rate_hz=3"], "rate_hz = 3.0"),
+    (["run", "--set", "telemetry_batch=0"], "telemetry_batch = 0"),
     (["run", "--set", "faults=/nonexistent/faults.toml"], "faults = '/nonexistent/faults.toml'"),
     (["study", "--controller", "afbsmc,bogus"], "--controller = 'bogus'"),
     (["study", "--robot", "demo2"], "--robot = 'demo2'"),

@@ -30,15 +30,26 @@ from protocols.telemetry.schemas import (
 
 
 def make_sink(
-    run_id: str, endpoint: str, publisher: str, mode: str = "peer", router: str = ""
+    run_id: str,
+    endpoint: str,
+    publisher: str,
+    mode: str = "peer",
+    router: str = "",
+    batch_size: int = 100,
 ) -> TelemetrySink:
     """A Zenoh sink connecting to the recorder at ``endpoint`` (or through ``router``,
-    see :func:`hil.core.telemetry.zenoh_config.publisher_options`); a null sink when empty."""
+    see :func:`hil.core.telemetry.zenoh_config.publisher_options`), ``batch_size``
+    samples per message; a null sink when ``endpoint`` is empty."""
     if not endpoint:
         return NullSink()
     from hil.core.telemetry.zenoh_sink import ZenohSink
 
-    return ZenohSink(run_id, publisher_options(endpoint, mode, router), publisher=publisher)
+    return ZenohSink(
+        run_id,
+        publisher_options(endpoint, mode, router),
+        publisher=publisher,
+        batch_size=batch_size,
+    )
 
 
 class _Events:

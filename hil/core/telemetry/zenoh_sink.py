@@ -59,10 +59,10 @@ class ZenohSink(TelemetrySink):
         options: how to join Zenoh; default peer mode connecting to the recorder's
             default loopback endpoint, multicast scouting off.
         publisher: this process's name; each publisher has its own sequence space.
-        batch_size: samples per Zenoh message per topic. 100 (fewer puts, less recorder
-            work per sample) lost the tail of runs in the suite on a machine at load
-            ~45 (the last batches did not arrive, the end-of-stream did): kept at 10
-            until that is understood.
+        batch_size: samples per Zenoh message per topic. Runs take it from the config's
+            ``telemetry_batch`` (100: fewer puts, half the recorder's and forwarders' CPU,
+            docs/design.md §10). 100 once lost the tail of runs; that was Zenoh's
+            shared-memory transport, which every session now turns off.
         offload: do the batching and puts in a forwarder process (see module doc).
         max_delay_s: a partial batch leaves after this long.
         congestion: Zenoh congestion policy of the data puts, ``drop`` or ``block``.
