@@ -591,8 +591,31 @@ class Master:
 
     # -- cyclic exchange -------------------------------------------------------------
     def sync(self) -> None:
-        """SYNC_k on every bus (with the 1..240 counter)."""
+        """SYNC_k on every bus (with the 1..240 counter).
+
+        A synchronous TPDO answers the SYNC that came before it, so whatever is queued
+        before SYNC_k leaves cannot answer SYNC_k: it is taken into the core first (a
+        late TPDO still updates the feedback, an EMCY is still seen) and only what
+        arrives after SYNC_k counts towards :meth:`collect`. Without that, one TPDO set
+        that arrived late (after its cycle's collect had given up) was taken as the next
+        cycle's answer, and every cycle after it ran on the previous SYNC's feedback:
+        one period of extra loop delay for the rest of the run (docs/design.md §5.1)."""
+        self._take_queued()
         self.send_frames(self.core.sync_frames())
+
+    def _take_queued(self) -> None:
+        """Feed every frame already received (held or still in the ports) to the core."""
+        rx = self._rx
+        now = 0.0
+        for b, p in enumerate(self.ports):
+            frames = p.drain()
+            if frames:
+                now = now or time.time()
+                rx.extend((b, can_id, data, now) for can_id, data in frames)
+        receive = self.core.receive
+        while rx:
+            b, can_id, data, stamp = rx.popleft()
+            receive(b, can_id, data, stamp)
 
     def collect(self, deadline: float | None = None) -> bool:
         """Receive TPDO_k of every drive; False if ``deadline`` (monotonic) passed first."""
