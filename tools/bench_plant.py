@@ -4,7 +4,8 @@
 1. The hexapod plant's step (one 500 µs servo period, its substeps, the noise draw),
    Python reference against the compiled kernel, in the same run on the same torques:
    p50 / p99 per step; the compiled plant also with the leg swing terms and the
-   drive-side stage (docs/design.md §2.1, §2.4) switched off, to show what they cost.
+   drive-side stage (docs/design.md §2.1, §2.4) switched off, to show what they cost;
+   then the compiled plant stepped alone (warm caches) for the same number of periods.
 2. The drives' per-SYNC work (docs/design.md §1.4): a :class:`DriveGroup` of a preset's
    drives on the preset's buses with the plant stubbed (constant samples, a step that only
    advances time), fed pre-encoded frames as the master would send them: one RPDO per
@@ -86,6 +87,15 @@ def bench_plant(steps: int) -> None:
             plant.step(tq, 5e-4)
             times[name].append(time.perf_counter() - t)
     gap = float(np.abs(ref.truth().q - fast.truth().q).max())
+    # the compiled plant stepped alone, period after period: its caches stay warm, as
+    # they partly do in the emulator between two steps (drive work and the bus in between)
+    alone = []
+    for k in range(steps):
+        tq = G + 0.1 * p.rated_torque * np.sin(2 * np.pi * freq * k * 5e-4)
+        t = time.perf_counter()
+        fast.step(tq, 5e-4)
+        alone.append(time.perf_counter() - t)
+    times["compiled, stepped alone"] = alone
     print(f"hexapod plant step (mistral, {ref.substeps} substeps, {steps} periods):")
     for name, x in times.items():
         print(f"  {name:27s} {pct(x)}")

@@ -95,6 +95,7 @@ from hil.core.robots.hexapod.spatial import (
 )
 
 logger = logging.getLogger(__name__)
+_Z_BLOCK = 256  # periods of noise draws taken from the seeded stream at once (compiled)
 
 BACKENDS = ("python", "compiled")
 
@@ -178,7 +179,11 @@ class HexapodPlant(Plant):
             noisy = self.effects.noise_q > 0.0 or self.effects.noise_qdot > 0.0
             self._q_meas = st[k.S_QM : k.S_QM + 6] if noisy else self._q_true
             self._qd_meas = st[k.S_QDM : k.S_QDM + 6] if noisy else self._qd_true
-            self._kz = st[k.S_Z : k.S_Z + 12]
+            # the noise draws, 12 per period, taken from the seeded stream in blocks (the
+            # same numbers in the same order as 12 at a time; reset() empties the block)
+            self._zb = np.zeros((_Z_BLOCK, 12))
+            self._zi = _Z_BLOCK
+            self._kbrk_set = True
         self.model = HexapodModel(params)  # geometry + nominal helpers (not in the hot path)
         self.k_alpha = np.full(6, params.k_alpha)
         # the drive-side stage, shared by both backends (docs/design.md §2.4)
@@ -269,6 +274,7 @@ class HexapodPlant(Plant):
         u_fs = rng.uniform(-1.0, 1.0, 6)
         phases = rng.uniform(0.0, 2.0 * math.pi, 6)
         self._rng = np.random.default_rng(rng.integers(0, 2**63))
+        self._zi = _Z_BLOCK  # compiled backend: the draws block is of the old stream
         self.fv = p.viscous_friction * (1.0 + e.friction_error * u_fv)
         self.fc = p.dry_friction * (1.0 + e.friction_error * u_fs)
         self.fst = self.fc * (e.stiction_ratio if e.stribeck else 1.0)
@@ -409,6 +415,8 @@ class HexapodPlant(Plant):
         c[k.C_JC] = e.joint_friction
         c[k.C_JV] = e.joint_viscous_friction
         c[k.C_IJR] = 1.0 / e.joint_regularisation_velocity
+        c[k.C_NQ] = e.noise_q
+        c[k.C_NQD] = e.noise_qdot
         flags = k.F_STRIBECK if e.stribeck else 0
         if e.leg_inertia > 0.0 or e.joint_friction > 0.0 or e.joint_viscous_friction > 0.0:
             flags |= k.F_JOINTS
@@ -416,6 +424,8 @@ class HexapodPlant(Plant):
             flags |= k.F_REUSE
         if e.reuse_kinematics:
             flags |= k.F_FREEZE
+        if e.noise_q > 0.0 or e.noise_qdot > 0.0:
+            flags |= k.F_NOISE
         self._kflags = flags
 
     def warm_up(self) -> float:
@@ -428,8 +438,8 @@ class HexapodPlant(Plant):
         st = self._kst.copy()
         scratch = [a.copy() for a in self.drive_side.arrays]
         info = k.step_period(
-            st, self._kc, np.zeros(k.W_SIZE), np.zeros(6), np.zeros(6), 5e-4, self.substeps, 0,
-            *scratch,
+            st, self._kc, np.zeros(k.W_SIZE), np.zeros(6), np.zeros(6), 5e-4, self.substeps,
+            k.F_NOISE, *scratch, np.zeros((1, 12)), 0,
         )  # fmt: skip
         k.joints(st, self._kc)
         elapsed = time.perf_counter() - t0
@@ -450,18 +460,27 @@ class HexapodPlant(Plant):
         return self.drive_side.torque(tq, self._q_true, self._qd_true, dt)
 
     def _step_compiled(self, torques: np.ndarray, dt: float, brake: np.ndarray | None) -> None:
-        """:meth:`step` through the kernel; the state lives in ``self._kst``."""
+        """:meth:`step` through the kernel; the state lives in ``self._kst``. One kernel
+        call does the period and the measurement noise; the brake slots are cleared only
+        when a brake was requested before."""
         k = self._kernel
         tq = self._ktorques
         tq[:] = torques
         if brake is None:
-            self._kbrk.fill(0.0)
+            if self._kbrk_set:
+                self._kbrk.fill(0.0)
+                self._kbrk_set = False
         else:
             self._kbrk[:] = brake
+            self._kbrk_set = True
         flags = self._kflags | self._kstage | (k.F_TRACK if self.track_energy else 0)
+        zi = self._zi
+        if zi == _Z_BLOCK and self._knoisy:
+            self._rng.standard_normal(out=self._zb)
+            zi = self._zi = 0
         info = k.step_period(
             self._kst, self._kc, self._kwk, tq, self.external_force, dt, self.substeps, flags,
-            *self._kds,
+            *self._kds, self._zb, zi,
         )  # fmt: skip
         if info == -1:
             raise ValueError(f"torques {list(torques)} / external_force: must be finite")
@@ -471,7 +490,10 @@ class HexapodPlant(Plant):
         if info != 0:
             raise FloatingPointError(f"hexapod plant: step matrix not positive (info={info})")
         self._t += dt
-        self._update_measurement()
+        if self._knoisy:
+            self._zi = zi + 1
+        if self.drive_side.measure_side:
+            self._q_seen = self.drive_side.measured(self._q_meas)
 
     # -- dynamics ------------------------------------------------------------------------
     def step(self, torques: np.ndarray, dt: float, brake: np.ndarray | None = None) -> None:
@@ -711,8 +733,11 @@ class HexapodPlant(Plant):
         e = self.effects
         if self._kernel is not None:  # the kernel has written (q, q̇) into its state
             if self._knoisy:
-                self._rng.standard_normal(out=self._kz)
-                self._kernel.add_noise(self._kst, e.noise_q, e.noise_qdot)
+                if self._zi == _Z_BLOCK:
+                    self._rng.standard_normal(out=self._zb)
+                    self._zi = 0
+                self._kernel.add_noise(self._kst, self._kc, self._zb, self._zi)
+                self._zi += 1
             if self.drive_side.measure_side:
                 self._q_seen = self.drive_side.measured(self._q_meas)
             return

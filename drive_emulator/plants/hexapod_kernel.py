@@ -149,7 +149,9 @@ C_LI = 74  # leg swing inertia about the base joint (kg·m²)
 C_JC = 75  # passive-joint Coulomb friction (N·m)
 C_JV = 76  # passive-joint viscous friction (N·m·s/rad)
 C_IJR = 77  # 1 / joint friction regularisation velocity (s/rad)
-C_SIZE = 78
+C_NQ = 78  # measurement noise σ on q (m)
+C_NQD = 79  # measurement noise σ on q̇ (m/s)
+C_SIZE = 80
 
 # -- state array (float64) -------------------------------------------------------------------
 S_P = 0  # 3: platform origin
@@ -163,8 +165,7 @@ S_Q = 38  # 6: true leg lengths q = IK(X) after the step
 S_QD = 44  # 6: true leg rates
 S_QM = 50  # 6: measured leg lengths (q plus noise)
 S_QDM = 56  # 6: measured leg rates
-S_Z = 62  # 12: this period's standard normal draws (the plant's seeded stream)
-S_SIZE = 74
+S_SIZE = 62
 
 # -- flags -------------------------------------------------------------------------------------
 F_STRIBECK = 1
@@ -173,6 +174,7 @@ F_FREEZE = 4  # reuse_kinematics
 F_TRACK = 8  # energy counters
 F_JOINTS = 16  # leg swing inertia or passive-joint friction
 F_STAGE = 32  # the drive-side stage's torque side shapes the torques first
+F_NOISE = 64  # measured (q, q̇) = true + σ·z, z from the draws block
 
 # -- scratch (float64) --------------------------------------------------------------------------
 W_SIZE = 36 + 42 + 36 + 9 + 3 + 6 + 6 + 6 + 36 + 18 + 30 + 6 + 6 + 6 + 36 + 24 + 6 + 6
@@ -295,11 +297,14 @@ def joints(st: np.ndarray, c: np.ndarray) -> None:  # pragma: no cover - compile
 
 
 @numba.njit(cache=True)
-def add_noise(st: np.ndarray, noise_q: float, noise_qdot: float) -> None:  # pragma: no cover
-    """Measured (q, q̇) = true + σ·z with the draws in ``st[S_Z:]``, as the Python plant."""
+def add_noise(st: np.ndarray, c: np.ndarray, zb: np.ndarray, zi: int) -> None:  # pragma: no cover
+    """Measured (q, q̇) = true + σ·z with the draws ``zb[zi]`` (12 standard normals of the
+    plant's seeded stream, q's then q̇'s), as the Python plant."""
+    nq = c[C_NQ]
+    nqd = c[C_NQD]
     for i in range(6):
-        st[S_QM + i] = st[S_Q + i] + noise_q * st[S_Z + i]
-        st[S_QDM + i] = st[S_QD + i] + noise_qdot * st[S_Z + 6 + i]
+        st[S_QM + i] = st[S_Q + i] + nq * zb[zi, i]
+        st[S_QDM + i] = st[S_QD + i] + nqd * zb[zi, 6 + i]
 
 
 @numba.njit(cache=True)
@@ -491,6 +496,8 @@ def step_period(  # pragma: no cover - compiled
     ds_hist: np.ndarray,
     ds_p: np.ndarray,
     applied: np.ndarray,
+    zb: np.ndarray,
+    zrow: int,
 ) -> int:
     """One servo period of ``n`` substeps under ``torques`` (N·m) held constant.
 
@@ -498,9 +505,10 @@ def step_period(  # pragma: no cover - compiled
     period), ``c`` the constants (``C_*``), ``wk`` scratch of ``W_SIZE`` floats, ``ext``
     the external leg forces (N). With ``F_STAGE`` the torques first pass the drive-side
     stage (:func:`torque_stage` on ``ds_*``, the mean torque into ``applied``) at the
-    period's start joints. Returns 0; −1 if a leg force is not finite (nothing changed);
-    or the ``dposv``-style ``info`` of a step matrix that is not positive (the state is
-    then partly advanced, as the Python plant's would be).
+    period's start joints. With ``F_NOISE`` the measured joints get the draws ``zb[zrow]``
+    (:func:`add_noise`) in the same call. Returns 0; −1 if a leg force is not finite
+    (nothing changed); or the ``dposv``-style ``info`` of a step matrix that is not
+    positive (the state is then partly advanced, as the Python plant's would be).
     """
     h = dt / n
     ikf = c[C_IKF]
@@ -679,4 +687,6 @@ def step_period(  # pragma: no cover - compiled
                     st[S_WORK + 1] += h * cjs[i] * w2
         _advance(st, h)
     joints(st, c)
+    if (flags & F_NOISE) != 0:
+        add_noise(st, c, zb, zrow)
     return 0

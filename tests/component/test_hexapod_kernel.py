@@ -123,6 +123,42 @@ def test_compiled_rejects_non_finite_torque_and_keeps_its_state():
         HexapodPlant(load_hexapod_preset("mistral"), backend="numba")
 
 
+def test_compiled_noise_draws_follow_the_reference_stream():
+    """The compiled plant takes its noise draws from the seeded stream in blocks of 256
+    periods: the measured joints (q and q̇) still equal the reference's through block
+    refills, a refused step (no draw taken), a set_state mid-block (one draw) and a
+    reset (a new stream)."""
+    p = load_hexapod_preset("mistral")
+    assert p.plant.noise_q > 0 and p.plant.noise_qdot > 0
+    ref, fast = _pair("mistral", 11, torque_ripple=0.0, cogging_torque=0.0)
+    model = HexapodModel(p)
+    G = model.joint_dynamics(model.home_pose(), np.zeros(6))[2]
+
+    def measured_gap() -> float:
+        a, b = ref.measure(), fast.measure()
+        return max(float(np.abs(a.q - b.q).max()), float(np.abs(a.qdot - b.qdot).max()))
+
+    worst = 0.0
+    noise = 0.0
+    for k in range(700):
+        if k == 300:
+            for plant in (ref, fast):
+                with pytest.raises(ValueError, match="must be finite"):
+                    plant.step(np.full(6, np.inf), T)
+        if k == 400:
+            for plant in (ref, fast):
+                plant.set_state(model.home_pose(), np.zeros(6))
+        if k == 500:
+            for plant in (ref, fast):
+                plant.reset(12)
+        ref.step(G, T)
+        fast.step(G, T)
+        worst = max(worst, measured_gap())
+        noise = max(noise, float(np.abs(fast.measure().qdot - fast.truth().qdot).max()))
+    assert noise > 0.1 * p.plant.noise_qdot  # the noise is there
+    assert worst < TOL, worst
+
+
 ALL_ON = dict(
     leg_inertia=5.0,
     joint_friction=3.0,
