@@ -75,3 +75,58 @@ def test_batched_file_reads_back_every_message_in_order(chunk_size):
     assert [m.log_time for _s, _c, m in by_index] == sorted(
         t for cid, times, _s, _d in _batches() if cid == 2 for t in times
     )
+
+
+def _many_chunks(cls: type[Writer], chunks: int, channels: int) -> tuple[bytes, int]:
+    """A file of ``chunks`` chunks, one message per channel in each, into a sink that keeps
+    nothing; returns the summary's bytes and what the writer's memory grew by while writing
+    the chunks (tracemalloc)."""
+    import tracemalloc
+
+    class Sink(io.RawIOBase):
+        """Counts what is written, keeps only what comes after ``keep``."""
+
+        def __init__(self) -> None:
+            self.n = 0
+            self.keep = False
+            self.kept = bytearray()
+
+        def writable(self) -> bool:
+            return True
+
+        def write(self, b) -> int:  # type: ignore[no-untyped-def,override]
+            self.n += len(b)
+            if self.keep:
+                self.kept += b
+            return len(b)
+
+        def tell(self) -> int:
+            return self.n
+
+    f = Sink()
+    w = cls(f, chunk_size=1 << 30, compression=CompressionType.NONE)
+    w.start(profile="protobuf", library="test")
+    sid = w.register_schema("s", "protobuf", b"x")
+    for c in range(channels):
+        w.register_channel(f"/t{c}", "protobuf", sid)
+    tracemalloc.start()
+    base = tracemalloc.get_traced_memory()[0]
+    for k in range(chunks):
+        for c in range(channels):
+            w.add_message(c + 1, log_time=k * 1000 + c, data=b"abc", publish_time=k * 1000 + c)
+        w.flush()  # ends the chunk, as the recorder's periodic flush does
+    grown = tracemalloc.get_traced_memory()[0] - base
+    tracemalloc.stop()
+    f.keep = True
+    w.finish()
+    return bytes(f.kept), grown
+
+
+def test_packed_chunk_indexes_write_the_same_summary_in_a_fifth_of_the_memory():
+    """The summary (chunk indexes included) is byte for byte the stock writer's, and what
+    the writer keeps per chunk for it is at most a fifth (9 channels, as a hexapod run)."""
+    packed, grown_packed = _many_chunks(BatchWriter, 2000, 9)
+    plain, grown_plain = _many_chunks(Writer, 2000, 9)
+    assert packed == plain and len(packed) > 2000 * 100  # the chunk indexes are in it
+    assert grown_plain / 2000 > 700  # bytes per chunk kept by the stock writer
+    assert grown_packed < grown_plain / 5, (grown_packed, grown_plain)
