@@ -47,6 +47,13 @@ heartbeat lost" on both buses: NMT start then came before the controller's 9 s s
 moved after it. The same soak again with that change (load 0.6 before, 2.5 after): all
 1,200,001 cycles, loop 750.7 s (RTF 0.80), 0 TPDOs missed, heartbeat losses 0, 10,800,082 of
 10,800,082 samples; emulator and controller +0.00 %, recorder +6.95 % (45.9 to 49.1 MiB).
+Since then the recorder keeps each chunk index as its record's bytes, about 170 B a chunk
+(hil/apps/recorder/mcap_batch.py). The soak after that change (2026-12-22, alone, load 0.4
+before, 1.9 after): all 1,200,001 cycles, loop 585.5 s (RTF 1.02, with telemetry batched by
+100), 0 TPDOs missed, 0 RPDOs missed, 0 SYNC and heartbeat losses, 10,800,082 of 10,800,082
+samples (0 lost, dropped, gaps) in 2,142 chunks; RSS growth after 60 s: emulator and
+controller +0.00 %, forwarders +0.07 / +0.11 %, recorder +1.75 % (45.5 MiB at 60 s, max
+46.3; mean of the minute after 60 s 45.22, of the loop's last minute 45.44 MiB): target met.
 
     python3 tools/bench_soak.py [--duration 600] [--settle 60] [--out runs]
 """
