@@ -103,6 +103,38 @@ def test_compiled_rates_pass_matches_twist_then_joint_dynamics(name):
     assert max(worst.values()) < 1e-12, worst
 
 
+def test_compiled_pinocchio_inputs_match_pinocchio_for_any_rotation():
+    """The rates pass's rnea inputs: the quaternion equals Pinocchio's own conversion of R
+    (both branches of Eigen's algorithm: rotations up to 180°, trace ≤ 0 among them),
+    the body twist Rᵀ[v; ω] and the correction acceleration [−Rᵀ(ω × v); 0]."""
+    import pinocchio as pin
+
+    from hil.core.robots.hexapod.spatial import rotation
+
+    kin._rates_kernel()  # compiles _pin_inputs
+    rng = np.random.default_rng(7)
+    qpin, nu, acc = np.zeros(7), np.zeros(6), np.zeros(6)
+    branches = {True: 0, False: 0}
+    worst = 0.0
+    for _ in range(2000):
+        X = np.concatenate((rng.uniform(-0.1, 0.1, 3), rng.uniform(-np.pi, np.pi, 3)))
+        tw = rng.uniform(-0.5, 0.5, 6)
+        R = np.ascontiguousarray(rotation(X[3], X[4], X[5]))
+        kin._pin_inputs(R, X, tw, qpin, nu, acc)
+        branches[bool(np.trace(R) > 0.0)] += 1
+        want_nu = np.concatenate((R.T @ tw[:3], R.T @ tw[3:]))
+        want_acc = np.concatenate((-(R.T @ np.cross(tw[3:], tw[:3])), np.zeros(3)))
+        worst = max(
+            worst,
+            float(np.abs(qpin[3:] - pin.Quaternion(R).coeffs()).max()),
+            float(np.abs(qpin[:3] - X[:3]).max()),
+            float(np.abs(nu - want_nu).max()),
+            float(np.abs(acc - want_acc).max()),
+        )
+    assert min(branches.values()) > 200, branches
+    assert worst < 1e-15, worst
+
+
 def test_rates_pass_falls_back_to_lapack_on_a_zero_pivot():
     """A pose whose J has a zero pivot in the kernel's LU gives None (the caller takes the
     LAPACK path, which names the singularity)."""

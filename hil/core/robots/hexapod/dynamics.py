@@ -20,6 +20,7 @@ from hil.core.robots.hexapod.kinematics import (
     HexapodKinematics,
     SingularPoseError,
     _joint_terms_kernel,
+    _joint_terms_pin_kernel,
 )
 from hil.core.robots.hexapod.params import Body, HexapodParams, composite_body
 from hil.core.robots.hexapod.spatial import _cross3, rigid_body_bias, rigid_body_inertia, rotation
@@ -86,6 +87,8 @@ class HexapodModel(HexapodKinematics):
         self._pin_data = model.createData()
         self._pin_q = np.zeros(7)
         self._zero3 = np.zeros(3)
+        self._pin_I1 = model.inertias[1]  # the platform joint's composite inertia (fixed)
+        self._jt_CpGp = (np.zeros(6), np.zeros(6))  # scratch of the compiled Pinocchio path
 
     def with_payloads(self, payloads: Sequence[Body]) -> HexapodModel:
         """A copy of this model carrying other payload bodies."""
@@ -136,7 +139,7 @@ class HexapodModel(HexapodKinematics):
         tx, ty, tz, nx, ny, nz = pin.rnea(model, data, qpin, nu_a[:6], nu_a[6:]).tolist()
         # M_p is the body's spatial inertia moved to world-aligned axes at P, which is
         # T M_ff Tᵀ for a single free-flyer (cheaper than crba + two 6x6 products).
-        Mp = pin.SE3(R, self._zero3).act(model.inertias[1]).matrix()
+        Mp = pin.SE3(R, self._zero3).act(self._pin_I1).matrix()
         # gravity's generalized force: the inertia times the upward acceleration g e_z
         Gp = self.g * Mp[:, 2]
         CG = np.array(
@@ -243,7 +246,10 @@ class HexapodModel(HexapodKinematics):
         What a law evaluated at the measured state needs each cycle (SMC). The rotation,
         the legs, J⁻¹ and ẋ come from one compiled pass (:meth:`rates_terms`), so J is
         built and factorised once instead of twice; the platform terms are Pinocchio's (or
-        the closed form) as in :meth:`joint_dynamics`, which this equals to rounding
+        the closed form) as in :meth:`joint_dynamics`. With Pinocchio the same pass writes
+        rnea's inputs (configuration, body twist, correction acceleration) and one more
+        kernel turns rnea's τ and M_p into the joint terms, with no numpy in between. This
+        equals :meth:`joint_dynamics` to rounding
         (tested to 1e-12). Without numba it is :meth:`twist_from_joint_rates` then
         :meth:`joint_dynamics`.
         """
@@ -253,8 +259,18 @@ class HexapodModel(HexapodKinematics):
             return (twist, *self.joint_dynamics(X, twist))
         R, Ji, tw, jd = got
         twist = tw.copy()
-        Mp, Cp, Gp = self._platform(X, twist, R)
         M, Cqd, G = np.empty((6, 6)), np.empty(6), np.empty(6)
+        if self.backend == "pinocchio":
+            # the rates pass has written rnea's inputs; T τ → C_pẋ, G_p in the kernel
+            qpin, nu, acc = self._rates_pin
+            tau = pin.rnea(self._pin_model, self._pin_data, qpin, nu, acc)
+            Mp = pin.SE3(R, self._zero3).act(self._pin_I1).matrix()
+            _joint_terms_pin_kernel()(
+                Ji, R, tau, Mp, jd, self.k_f, self.rotor, self.g, self._gravity_from_mass,
+                self._jt_K, *self._jt_CpGp, M, Cqd, G,
+            )  # fmt: skip
+            return twist, M, Cqd, G
+        Mp, Cp, Gp = self._platform(X, twist, R)
         _joint_terms_kernel()(
             Ji,
             np.ascontiguousarray(Mp, dtype=float),

@@ -240,6 +240,8 @@ class HexapodKinematics:
         # the compiled rates kernel's outputs and scratch (see _rates_kernel_py)
         self._rates_out = (np.zeros((3, 3)), np.zeros((6, 6)), np.zeros(6), np.zeros(6))
         self._rates_work = (np.zeros((6, 14)), np.zeros(6, dtype=np.int64))
+        # ... and Pinocchio's inputs at that pose and twist: qpin (7), ν (6), Ṫᵀẋ (6)
+        self._rates_pin = (np.zeros(7), np.zeros(6), np.zeros(6))
 
     # -- kinematics ----------------------------------------------------------------------
     def home_pose(self) -> np.ndarray:
@@ -329,7 +331,8 @@ class HexapodKinematics:
         """(R, J⁻¹, ẋ, J̇ẋ) at pose X for joint rates q̇ (J ẋ = q̇) in one compiled pass:
         one rotation, one pass over the legs, one LU for both J⁻¹ and ẋ. None without
         numba or when J's LU meets a zero pivot (the caller takes the LAPACK path, which
-        raises). The arrays are this instance's scratch, overwritten by the next call.
+        raises). The arrays are this instance's scratch, overwritten by the next call, as
+        is ``self._rates_pin`` (rnea's inputs at X and ẋ, see :func:`_rates_kernel_py`).
 
         Agrees with ``rotation``, ``twist_from_joint_rates`` and ``_kin``'s J̇ẋ to the
         last bits (the same operations, J⁻¹ by LU solves instead of LAPACK's dgetri)."""
@@ -339,12 +342,8 @@ class HexapodKinematics:
         R, Ji, tw, jd = self._rates_out
         qa = self._fk_q
         qa[:] = qdot
-        if (
-            kernel(
-                np.asarray(X, dtype=float), qa, self._A6, self._B6, *self._rates_work, R, Ji, tw, jd
-            )
-            != 0
-        ):
+        X = np.asarray(X, dtype=float)
+        if kernel(X, qa, self._A6, self._B6, *self._rates_work, R, Ji, tw, jd, *self._rates_pin):
             return None
         return R, Ji, tw, jd
 
@@ -719,11 +718,19 @@ def _rates_kernel_py(
     Ji: np.ndarray,
     twist: np.ndarray,
     jd: np.ndarray,
+    qpin: np.ndarray,
+    nu: np.ndarray,
+    acc: np.ndarray,
 ) -> int:
     """R (3,3), J⁻¹ (6,6), ẋ = J⁻¹q̇ and J̇ẋ (6,) at pose X, in place; 0, or 1 on a zero
     pivot. ``work`` (6, 14): the LU (cols 0-5), per leg b, S and 1/q (6-12), a column
     (13); ``piv`` (6,) int64. Operations in the order of :func:`rotation`,
-    :func:`leg_state` and ``HexapodKinematics._kin``. Nothing is allocated."""
+    :func:`leg_state` and ``HexapodKinematics._kin``. Nothing is allocated.
+
+    Also Pinocchio's inputs for the platform's rnea at (X, ẋ) (``HexapodModel._pin_terms``):
+    the free-flyer configuration ``qpin`` (7,) = [P; quaternion x, y, z, w of R, by
+    Eigen's conversion from a rotation matrix], the body-frame twist ``nu`` = Tᵀẋ and the
+    correction acceleration ``acc`` = [−Rᵀ(ω × v); 0]."""
     cf, sf = math.cos(X[3]), math.sin(X[3])
     ct, st = math.cos(X[4]), math.sin(X[4])
     cp, sp = math.cos(X[5]), math.sin(X[5])
@@ -768,7 +775,60 @@ def _rates_kernel_py(
             + sy * (wz * wbx - wx * wbz)
             + sz * (wx * wby - wy * wbx)
         )
+    _pin_inputs(R, X, twist, qpin, nu, acc)
     return 0
+
+
+def _pin_inputs(
+    R: np.ndarray,
+    X: np.ndarray,
+    twist: np.ndarray,
+    qpin: np.ndarray,
+    nu: np.ndarray,
+    acc: np.ndarray,
+) -> None:
+    """``_rates_kernel_py``'s Pinocchio inputs (its docstring), in the operation order of
+    Eigen's ``Quaternion(Matrix3)`` and of ``HexapodModel._pin_terms``."""
+    qpin[0], qpin[1], qpin[2] = X[0], X[1], X[2]
+    t = R[0, 0] + R[1, 1] + R[2, 2]
+    if t > 0.0:
+        t = math.sqrt(t + 1.0)
+        qpin[6] = 0.5 * t
+        t = 0.5 / t
+        qpin[3] = (R[2, 1] - R[1, 2]) * t
+        qpin[4] = (R[0, 2] - R[2, 0]) * t
+        qpin[5] = (R[1, 0] - R[0, 1]) * t
+    else:
+        i = 0
+        if R[1, 1] > R[0, 0]:
+            i = 1
+        if R[2, 2] > R[i, i]:
+            i = 2
+        j = (i + 1) % 3
+        k = (j + 1) % 3
+        t = math.sqrt(R[i, i] - R[j, j] - R[k, k] + 1.0)
+        qpin[3 + i] = 0.5 * t
+        t = 0.5 / t
+        qpin[6] = (R[k, j] - R[j, k]) * t
+        qpin[3 + j] = (R[j, i] + R[i, j]) * t
+        qpin[3 + k] = (R[k, i] + R[i, k]) * t
+    vx, vy, vz, wx, wy, wz = twist[0], twist[1], twist[2], twist[3], twist[4], twist[5]
+    cx, cy, cz = wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx  # ω × v
+    r00, r01, r02 = R[0, 0], R[0, 1], R[0, 2]
+    r10, r11, r12 = R[1, 0], R[1, 1], R[1, 2]
+    r20, r21, r22 = R[2, 0], R[2, 1], R[2, 2]
+    nu[0] = r00 * vx + r10 * vy + r20 * vz
+    nu[1] = r01 * vx + r11 * vy + r21 * vz
+    nu[2] = r02 * vx + r12 * vy + r22 * vz
+    nu[3] = r00 * wx + r10 * wy + r20 * wz
+    nu[4] = r01 * wx + r11 * wy + r21 * wz
+    nu[5] = r02 * wx + r12 * wy + r22 * wz
+    acc[0] = -(r00 * cx + r10 * cy + r20 * cz)
+    acc[1] = -(r01 * cx + r11 * cy + r21 * cz)
+    acc[2] = -(r02 * cx + r12 * cy + r22 * cz)
+    acc[3] = 0.0
+    acc[4] = 0.0
+    acc[5] = 0.0
 
 
 def _joint_terms_py(
@@ -820,9 +880,41 @@ def _joint_terms_py(
         G[i] = g * K[i, 2] if gravity_from_mass else k_f * s3
 
 
+def _joint_terms_pin_py(
+    Ji: np.ndarray,
+    R: np.ndarray,
+    tau: np.ndarray,
+    Mp: np.ndarray,
+    jd: np.ndarray,
+    k_f: float,
+    rotor: float,
+    g: float,
+    gravity_from_mass: bool,
+    K: np.ndarray,
+    Cp: np.ndarray,
+    Gp: np.ndarray,
+    M: np.ndarray,
+    Cqd: np.ndarray,
+    G: np.ndarray,
+) -> None:
+    """:func:`_joint_terms_py` from Pinocchio's outputs as ``HexapodModel._pin_terms``
+    turns them into platform terms: C_pẋ + G_p = T τ (T = blkdiag(R, R)), G_p = g M_p[:, 2],
+    C_p = (C_pẋ + G_p) − G_p, the same operations in the same order. ``K``, ``Cp``, ``Gp``
+    are scratch."""
+    tx, ty, tz, nx, ny, nz = tau[0], tau[1], tau[2], tau[3], tau[4], tau[5]
+    for i in range(3):
+        Cp[i] = R[i, 0] * tx + R[i, 1] * ty + R[i, 2] * tz
+        Cp[3 + i] = R[i, 0] * nx + R[i, 1] * ny + R[i, 2] * nz
+    for i in range(6):
+        Gp[i] = g * Mp[i, 2]
+        Cp[i] = Cp[i] - Gp[i]
+    _joint_terms(Ji, Mp, Cp, Gp, jd, k_f, rotor, g, gravity_from_mass, K, M, Cqd, G)
+
+
 _lu_factor = _lu_factor_py
 _lu_solve = _lu_solve_py
 _leg_state = leg_state  # rebound to its compiled form with the kernels
+_joint_terms = _joint_terms_py  # likewise
 _KERNEL: list[Any] = []  # [the compiled kernel, or None without numba], once looked up
 _RATES: list[Any] = []  # [the compiled rates kernel, or None], once looked up
 
@@ -835,8 +927,12 @@ def _rates_kernel() -> Any:
         else:
             import numba
 
+            global _pin_inputs, _joint_terms
+            _pin_inputs = numba.njit(cache=True)(_pin_inputs)
+            _joint_terms = numba.njit(cache=True)(_joint_terms_py)
             _RATES.append(numba.njit(cache=True)(_rates_kernel_py))
-            _RATES.append(numba.njit(cache=True)(_joint_terms_py))
+            _RATES.append(_joint_terms)
+            _RATES.append(numba.njit(cache=True)(_joint_terms_pin_py))
     return _RATES[0]
 
 
@@ -844,6 +940,12 @@ def _joint_terms_kernel() -> Any:
     """The compiled :func:`_joint_terms_py`, or None without numba."""
     _rates_kernel()
     return _RATES[1] if _RATES[0] is not None else None
+
+
+def _joint_terms_pin_kernel() -> Any:
+    """The compiled :func:`_joint_terms_pin_py`, or None without numba."""
+    _rates_kernel()
+    return _RATES[2] if _RATES[0] is not None else None
 
 
 def _fk_kernel() -> Any:
