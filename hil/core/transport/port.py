@@ -45,9 +45,13 @@ log = logging.getLogger(__name__)
 
 Frame = tuple[int, bytes]
 _monotonic = time.monotonic
-# a busy-poll gives the CPU to any other runnable task between two polls: on a core of
-# its own it costs one syscall per poll, on a shared one it does not starve the peer
-_yield = getattr(os, "sched_yield", lambda: None)
+# A busy-poll keeps its CPU: it does not sched_yield between polls. A yield offers the CPU
+# to the telemetry helpers (nice +5) at every poll, and while one runs the reply waits; in
+# 12 alternating pairs of recorded 8-10 s MISTRAL lockstep runs (load 1.3-2.1) polling
+# without the yield was faster in 11, real-time factor median 1.23 against 1.10
+# (docs/design.md §5.2). Busy-polling is on only while the load leaves a CPU free
+# (SpinGate), and the spin is bounded by its budget, so a peer on the same CPU waits
+# at most that long.
 
 
 class FramePort(Protocol):
@@ -132,7 +136,6 @@ def _spin_then_block(port: FramePort, timeout_s: float, spin_s: float) -> list[F
             out = drain()
             if out:
                 return out
-            _yield()
     fd = port.fileno()
     while True:
         left = start + timeout_s - _monotonic()
@@ -383,7 +386,6 @@ def wait_any(
             out = [(i, f) for i, p in enumerate(ports) if (f := p.drain())]
             if out:
                 return out
-            _yield()
     fds = [p.fileno() for p in ports]
     if all(fd >= 0 for fd in fds):
         while True:
