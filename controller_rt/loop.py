@@ -150,6 +150,15 @@ class CycleStep:
         self._e = np.zeros(len(core.nodes))  # q_d − q for the supervisor, in place
         self._neg_limit = np.zeros(len(core.nodes))
         self.first_sync = 0  # SYNCs before cycle 0 (the enable phase): telemetry time
+        # lockstep holds RPDO_k until SYNC_{k+1} leaves with it (LockstepPacer), so what
+        # the step did after the send used to delay both; there the telemetry of cycle k
+        # waits in ``_pending`` for :meth:`publish_pending`, which the loop calls once
+        # the burst is out, while the drives work on SYNC_{k+1}. The feedback is copied:
+        # SYNC_{k+1}'s send takes in late TPDOs first (Master.sync).
+        self.defer_publish = False
+        self._pending: tuple[int, CycleTimes, np.ndarray, int, int] | None = None
+        self._fb_q = np.zeros(len(core.nodes))
+        self._fb_qdot = np.zeros(len(core.nodes))
 
     def injected_ns(self, k: int) -> int:
         """The compute overrun injected into cycle ``k`` (ns; 0 outside the fault)."""
@@ -239,18 +248,40 @@ class CycleStep:
         mon = self.monitor
         self.pacer.record(mon, k, times, compute, end, injected)
         if telemetry is not None:
-            self._publish(k, times, torque, compute, end)
+            if self.defer_publish and mon.trip is None:
+                fb = core.fb
+                np.copyto(self._fb_q, fb.q)
+                np.copyto(self._fb_qdot, fb.qdot)
+                self._pending = (k, times, torque, compute, end)
+            else:
+                self._publish(k, times, torque, compute, end)
         if mon.trip is not None:
             msg = f"deadline policy: {mon.trip}"
             return Trip(k, k * self.period, TripKind.DEADLINE, None, None, 0.0, 0.0, msg)
         return None
 
+    def publish_pending(self) -> None:
+        """Publish the telemetry the last cycle deferred (``defer_publish``), if any."""
+        p = self._pending
+        if p is not None:
+            self._pending = None
+            self._publish(*p, self._fb_q, self._fb_qdot)
+
     def _publish(
-        self, k: int, times: CycleTimes, torque: np.ndarray, compute: int, end: int
+        self,
+        k: int,
+        times: CycleTimes,
+        torque: np.ndarray,
+        compute: int,
+        end: int,
+        q: np.ndarray | None = None,
+        qdot: np.ndarray | None = None,
     ) -> None:
         tel = self.telemetry
         assert tel is not None
         ref, fb = self.ref, self.core.fb
+        if q is None or qdot is None:
+            q, qdot = fb.q, fb.qdot
         t_ns = (self.first_sync + k) * self.period_ns  # SYNC count time, as the drives stamp
         diag = self.controller.diagnostics()
         gains = np.concatenate([np.ravel(v) for v in diag.values()]) if diag else None
@@ -259,8 +290,8 @@ class CycleStep:
             k,
             t_ns,
             ref.q[k],
-            fb.q,
-            fb.qdot,
+            q,
+            qdot,
             ref.qdot[k],
             torque,
             gains,
@@ -353,6 +384,7 @@ class CyclicLoop:
             overrun,
             telemetry,
         )
+        self.step.defer_publish = not realtime  # see CycleStep.__init__
 
     @property
     def stale_cycles(self) -> int:
@@ -484,22 +516,26 @@ class CyclicLoop:
         """
         pacer, step, n = self.pacer, self.step, len(self.ref)
         times = pacer.first_cycle()
+        idle = step.publish_pending if step.defer_publish else None
         k = 0
-        while k < n:
-            if k > 0:
-                opened = pacer.open_cycle(k, self.m)
-                if isinstance(opened, Trip):
-                    self.log.cycles = k  # cycle k never ran
-                    return k, opened
-                times = opened
-                self.log.wait_ns[k] = times.wait_ns
-            trip = step(k, times)
-            if k == 0:
-                self._start_tracking(enable_cycles)
-            if trip is not None:
-                return k, trip
-            k = pacer.next_cycle(k, self.monitor)
-        return k, None
+        try:
+            while k < n:
+                if k > 0:
+                    opened = pacer.open_cycle(k, self.m, idle)
+                    if isinstance(opened, Trip):
+                        self.log.cycles = k  # cycle k never ran
+                        return k, opened
+                    times = opened
+                    self.log.wait_ns[k] = times.wait_ns
+                trip = step(k, times)
+                if k == 0:
+                    self._start_tracking(enable_cycles)
+                if trip is not None:
+                    return k, trip
+                k = pacer.next_cycle(k, self.monitor)
+            return k, None
+        finally:
+            step.publish_pending()  # the last cycle's, deferred in lockstep
 
     def _report_trip(self, sync_count: int, trip: Trip) -> None:
         log.error("fault-stop: %s", trip.message)

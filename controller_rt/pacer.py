@@ -26,6 +26,7 @@ mode it runs in.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -78,9 +79,13 @@ class Pacer(Protocol):
         SYNC of its own: its times are that enable SYNC's."""
         ...
 
-    def open_cycle(self, k: int, m: Master) -> CycleTimes | Trip:
+    def open_cycle(
+        self, k: int, m: Master, idle: Callable[[], None] | None = None
+    ) -> CycleTimes | Trip:
         """Wait for cycle k's slot, send SYNC_k, collect TPDO_k through ``m`` (k ≥ 1); a
-        Trip if the drives did not answer as the mode requires."""
+        Trip if the drives did not answer as the mode requires. ``idle`` is called once
+        SYNC_k is out, before the wait for TPDO_k (lockstep: the previous cycle's
+        deferred telemetry)."""
         ...
 
     def spend(self, extra_ns: int) -> None:
@@ -129,10 +134,14 @@ class LockstepPacer:
         a = clock()
         return CycleTimes(a, a, a)
 
-    def open_cycle(self, k: int, m: Master) -> CycleTimes | Trip:
+    def open_cycle(
+        self, k: int, m: Master, idle: Callable[[], None] | None = None
+    ) -> CycleTimes | Trip:
         a = clock()
         m.sync()
         m.flush()  # RPDO_{k-1} and SYNC_k: one datagram per bus (the burst opened below)
+        if idle is not None:  # while the drives answer SYNC_k
+            idle()
         if not m.collect():
             nodes, rt = m.missing_nodes(), m.reply_timeout
             return _no_reply(
@@ -207,11 +216,15 @@ class RealtimePacer:
     def first_cycle(self) -> CycleTimes:
         return self._enable_times
 
-    def open_cycle(self, k: int, m: Master) -> CycleTimes | Trip:
+    def open_cycle(
+        self, k: int, m: Master, idle: Callable[[], None] | None = None
+    ) -> CycleTimes | Trip:
         deadline = self.deadline
         wake = self.clock.wait_until(deadline)
         a = clock()
         m.sync()
+        if idle is not None:
+            idle()
         if m.collect(deadline=(deadline + self.period_ns - self.reserve_ns) / 1e9):
             self._stale_run = 0
             m.heartbeat()

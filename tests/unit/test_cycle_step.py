@@ -228,3 +228,32 @@ def test_the_warm_up_runs_the_cycle_and_leaves_no_trace():
     assert step(0, CycleTimes(1000, 1000, 1000)) is None
     assert rpdos(sent) == [(0, co.rpdo_id(1, 1), (0x0F, 0)), (0, co.rpdo_id(1, 2), (0x0F, 500))]
     assert core.cycle == 1 and lg.cycles == 1
+
+
+def test_lockstep_defers_the_telemetry_until_the_next_sync_is_out_with_its_own_feedback():
+    """In lockstep RPDO_k waits for SYNC_{k+1}: the step keeps cycle k's telemetry until
+    the loop calls ``publish_pending`` (after that burst), with cycle k's feedback even
+    when SYNC_{k+1}'s send has taken in a late TPDO since."""
+    ref = reference([[0.5, 1.25], [0.5, 1.25]])
+    core, step, sent, _, _, sink = rig(ref)
+    step.defer_publish = True
+    feedback(core, [0.5, 1.0], [SW_ENABLED] * 2)
+    assert step(0, CycleTimes(1000, 1000, 1000)) is None
+    assert len(sent) == 2 and sink.messages("controller") == []  # the command, no sample yet
+    feedback(core, [0.25, 0.75], [SW_ENABLED] * 2)  # what a late set would have changed
+    step.publish_pending()
+    (c,) = sink.messages("controller")
+    assert list(c.e) == [0.0, 0.25] and list(c.torque) == [0.0, 1.0]  # cycle 0's
+    assert [r.t_ns for r in sink.samples["timing"]] == [3 * T]
+    step.publish_pending()  # once only
+    assert len(sink.messages("controller")) == 1
+
+
+def test_a_deadline_trip_publishes_its_cycle_at_once_even_in_lockstep():
+    ref = reference([[0.0, 0.0]] * 3)
+    core, step, _, _, _, sink = rig(ref, overrun=(0, 3, 2 * T), leaky_limit=0)
+    step.defer_publish = True
+    feedback(core, [0.0, 0.0], [SW_ENABLED] * 2)
+    trip = step(0, CycleTimes(0, 0, 0))
+    assert trip is not None and trip.kind is TripKind.DEADLINE
+    assert len(sink.messages("controller")) == 1 and step._pending is None
