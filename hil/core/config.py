@@ -90,7 +90,7 @@ class RunConfig:
     reply_spin_us: int = 150  # master: busy-poll this long for the TPDOs after SYNC, then sleep
     sync_spin_us: int = 100  # realtime: the emulator busy-polls from this long before SYNC is due
     lockstep_spin_us: int = 300  # lockstep: the emulator busy-polls this long after a SYNC
-    busy_poll: str = "auto"  # the spins above: auto (off when load >= CPUs), on, off
+    busy_poll: str = "auto"  # the spins: auto (off when the load but its own >= CPUs), on, off
     settle_cycles: int = 0  # realtime: cycles held in Operation Enabled before tracking
     inject_overrun: str = ""  # fault injection "CYCLE:COUNT:EXTRA_US": compute made late
     faults: str = ""  # fault schedule: a TOML file, or "default" for the default campaign

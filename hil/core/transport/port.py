@@ -45,6 +45,7 @@ log = logging.getLogger(__name__)
 
 Frame = tuple[int, bytes]
 _monotonic = time.monotonic
+_cpu_time = time.process_time  # every thread of the process: all of them count in the load
 # A busy-poll keeps its CPU: it does not sched_yield between polls. A yield offers the CPU
 # to the telemetry helpers (nice +5) at every poll, and while one runs the reply waits; in
 # 12 alternating pairs of recorded 8-10 s MISTRAL lockstep runs (load 1.3-2.1) polling
@@ -73,16 +74,20 @@ class FramePort(Protocol):
 class SpinGate:
     """Whether busy-polling pays on this machine now.
 
-    ``mode`` "auto": not when the runnable tasks outnumber the CPUs this process may use
-    (1-minute load average, read at most once a second). On an oversubscribed machine a
-    spinning receiver takes the CPU its peer needs to answer, and a sleeper is woken
-    sooner than a spinner gets its turn back. The load average also counts background
-    work at low priority (``nice 19``) that a spinner would not wait for: on a machine
-    kept busy that way, "on" spins anyway. "off" never spins (config ``busy_poll``,
-    docs/design.md §5.1). A process under ``SCHED_FIFO`` or ``SCHED_RR`` (``rt_settings``:
-    each side pinned to a CPU of its own) always spins in "auto": its peer is on another
-    CPU, and the load average counts the pinned pair itself (a pinned process also sees a
-    single CPU, so it would spin only below a load of 1)."""
+    ``mode`` "auto": not when the runnable tasks other than this process outnumber the CPUs it
+    may use (1-minute load average less this process's own share of a CPU since the last look,
+    read at most once a second). On an oversubscribed machine a spinning receiver takes the CPU
+    its peer needs to answer, and a sleeper is woken sooner than a spinner gets its turn back. A
+    spinner counts in the load itself: judged by the whole load, the two sides of a recorded
+    lockstep run on 2 CPUs brought it to 2 within a minute and then stopped spinning
+    (alternating 8 s runs at load 1.1-2.3: real-time factor 0.86-1.38 against 1.17-1.37 with
+    "on"; docs/design.md §5.2). The load average also counts background work at low priority
+    (``nice 19``) that a spinner would not wait for: on a machine kept busy that way, "on" spins
+    anyway. "off" never spins (config ``busy_poll``, docs/design.md §5.1). A process under
+    ``SCHED_FIFO`` or ``SCHED_RR`` (``rt_settings``: each side pinned to a CPU of its own)
+    always spins in "auto": its peer is on another CPU, and the load average counts the pinned
+    pair itself (a pinned process also sees a single CPU, so it would spin only below a load of
+    1)."""
 
     def __init__(self, period_s: float = 1.0, mode: str = "auto") -> None:
         if mode not in BUSY_POLL_MODES:
@@ -91,6 +96,9 @@ class SpinGate:
         self.period_s = period_s
         self._next = 0.0 if mode == "auto" else float("inf")
         self._open = mode != "off"
+        self._cpu = _cpu_time()  # this process's CPU time and the wall time at the last look
+        self._at = _monotonic()
+        self.own = 0.0  # this process's share of a CPU between the last two looks
         try:
             self.cpus = len(os.sched_getaffinity(0))
         except (AttributeError, OSError):
@@ -100,14 +108,20 @@ class SpinGate:
         now = _monotonic()
         if now >= self._next:
             self._next = now + self.period_s
+            cpu = _cpu_time()
+            if now > self._at:
+                self.own = (cpu - self._cpu) / (now - self._at)
+            self._cpu, self._at = cpu, now
             try:
                 was = self._open
-                self._open = _realtime_policy() or os.getloadavg()[0] < self.cpus
+                others = os.getloadavg()[0] - self.own
+                self._open = _realtime_policy() or others < self.cpus
             except OSError:
                 return self._open
             if was != self._open:
-                log.debug("busy-polling %s (load %.1f on %d CPUs)",
-                          "on" if self._open else "off", os.getloadavg()[0], self.cpus)  # fmt: skip
+                state = "on" if self._open else "off"
+                log.debug("busy-polling %s (load %.1f, this process %.1f, %d CPUs)",
+                          state, others + self.own, self.own, self.cpus)  # fmt: skip
         return self._open
 
 
