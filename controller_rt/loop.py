@@ -153,12 +153,14 @@ class CycleStep:
         # lockstep holds RPDO_k until SYNC_{k+1} leaves with it (LockstepPacer), so what
         # the step did after the send used to delay both; there the telemetry of cycle k
         # waits in ``_pending`` for :meth:`publish_pending`, which the loop calls once
-        # the burst is out, while the drives work on SYNC_{k+1}. The feedback is copied:
-        # SYNC_{k+1}'s send takes in late TPDOs first (Master.sync).
+        # the burst is out, while the drives work on SYNC_{k+1}. The feedback (and the
+        # torque, which in CSP/CSV is the feedback's) is copied: SYNC_{k+1}'s send takes
+        # in late TPDOs first (Master.sync).
         self.defer_publish = False
         self._pending: tuple[int, CycleTimes, np.ndarray, int, int] | None = None
         self._fb_q = np.zeros(len(core.nodes))
         self._fb_qdot = np.zeros(len(core.nodes))
+        self._torque = np.zeros(len(core.nodes))
 
     def injected_ns(self, k: int) -> int:
         """The compute overrun injected into cycle ``k`` (ns; 0 outside the fault)."""
@@ -252,7 +254,8 @@ class CycleStep:
                 fb = core.fb
                 np.copyto(self._fb_q, fb.q)
                 np.copyto(self._fb_qdot, fb.qdot)
-                self._pending = (k, times, torque, compute, end)
+                np.copyto(self._torque, torque)
+                self._pending = (k, times, self._torque, compute, end)
             else:
                 self._publish(k, times, torque, compute, end)
         if mon.trip is not None:
