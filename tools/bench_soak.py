@@ -54,6 +54,11 @@ before, 1.9 after): all 1,200,001 cycles, loop 585.5 s (RTF 1.02, with telemetry
 samples (0 lost, dropped, gaps) in 2,142 chunks; RSS growth after 60 s: emulator and
 controller +0.00 %, forwarders +0.07 / +0.11 %, recorder +1.75 % (45.5 MiB at 60 s, max
 46.3; mean of the minute after 60 s 45.22, of the loop's last minute 45.44 MiB): target met.
+Again after the controller's lockstep telemetry moved behind the SYNC burst and the spin gate
+stopped counting its own spinning (load 1.4 before, 2.3 after): all 1,200,001 cycles, loop
+572.1 s (RTF 1.05), 0 TPDOs missed, 0 RPDOs missed, 0 SYNC and heartbeat losses, 10,800,082 of
+10,800,082 samples; RSS growth after 60 s: emulator and controller +0.00 %, forwarders +0.08 /
++0.12 %, recorder +3.19 % (45.0 MiB at 60 s, max 46.4): target met.
 
     python3 tools/bench_soak.py [--duration 600] [--settle 60] [--out runs]
 """
