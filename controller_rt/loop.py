@@ -257,7 +257,7 @@ class CycleStep:
                 np.copyto(self._torque, torque)
                 self._pending = (k, times, self._torque, compute, end)
             else:
-                self._publish(k, times, torque, compute, end)
+                self._publish(k, times, torque, compute, end, core.fb.q, core.fb.qdot)
         if mon.trip is not None:
             msg = f"deadline policy: {mon.trip}"
             return Trip(k, k * self.period, TripKind.DEADLINE, None, None, 0.0, 0.0, msg)
@@ -277,14 +277,12 @@ class CycleStep:
         torque: np.ndarray,
         compute: int,
         end: int,
-        q: np.ndarray | None = None,
-        qdot: np.ndarray | None = None,
+        q: np.ndarray,
+        qdot: np.ndarray,
     ) -> None:
         tel = self.telemetry
         assert tel is not None
-        ref, fb = self.ref, self.core.fb
-        if q is None or qdot is None:
-            q, qdot = fb.q, fb.qdot
+        ref = self.ref
         t_ns = (self.first_sync + k) * self.period_ns  # SYNC count time, as the drives stamp
         diag = self.controller.diagnostics()
         gains = np.concatenate([np.ravel(v) for v in diag.values()]) if diag else None

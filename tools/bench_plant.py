@@ -78,8 +78,9 @@ def bench_plant(steps: int) -> None:
     freq = np.array([3.7, 4.1, 4.3, 4.7, 5.9, 5.3])
     plants = (("python", ref), ("compiled", fast), ("compiled, swing + stage off", bare))
     times: dict[str, list[float]] = {name: [] for name, _ in plants}
-    for k in range(steps):
-        tq = G + 0.1 * p.rated_torque * np.sin(2 * np.pi * freq * k * 5e-4)
+    t_k = np.arange(steps)[:, None] * 5e-4
+    torques = G + 0.1 * p.rated_torque * np.sin(2 * np.pi * freq * t_k)  # (steps, 6)
+    for k, tq in enumerate(torques):
         # the two compiled plants swap places every period: the one right after the
         # Python step runs on a colder cache (most of a 10 µs gap otherwise, at load 8)
         for name, plant in plants if k % 2 else (plants[0], plants[2], plants[1]):
@@ -90,8 +91,7 @@ def bench_plant(steps: int) -> None:
     # the compiled plant stepped alone, period after period: its caches stay warm, as
     # they partly do in the emulator between two steps (drive work and the bus in between)
     alone = []
-    for k in range(steps):
-        tq = G + 0.1 * p.rated_torque * np.sin(2 * np.pi * freq * k * 5e-4)
+    for tq in torques:
         t = time.perf_counter()
         fast.step(tq, 5e-4)
         alone.append(time.perf_counter() - t)
